@@ -1,0 +1,1 @@
+"""The browser application (viser). It lands with the live-app issue; only the entry point exists."""

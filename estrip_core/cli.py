@@ -1,0 +1,83 @@
+"""The ``estrip`` command: ``estrip robots``, ``estrip run SCENE [--out RESULT]``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import EstripError
+
+
+class _Progress:
+    """A one-line progress bar on a terminal; silent otherwise."""
+
+    def __init__(self, stream=sys.stderr, width: int = 30):
+        self.stream, self.width = stream, width
+        self.active = hasattr(stream, "isatty") and stream.isatty()
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.active:
+            return
+        filled = int(self.width * done / total)
+        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {done}/{total} steps")
+        if done == total:
+            self.stream.write("\r" + " " * (self.width + 30) + "\r")
+        self.stream.flush()
+
+
+def _cmd_robots(_: argparse.Namespace) -> int:
+    from .robot import robot_names
+
+    for name in robot_names():
+        print(name)
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .runner import run_scene
+    from .scene import load_scene
+
+    scene = load_scene(args.scene)
+    result = run_scene(scene, progress=_Progress())
+    if args.out:
+        try:
+            Path(args.out).write_text(json.dumps(result))
+        except OSError as exc:
+            raise EstripError(f"cannot write {args.out!r}: {exc.strerror or exc}") from None
+    s = result["summary"]
+    clearance = "none" if s["min_clearance"] is None else f"{s['min_clearance']:.3f} m"
+    print(
+        f"{scene.name}: {s['steps']} steps, {s['updates']} updates, {s['update_ms_median']:.3f} ms/update median "
+        f"({s['updates_per_s']} updates/s), valid {100 * s['valid_fraction']:.1f} %, min clearance {clearance}, "
+        f"insertions {s['insertions']}, removals {s['removals']}"
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="estrip", description="Elastic strips (Brock & Khatib) on Pinocchio robots.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("robots", help="list the robot names").set_defaults(func=_cmd_robots)
+    run = sub.add_parser("run", help="run a scene headless")
+    run.add_argument("scene", help="scene file (JSON)")
+    run.add_argument("--out", help="write the result file (JSON) here")
+    run.set_defaults(func=_cmd_run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except EstripError as exc:
+        print(f"estrip: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("estrip: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

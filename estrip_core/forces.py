@@ -1,0 +1,129 @@
+"""Forces acting on the strip (paper §2.5) and their mapping to joint space (§2.6, Eq. (3)).
+
+All functions are batched over the configurations of the strip: arrays are shaped
+(n, ...) with n the number of configurations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Below this total [m], a joint frame does not move along the planned path; its spring is
+#: then centred (ratio 1/2).
+_STILL = 1e-9
+
+
+def plan_spacing(P_plan: np.ndarray) -> np.ndarray:
+    """Distances d_j^i = |p_j^i - p_j^{i+1}| along the *unmodified* trajectory, shape (n-1, J).
+
+    Args:
+        P_plan: control points of the planned configurations [m], shape (n, J, 3).
+    """
+    return np.linalg.norm(np.diff(P_plan, axis=0), axis=-1)
+
+
+def contraction_force(P: np.ndarray, d: np.ndarray, k_c: float) -> np.ndarray:
+    """Internal contraction force F_int at every control point (§2.5), shape (n, J, 3) [N].
+
+    ``F_ij = k_c (d_{i-1} / (d_{i-1} + d_i) (p_{i+1} - p_{i-1}) - (p_i - p_{i-1}))`` for the
+    interior configurations; zero at the first and last one (they are held).
+
+    Args:
+        P: control points (joint frame origins) of the current strip [m], shape (n, J, 3).
+        d: planned spacing from :func:`plan_spacing`, shape (n-1, J).
+        k_c: contraction gain [N/m].
+    """
+    F = np.zeros_like(P)
+    if len(P) < 3:
+        return F
+    d_prev, d_next = d[:-1], d[1:]
+    total = d_prev + d_next
+    ratio = np.where(total > _STILL, d_prev / np.where(total > _STILL, total, 1.0), 0.5)
+    F[1:-1] = k_c * (ratio[..., None] * (P[2:] - P[:-2]) - (P[1:-1] - P[:-2]))
+    return F
+
+
+def repulsive_force(distance: np.ndarray, normal: np.ndarray, k_r: float, d0: float) -> np.ndarray:
+    """External repulsive force F_ext = k_r (d0 - d) n inside the influence distance (§2.5) [N].
+
+    Args:
+        distance: clearance d between a body and an obstacle [m], shape (...,).
+        normal: unit direction from the obstacle towards the body, shape (..., 3).
+        k_r: repulsion gain [N/m].
+        d0: region of influence [m].
+    """
+    return repulsion_magnitude(distance, k_r, d0)[..., None] * normal
+
+
+def repulsion_magnitude(distance: np.ndarray, k_r: float, d0: float) -> np.ndarray:
+    """|F_ext| = k_r (d0 - d) for d < d0, else 0 [N], shape of ``distance``."""
+    return np.where(distance < d0, k_r * (d0 - distance), 0.0)
+
+
+def joint_limit_torque(Q: np.ndarray, lower: np.ndarray, upper: np.ndarray, k_l: float, margin: float) -> np.ndarray:
+    """Torque of the joint-limit potential V = k_l/2 (margin - rho)^2 for rho < margin [N m or N].
+
+    rho is the distance of a joint to its nearest limit (Khatib 1986, cited in §2.6).
+
+    Args:
+        Q: configurations, shape (n, nq).
+        lower, upper: joint limits, shape (nq,).
+        k_l: gain; margin: activation distance [rad or m].
+    """
+    to_lower = Q - lower
+    to_upper = upper - Q
+    push_up = np.where(to_lower < margin, k_l * (margin - to_lower), 0.0)
+    push_down = np.where(to_upper < margin, k_l * (margin - to_upper), 0.0)
+    return push_up - push_down
+
+
+def joint_limit_stiffness(Q: np.ndarray, lower: np.ndarray, upper: np.ndarray, k_l: float, margin: float) -> np.ndarray:
+    """Stiffness of the joint-limit potential, diagonal k_l where it is active, shape (n, nq, nq)."""
+    active = ((Q - lower) < margin) | ((upper - Q) < margin)
+    return np.einsum("nk,kl->nkl", np.where(active, k_l, 0.0), np.eye(Q.shape[1]))
+
+
+def point_wrench(points: np.ndarray, forces: np.ndarray) -> np.ndarray:
+    """The wrench (F, p x F) at the world origin of forces applied at points, shape (..., 6)."""
+    return np.concatenate([forces, np.cross(points, forces)], axis=-1)
+
+
+def row_jacobians(J: np.ndarray, points: np.ndarray, directions: np.ndarray, joint: np.ndarray, support: np.ndarray) -> np.ndarray:
+    """Rows ``u^T J_p`` of point Jacobians along directions, shape (n, R, nv).
+
+    With Pinocchio's WORLD Jacobian J (spatial velocity at the world origin), the velocity of a
+    point p on joint j's body is ``J_v + J_w x p`` over j's supporting joints, so
+    ``u^T J_p = J^T (u, p x u)`` restricted to those columns. Then Eq. (3) is
+    ``Gamma = sum_r f_r G_r`` for a force of magnitude f_r along u_r.
+
+    Args:
+        J: joint Jacobians, shape (n, 6, nv).
+        points: application points in the world [m], shape (n, R, 3).
+        directions: unit directions u, shape (n, R, 3).
+        joint: the joint each point is attached to, shape (R,).
+        support: ``support[j, k] = 1`` when velocity k moves joint j, shape (njoints, nv).
+    """
+    G = np.einsum("nak,nra->nrk", J, point_wrench(points, directions))
+    return G * support[joint][None]
+
+
+def joint_displacement(M: np.ndarray, K: np.ndarray, torque: np.ndarray, step: float, max_step: float) -> np.ndarray:
+    """Joint displacement from torques through the joint-space inertia, bounded (§2.6).
+
+    The strip's configurations follow ``A(q) dq = h Gamma(q + dq)`` (Gamma: torques of the
+    forces, A from ``crba``), one backward-Euler step of gain h with the force stiffness
+    linearised, ``Gamma(q + dq) ~ Gamma - K dq``: ``dq = (A + h K)^-1 h Gamma``. For a small h
+    this is ``h A^-1 Gamma``, the dynamic model of the paper; unlike the explicit step it stays
+    stable where light links (a wrist) meet stiff springs. The result is then scaled down as a
+    whole (direction kept) so that no joint moves more than ``max_step`` in one update.
+
+    Args:
+        M: joint-space inertia A(q), shape (n, nv, nv).
+        K: stiffness of the forces in joint space, ``sum_r w_r G_r G_r^T``, shape (n, nv, nv).
+        torque: Gamma, shape (n, nv).
+        step: the gain h [s^2].
+        max_step: largest joint displacement per update [rad or m].
+    """
+    dq = np.linalg.solve(M + step * K, step * torque[..., None])[..., 0]
+    peak = np.abs(dq).max(axis=-1, keepdims=True)
+    return dq * np.minimum(1.0, max_step / np.maximum(peak, 1e-300))

@@ -1,0 +1,142 @@
+"""Batched kinematics: one Pinocchio ``Data`` per configuration, results read through views.
+
+Reading Pinocchio results element by element costs more than computing them (NOTES.md), so
+each ``Data`` is created once and its ``oMi`` translations/rotations, ``J`` and ``M`` are kept
+as live numpy views; one ``np.array`` over the views gathers a whole batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import RobotError
+from .robot import Robot
+
+
+@dataclass(frozen=True)
+class KinematicsBatch:
+    """Kinematics of n configurations.
+
+    Attributes:
+        joint_pos: joint frame origins in the world [m], shape (n, njoints, 3); index 0 is the universe.
+        joint_rot: joint frame rotations, shape (n, njoints, 3, 3).
+        J: joint Jacobians in the WORLD convention (spatial velocity at the world origin),
+            shape (n, 6, nv); rows are (linear, angular).
+        M: joint-space inertia A(q) [kg, kg m^2], shape (n, nv, nv), or None when not asked for.
+    """
+
+    joint_pos: np.ndarray
+    joint_rot: np.ndarray
+    J: np.ndarray | None
+    M: np.ndarray | None
+
+
+def support_matrix(model: pin.Model) -> np.ndarray:
+    """``S[j, k]`` is 1 when velocity index k moves joint j's frame, shape (njoints, nv)."""
+    S = np.zeros((model.njoints, model.nv))
+    for j in range(1, model.njoints):
+        for k in model.supports[j][1:]:
+            idx = model.joints[k].idx_v
+            S[j, idx : idx + model.joints[k].nv] = 1.0
+    return S
+
+
+def _joint_kinds(model: pin.Model) -> list[str]:
+    kinds = []
+    for j in range(1, model.njoints):
+        sn = model.joints[j].shortname()
+        if model.joints[j].nv != 1:
+            raise RobotError(f"joint {model.names[j]!r} ({sn}) has {model.joints[j].nv} DOF; only 1-DOF joints are supported")
+        if sn.startswith("JointModelP"):  # PX, PY, PZ, PrismaticUnaligned
+            kinds.append("prismatic")
+        elif sn.startswith("JointModelR"):  # RX, RY, RZ, RevoluteUnaligned
+            kinds.append("revolute")
+        else:
+            raise RobotError(f"joint {model.names[j]!r} has unsupported type {sn}")
+    return kinds
+
+
+def motion_bound_coefficients(robot: Robot, joint: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Arc-length coefficients of points attached to the robot, shape (n_pts, nv).
+
+    For the straight joint-space motion q(s) = q0 + s dq, a point attached to joint ``joint[p]``
+    at ``local[p]`` (joint frame) moves along a curve of length at most ``C[p] @ |dq|``:
+    a revolute joint k moves it at speed ``|w_k x (p - o_k)| <= |p - o_k|`` per unit joint speed,
+    and ``|p - o_k|`` is bounded by the chain length from joint k to the point (sum of the joint
+    placement offsets in between, the travel of prismatic joints in between, and ``|local|``);
+    a prismatic joint moves it at unit speed. This is the bound that accounts for rotation
+    between consecutive configurations (paper §2.4).
+    """
+    model = robot.model
+    kinds = _joint_kinds(model)
+    lower = np.asarray(model.lowerPositionLimit)
+    upper = np.asarray(model.upperPositionLimit)
+    C = np.zeros((len(joint), model.nv))
+    for p, (j, x) in enumerate(zip(joint, local)):
+        if j == 0:
+            continue
+        chain = list(model.supports[int(j)])[1:]  # joints from the root to j
+        reach = float(np.linalg.norm(x))
+        # Walk from j back to the root, accumulating the chain length beyond each joint.
+        for k in reversed(chain):
+            v = model.joints[k].idx_v
+            if kinds[k - 1] == "prismatic":
+                C[p, v] = 1.0
+            else:
+                C[p, v] = reach
+            reach += float(np.linalg.norm(model.jointPlacements[k].translation))
+            if kinds[k - 1] == "prismatic":
+                q = model.joints[k].idx_q
+                reach += float(max(abs(lower[q]), abs(upper[q])))
+    return C
+
+
+class BatchKinematics:
+    """Kinematics of up to ``capacity`` configurations with one ``Data`` each (grows on demand)."""
+
+    def __init__(self, robot: Robot, capacity: int = 64):
+        self.model = robot.model
+        self.nj = self.model.njoints
+        self._datas: list[pin.Data] = []
+        self._pos_views: list[list[np.ndarray]] = []
+        self._rot_views: list[list[np.ndarray]] = []
+        self._J_views: list[np.ndarray] = []
+        self._M_views: list[np.ndarray] = []
+        self._grow(capacity)
+
+    def _grow(self, capacity: int) -> None:
+        while len(self._datas) < capacity:
+            d = self.model.createData()
+            self._datas.append(d)
+            self._pos_views.append([d.oMi[j].translation for j in range(self.nj)])
+            self._rot_views.append([d.oMi[j].rotation for j in range(self.nj)])
+            self._J_views.append(d.J)
+            self._M_views.append(d.M)
+
+    def compute(self, Q: np.ndarray, jacobians: bool = True, inertia: bool = False) -> KinematicsBatch:
+        """Kinematics of the configurations ``Q`` (n, nq)."""
+        n = len(Q)
+        self._grow(n)
+        model = self.model
+        datas = self._datas
+        if jacobians:
+            for i in range(n):
+                pin.computeJointJacobians(model, datas[i], Q[i])
+        else:
+            for i in range(n):
+                pin.forwardKinematics(model, datas[i], Q[i])
+        M = None
+        if inertia:
+            for i in range(n):
+                pin.crba(model, datas[i], Q[i])
+            M = np.triu(np.array(self._M_views[:n]))
+            M = M + np.triu(M, 1).transpose(0, 2, 1)  # crba fills the upper triangle only
+        return KinematicsBatch(
+            joint_pos=np.array(self._pos_views[:n]),
+            joint_rot=np.array(self._rot_views[:n]),
+            J=np.array(self._J_views[:n]) if jacobians else None,
+            M=M,
+        )

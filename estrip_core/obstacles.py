@@ -1,0 +1,164 @@
+"""Obstacles: spheres, boxes, capsules and cylinders with a pose and optional keyframed motion.
+
+An :class:`Obstacle` is the scene-file description (one object, immutable). An
+:class:`ObstacleSet` is the world at one instant as arrays, which is what the distance
+functions take: positions (M, 3), rotations (M, 3, 3) and shape dimensions (M, ...).
+Quaternions are ``wxyz`` (viser's order) everywhere in this package.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import SceneError
+
+SHAPES = ("sphere", "box", "capsule", "cylinder")
+
+
+def wxyz_to_matrix(wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a (normalised here) quaternion in ``wxyz`` order, shape (3, 3)."""
+    w, x, y, z = np.asarray(wxyz, dtype=float) / np.linalg.norm(wxyz)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _finite(name: str, value, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if shape is not None and arr.shape != shape:
+        raise SceneError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise SceneError(f"{name} must be finite, got {value!r}")
+    return arr
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One obstacle.
+
+    Attributes:
+        name: unique name.
+        shape: one of ``SHAPES``.
+        radius: sphere, capsule and cylinder radius [m].
+        size: box full extents (x, y, z) [m].
+        length: capsule and cylinder length along local z [m] (a capsule's cylindrical part).
+        position: centre in the world [m], shape (3,).
+        wxyz: orientation quaternion, shape (4,).
+        motion: piecewise-linear keyframes ``(t [s], x, y, z [m])``, shape (K, 4), times
+            increasing; the position is held before the first and after the last keyframe.
+    """
+
+    name: str
+    shape: str
+    position: np.ndarray
+    wxyz: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    radius: float = 0.0
+    size: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    length: float = 0.0
+    motion: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.shape not in SHAPES:
+            raise SceneError(f"obstacle {self.name!r}: unknown shape {self.shape!r} (one of {', '.join(SHAPES)})")
+        object.__setattr__(self, "position", _finite(f"obstacle {self.name!r} position", self.position, (3,)))
+        q = _finite(f"obstacle {self.name!r} wxyz", self.wxyz, (4,))
+        if np.linalg.norm(q) < 1e-9:
+            raise SceneError(f"obstacle {self.name!r}: wxyz must not be zero")
+        object.__setattr__(self, "wxyz", q / np.linalg.norm(q))
+        object.__setattr__(self, "size", _finite(f"obstacle {self.name!r} size", self.size, (3,)))
+        for key in ("radius", "length"):
+            v = getattr(self, key)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise SceneError(f"obstacle {self.name!r}: {key} must be a finite number >= 0, got {v!r}")
+        if self.shape in ("sphere", "capsule", "cylinder") and self.radius <= 0:
+            raise SceneError(f"obstacle {self.name!r}: radius must be > 0, got {self.radius!r}")
+        if self.shape == "cylinder" and self.length <= 0:
+            raise SceneError(f"obstacle {self.name!r}: length must be > 0, got {self.length!r}")
+        if self.shape == "box" and np.any(self.size <= 0):
+            raise SceneError(f"obstacle {self.name!r}: size must be > 0 in every axis, got {self.size.tolist()}")
+        if self.motion is not None:
+            m = _finite(f"obstacle {self.name!r} motion", self.motion)
+            if m.ndim != 2 or m.shape[1] != 4 or len(m) == 0:
+                raise SceneError(f"obstacle {self.name!r}: motion must be a list of [t, x, y, z] keyframes")
+            if np.any(np.diff(m[:, 0]) <= 0):
+                raise SceneError(f"obstacle {self.name!r}: motion keyframe times must increase")
+            object.__setattr__(self, "motion", m)
+
+    def position_at(self, t: float) -> np.ndarray:
+        """Position at time ``t`` [s] from the keyframes (the static position without motion)."""
+        if self.motion is None:
+            return self.position
+        m = self.motion
+        return np.array([np.interp(t, m[:, 0], m[:, k]) for k in (1, 2, 3)])
+
+    def moved(self, position: np.ndarray, wxyz: np.ndarray | None = None) -> Obstacle:
+        """A copy at a new pose (the whole pose at once; keyframes kept)."""
+        return replace(self, position=np.asarray(position, float), wxyz=self.wxyz if wxyz is None else np.asarray(wxyz, float))
+
+
+@dataclass(frozen=True)
+class ObstacleSet:
+    """The world at one instant, as arrays over its M obstacles.
+
+    Attributes:
+        names: obstacle names, length M.
+        kind: shape index into ``SHAPES``, shape (M,).
+        centre: positions [m], shape (M, 3).
+        rot: rotations (obstacle frame to world), shape (M, 3, 3).
+        radius: radius of spheres, capsules, cylinders [m] (0 for boxes), shape (M,).
+        half: half extents of boxes [m] (0 otherwise), shape (M, 3).
+        half_length: half length of capsules and cylinders along local z [m], shape (M,).
+    """
+
+    names: tuple[str, ...]
+    kind: np.ndarray
+    centre: np.ndarray
+    rot: np.ndarray
+    radius: np.ndarray
+    half: np.ndarray
+    half_length: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.names)
+
+    @staticmethod
+    def from_obstacles(obstacles: list[Obstacle] | tuple[Obstacle, ...], t: float = 0.0) -> ObstacleSet:
+        """Arrays of ``obstacles`` at time ``t`` [s]."""
+        obstacles = list(obstacles)
+        M = len(obstacles)
+        centre = np.zeros((M, 3))
+        rot = np.zeros((M, 3, 3))
+        for i, o in enumerate(obstacles):
+            centre[i] = o.position_at(t)
+            rot[i] = wxyz_to_matrix(o.wxyz)
+        arrays = {
+            "names": tuple(o.name for o in obstacles),
+            "kind": np.array([SHAPES.index(o.shape) for o in obstacles], dtype=int),
+            "centre": centre,
+            "rot": rot,
+            "radius": np.array([o.radius if o.shape != "box" else 0.0 for o in obstacles]),
+            "half": np.array([o.size / 2 if o.shape == "box" else np.zeros(3) for o in obstacles]).reshape(M, 3),
+            "half_length": np.array([o.length / 2 if o.shape in ("capsule", "cylinder") else 0.0 for o in obstacles]),
+        }
+        for v in arrays.values():
+            if isinstance(v, np.ndarray):
+                v.setflags(write=False)
+        return ObstacleSet(**arrays)
+
+    def same_as(self, other: ObstacleSet | None) -> bool:
+        """True when ``other`` describes exactly the same world (for caching)."""
+        if other is self:
+            return True
+        if other is None or other.names != self.names:
+            return False
+        return bool(np.array_equal(other.centre, self.centre) and np.array_equal(other.rot, self.rot)
+                    and np.array_equal(other.radius, self.radius) and np.array_equal(other.half, self.half)
+                    and np.array_equal(other.half_length, self.half_length))

@@ -1,0 +1,70 @@
+"""Strip parameters: one frozen, validated object that the loop swaps whole."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+
+from .errors import ParameterError
+
+
+@dataclass(frozen=True)
+class StripParams:
+    """Gains and limits of the elastic strip. Every field is checked at construction.
+
+    Units: forces in N, distances in m, joint values in rad or m.
+    """
+
+    k_c: float = 1.0
+    """Contraction gain of the internal force [N/m] (§2.5)."""
+    k_r: float = 1.0
+    """Repulsion gain of the external force [N/m] (§2.5)."""
+    d0: float = 0.3
+    """Region of influence of obstacles [m] (§2.5)."""
+    k_limit: float = 1.0
+    """Gain of the joint-limit potential [N m/rad or N/m]."""
+    limit_margin: float = 0.1
+    """Distance to a joint limit at which the joint-limit potential starts [rad or m]."""
+    step: float = 10.0
+    """Gain from joint acceleration A^-1 Gamma to joint displacement per update [s^2]."""
+    max_step: float = 0.02
+    """Largest displacement of any joint in one update [rad or m]."""
+    min_configs: int = 2
+    """Redundant configurations are removed only while the strip has more than this many."""
+    max_configs: int = 128
+    """Configurations are inserted only while the strip has fewer than this many."""
+    insert_rounds: int = 3
+    """Rounds of midpoint insertion per update to reconnect hulls (§2.6)."""
+    removal_margin: float = 0.01
+    """Extra clearance [m] a removal must leave, so insertion and removal do not alternate."""
+
+    def __post_init__(self) -> None:
+        positive = {"d0", "step", "max_step"}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type == "int" or f.type is int:
+                if isinstance(v, bool) or not isinstance(v, int):
+                    raise ParameterError(f"{f.name} must be an integer, got {v!r}")
+                low = 2 if f.name.endswith("configs") else 0
+                if v < low:
+                    raise ParameterError(f"{f.name} must be >= {low}, got {v}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ParameterError(f"{f.name} must be a finite number, got {v!r}")
+            if v < 0 or (f.name in positive and v == 0):
+                raise ParameterError(f"{f.name} must be {'> 0' if f.name in positive else '>= 0'}, got {v}")
+            object.__setattr__(self, f.name, float(v))
+        if self.min_configs > self.max_configs:
+            raise ParameterError(f"min_configs ({self.min_configs}) must not exceed max_configs ({self.max_configs})")
+
+    def replace(self, **changes) -> StripParams:
+        """A validated copy with ``changes`` (unknown names raise ParameterError)."""
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ParameterError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        return dataclasses.replace(self, **changes)
+
+    @staticmethod
+    def names() -> list[str]:
+        return [f.name for f in fields(StripParams)]

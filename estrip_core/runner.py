@@ -1,0 +1,83 @@
+"""Headless runs of a scene: the world advances in time steps, the strip updates in between."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from .obstacles import ObstacleSet
+from .robot import load_robot
+from .scene import Scene
+from .strip import ElasticStrip, StripState
+
+
+def _num(x: float) -> float | None:
+    """JSON has no infinity: an unbounded clearance (no obstacle) is written as null."""
+    return float(x) if math.isfinite(x) else None
+
+
+def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Run ``scene`` and return the result document (DESIGN.md "Result file").
+
+    Args:
+        scene: a validated scene.
+        progress: called as ``progress(done_steps, total_steps)`` after each step.
+    """
+    robot = load_robot(scene.robot)
+    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params)
+    n_steps = max(1, int(round(scene.duration / scene.dt)))
+    steps: list[dict[str, Any]] = []
+    update_ms: list[float] = []
+    insertions = removals = 0
+    min_clearance = math.inf
+    state: StripState | None = None
+    for k in range(n_steps):
+        t = (k + 1) * scene.dt
+        world = ObstacleSet.from_obstacles(scene.obstacles, t)
+        for _ in range(scene.updates_per_step):
+            state = strip.step(world)
+            update_ms.append(state.update_ms)
+            insertions += state.insertions
+            removals += state.removals
+        min_clearance = min(min_clearance, state.min_clearance)
+        steps.append(
+            {
+                "t": round(t, 9),
+                "status": state.status,
+                "valid": state.valid,
+                "configurations": state.configurations.tolist(),
+                "robot_q": state.configurations[0].tolist(),
+                "obstacles": [
+                    {"name": o.name, "position": world.centre[i].tolist(), "wxyz": o.wxyz.tolist()}
+                    for i, o in enumerate(scene.obstacles)
+                ],
+                "min_clearance": _num(state.min_clearance),
+                "n_configs": state.n_configs,
+                "update_ms": round(state.update_ms, 4),
+                "task_error": None,
+            }
+        )
+        if progress is not None:
+            progress(k + 1, n_steps)
+    median = float(np.median(update_ms))
+    return {
+        "robot": scene.robot,
+        "joint_names": robot.joint_names,
+        "nq": robot.nq,
+        "steps": steps,
+        "summary": {
+            "steps": len(steps),
+            "updates": len(update_ms),
+            "update_ms_median": round(median, 4),
+            "update_ms_p99": round(float(np.percentile(update_ms, 99)), 4),
+            "updates_per_s": round(1e3 / median, 1) if median > 0 else None,
+            "valid_fraction": round(sum(s["valid"] for s in steps) / len(steps), 4),
+            "min_clearance": _num(min_clearance),
+            "insertions": insertions,
+            "removals": removals,
+            "replans": 0,
+        },
+    }

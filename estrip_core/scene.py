@@ -1,0 +1,263 @@
+"""Scene files (DESIGN.md): parsing and validation with errors that name the offending key."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import EstripError, SceneError
+from .obstacles import SHAPES, Obstacle
+from .params import StripParams
+from .robot import DEFAULT_ROBOT, Robot, load_robot
+
+TASK_MODES = ("free", "end_effector", "base")
+#: Task modes the strip implements today; the others are accepted by the format but refused.
+SUPPORTED_TASK_MODES = ("free",)
+
+_TOP_KEYS = {"robot", "path", "n_configs", "task", "gains", "execute", "obstacles", "duration", "dt", "updates_per_step", "name", "description"}
+_SHAPE_KEYS = {
+    "sphere": {"radius"},
+    "box": {"size"},
+    "capsule": {"radius", "length"},
+    "cylinder": {"radius", "length"},
+}
+_OBSTACLE_COMMON = {"name", "shape", "position", "wxyz", "motion"}
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene.
+
+    Attributes:
+        robot: robot name (``load_robot``).
+        path: joint-space waypoints of the planned path, shape (K, nq).
+        n_configs: initial number of strip configurations.
+        task: task description, ``{"mode": ...}`` plus mode options.
+        params: strip gains and limits (the file's ``gains``, validated).
+        execute_speed: execution speed along the strip [joint-space units/s]; 0 deforms in place.
+        obstacles: the obstacles, with their keyframed motion.
+        duration: simulated time of a headless run [s].
+        dt: time step of a headless run [s]; each step runs ``updates_per_step`` updates.
+        updates_per_step: strip updates per time step.
+        name: a label (the file stem by default).
+    """
+
+    robot: str
+    path: np.ndarray
+    n_configs: int = 24
+    task: dict = field(default_factory=lambda: {"mode": "free"})
+    params: StripParams = field(default_factory=StripParams)
+    execute_speed: float = 0.0
+    obstacles: tuple[Obstacle, ...] = ()
+    duration: float = 6.0
+    dt: float = 0.02
+    updates_per_step: int = 5
+    name: str = "scene"
+    description: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scene as a JSON-ready dict in the file format (round-trips through ``parse_scene``)."""
+        obstacles = []
+        for o in self.obstacles:
+            d: dict[str, Any] = {"name": o.name, "shape": o.shape}
+            if o.shape == "box":
+                d["size"] = o.size.tolist()
+            else:
+                d["radius"] = o.radius
+            if o.shape in ("capsule", "cylinder"):
+                d["length"] = o.length
+            d["position"] = o.position.tolist()
+            d["wxyz"] = o.wxyz.tolist()
+            if o.motion is not None:
+                d["motion"] = o.motion.tolist()
+            obstacles.append(d)
+        gains = {k: getattr(self.params, k) for k in StripParams.names()}
+        return {
+            "name": self.name,
+            "description": self.description,
+            "robot": self.robot,
+            "path": self.path.tolist(),
+            "n_configs": self.n_configs,
+            "task": dict(self.task),
+            "gains": gains,
+            "execute": {"speed": self.execute_speed},
+            "obstacles": obstacles,
+            "duration": self.duration,
+            "dt": self.dt,
+            "updates_per_step": self.updates_per_step,
+        }
+
+
+def _number(key: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise SceneError(f"{key} must be a number, got {type(v).__name__}")
+    if not math.isfinite(v):
+        raise SceneError(f"{key} must be finite, got {v!r}")
+    if positive and v <= 0:
+        raise SceneError(f"{key} must be > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise SceneError(f"{key} must be >= 0, got {v!r}")
+    return float(v)
+
+
+def _integer(key: str, v: Any, low: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise SceneError(f"{key} must be an integer, got {type(v).__name__}")
+    if v < low:
+        raise SceneError(f"{key} must be >= {low}, got {v}")
+    return v
+
+
+def _vector(key: str, v: Any, n: int | None = None) -> np.ndarray:
+    if not isinstance(v, list) or (n is not None and len(v) != n):
+        raise SceneError(f"{key} must be a list of {n if n is not None else ''} numbers".replace("  ", " "))
+    return np.array([_number(f"{key}[{i}]", x) for i, x in enumerate(v)])
+
+
+def _object(key: str, v: Any) -> dict:
+    if not isinstance(v, dict):
+        raise SceneError(f"{key} must be an object, got {type(v).__name__}")
+    return v
+
+
+def _unknown(where: str, d: dict, allowed: set[str]) -> None:
+    extra = sorted(set(d) - allowed)
+    if extra:
+        raise SceneError(f"unknown key {where}{extra[0]!r} (allowed: {', '.join(sorted(allowed))})")
+
+
+def _obstacle(i: int, d: Any) -> Obstacle:
+    where = f"obstacles[{i}]"
+    d = _object(where, d)
+    shape = d.get("shape")
+    if shape not in SHAPES:
+        raise SceneError(f"{where}.shape must be one of {', '.join(SHAPES)}, got {shape!r}")
+    _unknown(f"in {where}: ", d, _OBSTACLE_COMMON | _SHAPE_KEYS[shape])
+    for key in ("name", "position", *_SHAPE_KEYS[shape]):
+        if key not in d:
+            raise SceneError(f"{where} ({shape}) lacks {key!r}")
+    name = d["name"]
+    if not isinstance(name, str) or not name:
+        raise SceneError(f"{where}.name must be a non-empty string")
+    kwargs: dict[str, Any] = {"name": name, "shape": shape, "position": _vector(f"{where}.position", d["position"], 3)}
+    if "wxyz" in d:
+        kwargs["wxyz"] = _vector(f"{where}.wxyz", d["wxyz"], 4)
+    if shape == "box":
+        kwargs["size"] = _vector(f"{where}.size", d["size"], 3)
+        if np.any(kwargs["size"] <= 0):
+            raise SceneError(f"{where}.size must be > 0 in every axis, got {d['size']}")
+    else:
+        kwargs["radius"] = _number(f"{where}.radius", d["radius"], positive=True)
+    if shape in ("capsule", "cylinder"):
+        kwargs["length"] = _number(f"{where}.length", d["length"], positive=shape == "cylinder", nonneg=True)
+    if "motion" in d:
+        frames = d["motion"]
+        if not isinstance(frames, list) or not frames:
+            raise SceneError(f"{where}.motion must be a non-empty list of [t, x, y, z] keyframes")
+        kwargs["motion"] = np.array([_vector(f"{where}.motion[{k}]", f, 4) for k, f in enumerate(frames)])
+    return Obstacle(**kwargs)
+
+
+def parse_scene(data: Any, name: str = "scene") -> Scene:
+    """Validate a scene given as parsed JSON. Raises SceneError naming the bad key."""
+    data = _object("scene", data)
+    _unknown("", data, _TOP_KEYS)
+    robot_name = data.get("robot", DEFAULT_ROBOT)
+    if not isinstance(robot_name, str):
+        raise SceneError(f"robot must be a string, got {type(robot_name).__name__}")
+    try:
+        robot: Robot = load_robot(robot_name)
+    except EstripError as exc:
+        raise SceneError(str(exc)) from None
+    if "path" not in data:
+        raise SceneError("scene lacks 'path'")
+    raw = data["path"]
+    if not isinstance(raw, list) or len(raw) < 2:
+        raise SceneError("path must be a list of at least 2 waypoints")
+    path = []
+    for k, w in enumerate(raw):
+        if not isinstance(w, list) or len(w) != robot.nq:
+            got = len(w) if isinstance(w, list) else type(w).__name__
+            raise SceneError(f"path[{k}] must have {robot.nq} joint values for robot {robot_name!r}, got {got}")
+        path.append(_vector(f"path[{k}]", w))
+    path_arr = np.array(path)
+    lo, hi = robot.lower, robot.upper
+    bad = np.argwhere((path_arr < lo - 1e-9) | (path_arr > hi + 1e-9))
+    if len(bad):
+        k, j = bad[0]
+        raise SceneError(f"path[{k}][{j}] ({robot.joint_names[j]}) = {path_arr[k, j]:.4g} is outside the joint limits [{lo[j]:.4g}, {hi[j]:.4g}]")
+
+    n_configs = _integer("n_configs", data.get("n_configs", 24), 2)
+    task = _object("task", data.get("task", {"mode": "free"}))
+    _unknown("in task: ", task, {"mode", "frame"})
+    mode = task.get("mode", "free")
+    if mode not in TASK_MODES:
+        raise SceneError(f"task.mode must be one of {', '.join(TASK_MODES)}, got {mode!r}")
+    if mode not in SUPPORTED_TASK_MODES:
+        raise SceneError(f"task.mode {mode!r} is not implemented yet (supported: {', '.join(SUPPORTED_TASK_MODES)})")
+    gains = _object("gains", data.get("gains", {}))
+    _unknown("in gains: ", gains, set(StripParams.names()))
+    for k, v in gains.items():
+        if k.endswith("configs") or k == "insert_rounds":
+            _integer(f"gains.{k}", v, 0)
+        else:
+            _number(f"gains.{k}", v)
+    gains = {"min_configs": min(n_configs, StripParams.max_configs), **gains}
+    try:
+        params = StripParams(**gains)
+    except EstripError as exc:
+        raise SceneError(f"gains: {exc}") from None
+    execute = _object("execute", data.get("execute", {}))
+    _unknown("in execute: ", execute, {"speed"})
+    speed = _number("execute.speed", execute.get("speed", 0.0), nonneg=True)
+    if speed > 0:
+        raise SceneError("execute.speed > 0 (execution along the strip) is not implemented yet")
+    raw_obs = data.get("obstacles", [])
+    if not isinstance(raw_obs, list):
+        raise SceneError("obstacles must be a list")
+    obstacles = tuple(_obstacle(i, o) for i, o in enumerate(raw_obs))
+    names = [o.name for o in obstacles]
+    if len(set(names)) != len(names):
+        raise SceneError(f"obstacle names must be unique, {sorted(n for n in names if names.count(n) > 1)[0]!r} repeats")
+    for key in ("name", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise SceneError(f"{key} must be a string")
+    return Scene(
+        robot=robot_name,
+        path=path_arr,
+        n_configs=n_configs,
+        task={"mode": mode, **({"frame": task["frame"]} if "frame" in task else {})},
+        params=params,
+        execute_speed=speed,
+        obstacles=obstacles,
+        duration=_number("duration", data.get("duration", 6.0), positive=True),
+        dt=_number("dt", data.get("dt", 0.02), positive=True),
+        updates_per_step=_integer("updates_per_step", data.get("updates_per_step", 5), 1),
+        name=data.get("name", name),
+        description=data.get("description", ""),
+    )
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a scene file. Raises SceneError for unreadable or malformed files."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SceneError(f"cannot read scene {str(path)!r}: {exc.strerror or exc}") from None
+    try:
+        data = json.loads(text, parse_constant=lambda c: float(c))
+    except json.JSONDecodeError as exc:
+        raise SceneError(f"{path.name}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+    return parse_scene(data, name=path.stem)
+
+
+def shipped_scenes() -> dict[str, Path]:
+    """The scene presets shipped in ``static/scenes``, by name."""
+    root = Path(__file__).resolve().parent.parent / "static" / "scenes"
+    return {p.stem: p for p in sorted(root.glob("*.json"))}

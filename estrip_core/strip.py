@@ -1,0 +1,330 @@
+"""The elastic strip (paper §2.4–2.6): a sequence of configurations deformed by forces and
+kept certified by connected protective hulls.
+
+Only the owner of an :class:`ElasticStrip` calls :meth:`ElasticStrip.step`; what it returns, a
+frozen :class:`StripState` with read-only arrays, is the only thing that should cross a thread.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import forces
+from .errors import SceneError
+from .hulls import MAX_LEVEL, Bubbles, ProtectiveHulls, rotation_bound
+from .kinematics import BatchKinematics, KinematicsBatch, motion_bound_coefficients, support_matrix
+from .obstacles import ObstacleSet
+from .params import StripParams
+from .robot import Robot
+from .distance import segment_distances
+
+VALID, INVALID = "valid", "invalid"
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a)  # a copy the strip will never touch again
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class StripState:
+    """A snapshot of the strip after one update.
+
+    Attributes:
+        configurations: the strip q_1..q_n, shape (n, nq).
+        path_parameter: where each configuration sits on the planned path, in [0, 1], shape (n,).
+        connected: whether the hulls of configurations i and i+1 are connected, shape (n-1,).
+        valid: True only when every consecutive pair is connected: the whole motion is certified.
+        status: ``"valid"`` or ``"invalid"``.
+        min_clearance: smallest distance between a spine capsule and an obstacle [m]
+            (+inf without obstacles).
+        joint_positions: joint frame origins (control points) [m], shape (n, J, 3).
+        spine_a, spine_b: spine ends in the world [m], shape (n, S, 3).
+        bubbles: the protective hulls' bubbles.
+        insertions, removals: configurations inserted and removed by this update.
+        held: True when the update's deformation could not be certified and the previous,
+            still certified strip was kept instead.
+        update_ms: wall time of the update [ms].
+    """
+
+    configurations: np.ndarray
+    path_parameter: np.ndarray
+    connected: np.ndarray
+    valid: bool
+    status: str
+    min_clearance: float
+    joint_positions: np.ndarray
+    spine_a: np.ndarray
+    spine_b: np.ndarray
+    bubbles: Bubbles
+    insertions: int
+    removals: int
+    held: bool
+    update_ms: float
+
+    @property
+    def n_configs(self) -> int:
+        return len(self.configurations)
+
+
+@dataclass
+class _Certificate:
+    """Hulls and connectivity of one strip against one world (internal)."""
+
+    Q: np.ndarray
+    u: np.ndarray
+    kin: KinematicsBatch
+    A: np.ndarray
+    B: np.ndarray
+    hulls: ProtectiveHulls
+    connected: np.ndarray
+    insertions: int
+
+    @property
+    def valid(self) -> bool:
+        return bool(self.connected.all())
+
+
+@dataclass
+class _Evaluation:
+    """Kinematics, Jacobians, inertia and spine distances of one strip in one world (internal)."""
+
+    Q: np.ndarray
+    world: ObstacleSet
+    kin: KinematicsBatch
+    clearance: np.ndarray | None  # (n, S, M) capsule clearance [m]
+    normal: np.ndarray | None  # (n, S, M, 3)
+    point: np.ndarray | None  # (n, S, M, 3) closest points on the spines
+
+    @property
+    def min_clearance(self) -> float:
+        return float(self.clearance.min()) if self.clearance is not None and self.clearance.size else float("inf")
+
+
+class ElasticStrip:
+    """An elastic strip for a robot along a planned joint-space path.
+
+    Args:
+        robot: the robot (``load_robot``).
+        path: joint-space waypoints of the planned, collision-free path, shape (K, nq), K >= 2.
+        n_configs: number of configurations sampled on the path initially.
+        params: gains and limits; ``min_configs`` defaults to ``n_configs`` when left at 2.
+    """
+
+    def __init__(self, robot: Robot, path: np.ndarray, n_configs: int = 24, params: StripParams | None = None):
+        path = np.asarray(path, dtype=float)
+        if path.ndim != 2 or path.shape[0] < 2 or path.shape[1] != robot.nq:
+            raise SceneError(f"path must have shape (K >= 2, {robot.nq}) for robot {robot.name!r}, got {path.shape}")
+        if not np.all(np.isfinite(path)):
+            raise SceneError("path must be finite")
+        lo, hi = robot.lower, robot.upper
+        outside = np.argwhere((path < lo - 1e-9) | (path > hi + 1e-9))
+        if len(outside):
+            k, j = outside[0]
+            raise SceneError(f"path waypoint {k} joint {robot.joint_names[j]!r} = {path[k, j]:.4g} is outside its limits [{lo[j]:.4g}, {hi[j]:.4g}]")
+        if n_configs < 2:
+            raise SceneError(f"n_configs must be >= 2, got {n_configs}")
+        self.robot = robot
+        self.path = path
+        self.params = params if params is not None else StripParams(min_configs=n_configs)
+        self.n_initial = int(n_configs)
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self._knots = cum / cum[-1] if cum[-1] > 0 else np.linspace(0.0, 1.0, len(path))
+        model = robot.model
+        self._kin = BatchKinematics(robot, capacity=max(2 * n_configs, 16))
+        self._plan_kin = BatchKinematics(robot, capacity=max(2 * n_configs, 16))
+        self._support = support_matrix(model)
+        sp = robot.spines
+        self._spine_joint = sp.joint
+        self._radius = sp.radius
+        self._control_row_joint = np.repeat(np.arange(1, model.njoints), 3)  # 3 axis rows per joint origin
+        self._C_ends = motion_bound_coefficients(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
+        self._lower, self._upper = lo, hi
+        self._plan_cache: tuple[bytes, np.ndarray] | None = None
+        self._eval: _Evaluation | None = None
+        self.reset()
+
+    # -- the planned path -------------------------------------------------------------------
+    def plan_at(self, u: np.ndarray) -> np.ndarray:
+        """Configurations of the planned path at parameters ``u`` in [0, 1], shape (len(u), nq)."""
+        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        return np.stack([np.interp(u, self._knots, self.path[:, k]) for k in range(self.path.shape[1])], axis=1)
+
+    def _plan_spacing(self, u: np.ndarray) -> np.ndarray:
+        """d_j^i of the unmodified trajectory for the current configurations (§2.5), (n-1, J)."""
+        key = u.tobytes()
+        if self._plan_cache is None or self._plan_cache[0] != key:
+            kin = self._plan_kin.compute(self.plan_at(u), jacobians=False)
+            self._plan_cache = (key, forces.plan_spacing(kin.joint_pos[:, 1:]))
+        return self._plan_cache[1]
+
+    def reset(self) -> None:
+        """Back to the planned path, sampled with the initial number of configurations."""
+        self._u = np.linspace(0.0, 1.0, self.n_initial)
+        self._Q = self.plan_at(self._u)
+        self._eval = None
+
+    @property
+    def configurations(self) -> np.ndarray:
+        """The current strip, shape (n, nq) (a copy)."""
+        return self._Q.copy()
+
+    # -- batched geometry -------------------------------------------------------------------
+    def _spine_ends(self, kin: KinematicsBatch) -> tuple[np.ndarray, np.ndarray]:
+        """Spine ends in the world, shape (n, S, 3) each."""
+        sp = self.robot.spines
+        R = kin.joint_rot[:, sp.joint]  # (n, S, 3, 3)
+        t = kin.joint_pos[:, sp.joint]
+        A = np.einsum("nsij,sj->nsi", R, sp.a) + t
+        B = np.einsum("nsij,sj->nsi", R, sp.b) + t
+        return A, B
+
+    def _delta(self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Rotation bound of each spine for each pair (i, j), shape (P, S) [m]."""
+        S = A.shape[1]
+        L = np.abs(Q[j] - Q[i]) @ self._C_ends.T  # (P, 2S) arc-length bounds of the spine ends
+        chord_a = np.linalg.norm(A[j] - A[i], axis=-1)
+        chord_b = np.linalg.norm(B[j] - B[i], axis=-1)
+        return np.maximum(rotation_bound(L[:, :S], chord_a), rotation_bound(L[:, S:], chord_b))
+
+    def _evaluate(self, Q: np.ndarray, world: ObstacleSet) -> _Evaluation:
+        kin = self._kin.compute(Q, jacobians=True, inertia=True)
+        if world.count == 0:
+            return _Evaluation(Q, world, kin, None, None, None)
+        A, B = self._spine_ends(kin)
+        n, S = A.shape[:2]
+        seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), world)
+        M = world.count
+        clearance = seg.distance.reshape(n, S, M) - self._radius[None, :, None]
+        return _Evaluation(Q, world, kin, clearance, seg.normal.reshape(n, S, M, 3), seg.point.reshape(n, S, M, 3))
+
+    def _certify(self, Q: np.ndarray, u: np.ndarray, world: ObstacleSet, p: StripParams) -> _Certificate:
+        """Hulls and connectivity of strip Q, inserting midpoints where hulls are disconnected."""
+        inserted = 0
+        for round_ in range(p.insert_rounds + 1):
+            kin = self._kin.compute(Q, jacobians=False)
+            A, B = self._spine_ends(kin)
+            hulls = ProtectiveHulls(A, B, self._radius, world, MAX_LEVEL)
+            i = np.arange(len(Q) - 1)
+            connected, _ = hulls.connected(i, i + 1, self._delta(Q, A, B, i, i + 1))
+            room = p.max_configs - len(Q)
+            if connected.all() or round_ == p.insert_rounds or room <= 0:
+                break
+            bad = np.flatnonzero(~connected)[:room]
+            # The joint-space midpoint lies on the straight motion between its neighbours, so
+            # inserting it refines the certificate without changing the trajectory.
+            Q = np.insert(Q, bad + 1, 0.5 * (Q[bad] + Q[bad + 1]), axis=0)
+            u = np.insert(u, bad + 1, 0.5 * (u[bad] + u[bad + 1]))
+            inserted += len(bad)
+        return _Certificate(Q, u, kin, A, B, hulls, connected, inserted)
+
+    def _remove_redundant(self, cert: _Certificate, p: StripParams) -> int:
+        """Drop configurations whose neighbours' hulls are connected (§2.6); returns the count."""
+        n = len(cert.Q)
+        floor = max(p.min_configs, 2)
+        if n <= floor:
+            return 0
+        mid = np.arange(1, n - 1)
+        ok, _ = cert.hulls.connected(mid - 1, mid + 1, self._delta(cert.Q, cert.A, cert.B, mid - 1, mid + 1), p.removal_margin)
+        chosen: list[int] = []
+        for k in mid[ok]:  # a greedy non-adjacent set: each new pair (k-1, k+1) was certified
+            if len(chosen) >= n - floor:
+                break
+            if not chosen or k - chosen[-1] >= 2:
+                chosen.append(int(k))
+        if not chosen:
+            return 0
+        keep = np.ones(n, dtype=bool)
+        keep[chosen] = False
+        idx = np.flatnonzero(keep)
+        cert.Q, cert.u, cert.A, cert.B = cert.Q[idx], cert.u[idx], cert.A[idx], cert.B[idx]
+        cert.connected = np.ones(len(idx) - 1, dtype=bool)
+        level = cert.hulls.level[idx]
+        rho = [r[idx] for r in cert.hulls._rho]
+        hulls = ProtectiveHulls(cert.A, cert.B, self._radius, cert.hulls.obstacles, cert.hulls.max_level)
+        hulls._rho, hulls.level = rho, level
+        cert.hulls = hulls
+        return len(chosen)
+
+    # -- one update -------------------------------------------------------------------------
+    def step(self, world: ObstacleSet, params: StripParams | None = None) -> StripState:
+        """One strip update against ``world``: forces, deformation, certification (§2.6).
+
+        Start and goal are held. The deformed strip is adopted when its hulls are connected
+        (after inserting configurations where needed); otherwise the previous strip is kept
+        if it is still certified in this world, and if neither is, the deformed strip is
+        adopted and reported ``invalid``. Never raises for a bad world: an uncertifiable strip
+        is a status, not an exception.
+        """
+        t0 = time.perf_counter()
+        p = params if params is not None else self.params
+        Q, u = self._Q, self._u
+        ev = self._eval
+        if ev is None or ev.Q is not Q or not ev.world.same_as(world):
+            ev = self._evaluate(Q, world)
+        kin = ev.kin
+        n = len(Q)
+
+        # Internal contraction forces at the joint frame origins (§2.5), one row per axis.
+        P = kin.joint_pos[:, 1:]
+        F_int = forces.contraction_force(P, self._plan_spacing(u), p.k_c)
+        Jc = P.shape[1]
+        points = [np.repeat(P, 3, axis=1)]
+        dirs = [np.broadcast_to(np.tile(np.eye(3), (Jc, 1)), (n, 3 * Jc, 3))]
+        mags = [F_int.reshape(n, 3 * Jc)]
+        stiff = [np.full((n, 3 * Jc), p.k_c)]
+        joints = [self._control_row_joint]
+        # External repulsive forces at each spine's closest point to each obstacle (§2.5).
+        if ev.clearance is not None:
+            M = ev.clearance.shape[2]
+            near = ev.clearance < p.d0
+            points.append(ev.point.reshape(n, -1, 3))
+            dirs.append(ev.normal.reshape(n, -1, 3))
+            mags.append(forces.repulsion_magnitude(ev.clearance, p.k_r, p.d0).reshape(n, -1))
+            stiff.append(np.where(near, p.k_r, 0.0).reshape(n, -1))
+            joints.append(np.repeat(self._spine_joint, M))
+        G = forces.row_jacobians(kin.J, np.concatenate(points, 1), np.concatenate(dirs, 1), np.concatenate(joints), self._support)
+        f = np.concatenate(mags, 1)
+        w = np.concatenate(stiff, 1)
+        w[[0, -1]] = 0.0
+        torque = np.einsum("nrk,nr->nk", G, f)
+        torque += forces.joint_limit_torque(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
+        K = np.einsum("nrk,nr,nrl->nkl", G, w, G)
+        K += forces.joint_limit_stiffness(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
+        dQ = forces.joint_displacement(kin.M, K, torque, p.step, p.max_step)
+        dQ[0] = dQ[-1] = 0.0  # start and goal are held
+        Q_new = np.clip(Q + dQ, self._lower, self._upper)
+
+        cert = self._certify(Q_new, u, world, p)
+        held = False
+        if not cert.valid:
+            previous = self._certify(Q, u, world, p)
+            if previous.valid:
+                cert, held = previous, True
+        removals = self._remove_redundant(cert, p) if cert.valid else 0
+
+        self._Q, self._u = cert.Q, cert.u
+        self._eval = self._evaluate(self._Q, world)
+        bubbles = cert.hulls.bubbles()
+        valid = cert.valid
+        return StripState(
+            configurations=_frozen(self._Q),
+            path_parameter=_frozen(self._u),
+            connected=_frozen(cert.connected),
+            valid=valid,
+            status=VALID if valid else INVALID,
+            min_clearance=self._eval.min_clearance,
+            joint_positions=_frozen(self._eval.kin.joint_pos[:, 1:]),
+            spine_a=_frozen(cert.A),
+            spine_b=_frozen(cert.B),
+            bubbles=Bubbles(*(_frozen(x) for x in (bubbles.centre, bubbles.radius, bubbles.config, bubbles.spine))),
+            insertions=cert.insertions,
+            removals=removals,
+            held=held,
+            update_ms=(time.perf_counter() - t0) * 1e3,
+        )
