@@ -172,10 +172,11 @@ def point_distances(P: np.ndarray, obs: ObstacleSet) -> Distances:
     return Distances(dist, closest, normal)
 
 
-def _segment_segment_t(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Parameter on [a, b] of the closest pair between segments [a, b] and [c, d] (Ericson 5.1.9).
+def segment_segment_params(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Parameters (s on [a, b], t on [c, d]) of the closest pair between two segments.
 
-    All arrays broadcast to (..., 3); returns shape (...,).
+    Ericson, Real-Time Collision Detection, 5.1.9; degenerate (point) segments handled. All
+    arrays broadcast to (..., 3); returns two arrays of shape (...,) in [0, 1].
     """
     d1, d2, r = b - a, d - c, a - c
     A = np.einsum("...i,...i", d1, d1)
@@ -184,13 +185,19 @@ def _segment_segment_t(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarra
     C = np.einsum("...i,...i", d1, r)
     B = np.einsum("...i,...i", d1, d2)
     eps = 1e-15
+    A_ok, E_ok = A > eps, E > eps
+    A_safe, E_safe = np.where(A_ok, A, 1.0), np.where(E_ok, E, 1.0)
     denom = A * E - B * B
-    s = np.where(denom > eps, np.clip((B * F - C * E) / np.where(denom > eps, denom, 1.0), 0.0, 1.0), 0.0)
-    t = np.where(E > eps, (B * s + F) / np.where(E > eps, E, 1.0), 0.0)
-    # Clamp t to [0, 1] and recompute s for the clamped t.
-    s = np.where(t < 0.0, np.clip(-C / np.where(A > eps, A, 1.0), 0.0, 1.0), s)
-    s = np.where(t > 1.0, np.clip((B - C) / np.where(A > eps, A, 1.0), 0.0, 1.0), s)
-    return np.where(A > eps, s, 0.0)
+    s = np.where(denom > eps * np.maximum(A * E, eps), np.clip((B * F - C * E) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
+    t = (B * s + F) / E_safe
+    s = np.where(t < 0.0, np.clip(-C / A_safe, 0.0, 1.0), np.where(t > 1.0, np.clip((B - C) / A_safe, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # A point segment: the closest point of the other segment to it.
+    s = np.where(A_ok, s, 0.0)
+    t = np.where(A_ok, t, np.clip(F / E_safe, 0.0, 1.0))
+    s = np.where(E_ok, s, np.clip(-C / A_safe, 0.0, 1.0))
+    t = np.where(E_ok, t, 0.0)
+    return np.where(A_ok | E_ok, s, 0.0), np.where(A_ok | E_ok, t, 0.0)
 
 
 def segment_distances(Pa: np.ndarray, Pb: np.ndarray, obs: ObstacleSet, iterations: int = SEGMENT_ITERATIONS) -> Distances:
@@ -219,7 +226,7 @@ def segment_distances(Pa: np.ndarray, Pb: np.ndarray, obs: ObstacleSet, iteratio
             c[..., 2] = -hl[..., 0]
             e = np.zeros_like(qa)
             e[..., 2] = hl[..., 0]
-            t = _segment_segment_t(qa, qb, c, e)
+            t = segment_segment_params(qa, qb, c, e)[0]
         else:
             lo = np.zeros(qa.shape[:2])
             hi = np.ones(qa.shape[:2])

@@ -116,6 +116,10 @@ class BatchKinematics:
             self._J_views.append(d.J)
             self._M_views.append(d.M)
 
+    def data(self, i: int) -> pin.Data:
+        """The ``Data`` holding configuration i of the last :meth:`compute` (read-only use)."""
+        return self._datas[i]
+
     def compute(self, Q: np.ndarray, jacobians: bool = True, inertia: bool = False) -> KinematicsBatch:
         """Kinematics of the configurations ``Q`` (n, nq)."""
         n = len(Q)

@@ -22,6 +22,8 @@ class StripParams:
     """Repulsion gain of the external force [N/m] (§2.5)."""
     d0: float = 0.3
     """Region of influence of obstacles [m] (§2.5)."""
+    d0_self: float = 0.05
+    """Region of influence of the link-link repulsion between the robot's own bodies [m]."""
     k_limit: float = 1.0
     """Gain of the joint-limit potential [N m/rad or N/m]."""
     limit_margin: float = 0.1
@@ -40,7 +42,7 @@ class StripParams:
     """Extra clearance [m] a removal must leave, so insertion and removal do not alternate."""
 
     def __post_init__(self) -> None:
-        positive = {"d0", "step", "max_step"}
+        positive = {"d0", "d0_self", "step", "max_step"}
         for f in fields(self):
             v = getattr(self, f.name)
             if f.type == "int" or f.type is int:

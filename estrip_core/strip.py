@@ -19,6 +19,7 @@ from .kinematics import BatchKinematics, KinematicsBatch, motion_bound_coefficie
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import Robot
+from .selfcollision import SelfCollision
 from .distance import segment_distances
 
 VALID, INVALID = "valid", "invalid"
@@ -83,6 +84,7 @@ class _Certificate:
     hulls: ProtectiveHulls
     connected: np.ndarray
     insertions: int
+    self_distance: np.ndarray  # (n, P) lower bounds of the self-collision pairs' distances [m]
 
     @property
     def valid(self) -> bool:
@@ -99,6 +101,9 @@ class _Evaluation:
     clearance: np.ndarray | None  # (n, S, M) capsule clearance [m]
     normal: np.ndarray | None  # (n, S, M, 3)
     point: np.ndarray | None  # (n, S, M, 3) closest points on the spines
+    self_d: np.ndarray  # (n, P) capsule clearance of the self-collision pairs [m]
+    self_pa: np.ndarray  # (n, P, 3) closest points on the first spine of each pair
+    self_pb: np.ndarray  # (n, P, 3) ... and on the second
 
     @property
     def min_clearance(self) -> float:
@@ -145,6 +150,10 @@ class ElasticStrip:
         self._control_row_joint = np.repeat(np.arange(1, model.njoints), 3)  # 3 axis rows per joint origin
         self._C_ends = motion_bound_coefficients(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self._lower, self._upper = lo, hi
+        self._self = SelfCollision(robot)
+        plan = self.plan_at(np.linspace(0.0, 1.0, 64))
+        A_plan, B_plan = self._spine_ends(self._plan_kin.compute(plan, jacobians=False))
+        self._repel = self._self.capsule_distances(A_plan, B_plan)[0].min(axis=0) > 0.0 if self._self.count else np.zeros(0, bool)
         self._plan_cache: tuple[bytes, np.ndarray] | None = None
         self._eval: _Evaluation | None = None
         self.reset()
@@ -194,14 +203,17 @@ class ElasticStrip:
 
     def _evaluate(self, Q: np.ndarray, world: ObstacleSet) -> _Evaluation:
         kin = self._kin.compute(Q, jacobians=True, inertia=True)
-        if world.count == 0:
-            return _Evaluation(Q, world, kin, None, None, None)
         A, B = self._spine_ends(kin)
+        self_d, self_pa, self_pb = self._self.capsule_distances(A, B)
+        if world.count == 0:
+            return _Evaluation(Q, world, kin, None, None, None, self_d, self_pa, self_pb)
         n, S = A.shape[:2]
         seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), world)
         M = world.count
         clearance = seg.distance.reshape(n, S, M) - self._radius[None, :, None]
-        return _Evaluation(Q, world, kin, clearance, seg.normal.reshape(n, S, M, 3), seg.point.reshape(n, S, M, 3))
+        return _Evaluation(
+            Q, world, kin, clearance, seg.normal.reshape(n, S, M, 3), seg.point.reshape(n, S, M, 3), self_d, self_pa, self_pb
+        )
 
     def _certify(self, Q: np.ndarray, u: np.ndarray, world: ObstacleSet, p: StripParams) -> _Certificate:
         """Hulls and connectivity of strip Q, inserting midpoints where hulls are disconnected."""
@@ -212,16 +224,25 @@ class ElasticStrip:
             hulls = ProtectiveHulls(A, B, self._radius, world, MAX_LEVEL)
             i = np.arange(len(Q) - 1)
             connected, _ = hulls.connected(i, i + 1, self._delta(Q, A, B, i, i + 1))
+            self_d = self._self.distances(Q, self._kin, A, B)
+            connected &= self._self.connected(self_d, Q, i, i + 1)
             room = p.max_configs - len(Q)
             if connected.all() or round_ == p.insert_rounds or room <= 0:
                 break
-            bad = np.flatnonzero(~connected)[:room]
+            # Insertion refines a certificate; it cannot help where a configuration itself
+            # collides, so only pairs of individually free configurations are split.
+            every = np.arange(len(Q))
+            free, _ = hulls.connected(every, every, np.zeros((len(Q), A.shape[1])))
+            free &= np.all(self_d > 0.0, axis=1)
+            bad = np.flatnonzero(~connected & free[:-1] & free[1:])[:room]
+            if len(bad) == 0:
+                break
             # The joint-space midpoint lies on the straight motion between its neighbours, so
             # inserting it refines the certificate without changing the trajectory.
             Q = np.insert(Q, bad + 1, 0.5 * (Q[bad] + Q[bad + 1]), axis=0)
             u = np.insert(u, bad + 1, 0.5 * (u[bad] + u[bad + 1]))
             inserted += len(bad)
-        return _Certificate(Q, u, kin, A, B, hulls, connected, inserted)
+        return _Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d)
 
     def _remove_redundant(self, cert: _Certificate, p: StripParams) -> int:
         """Drop configurations whose neighbours' hulls are connected (§2.6); returns the count."""
@@ -231,6 +252,7 @@ class ElasticStrip:
             return 0
         mid = np.arange(1, n - 1)
         ok, _ = cert.hulls.connected(mid - 1, mid + 1, self._delta(cert.Q, cert.A, cert.B, mid - 1, mid + 1), p.removal_margin)
+        ok &= self._self.connected(cert.self_distance - p.removal_margin, cert.Q, mid - 1, mid + 1)
         chosen: list[int] = []
         for k in mid[ok]:  # a greedy non-adjacent set: each new pair (k-1, k+1) was certified
             if len(chosen) >= n - floor:
@@ -243,6 +265,7 @@ class ElasticStrip:
         keep[chosen] = False
         idx = np.flatnonzero(keep)
         cert.Q, cert.u, cert.A, cert.B = cert.Q[idx], cert.u[idx], cert.A[idx], cert.B[idx]
+        cert.self_distance = cert.self_distance[idx]
         cert.connected = np.ones(len(idx) - 1, dtype=bool)
         level = cert.hulls.level[idx]
         rho = [r[idx] for r in cert.hulls._rho]
@@ -288,6 +311,20 @@ class ElasticStrip:
             mags.append(forces.repulsion_magnitude(ev.clearance, p.k_r, p.d0).reshape(n, -1))
             stiff.append(np.where(near, p.k_r, 0.0).reshape(n, -1))
             joints.append(np.repeat(self._spine_joint, M))
+        # Link-link repulsion between the robot's own collision pairs, for the pairs whose
+        # capsules are apart along the whole plan (the others touch by construction).
+        if self._repel.any():
+            rp = self._repel
+            d_s = ev.self_d[:, rp]
+            diff = ev.self_pa[:, rp] - ev.self_pb[:, rp]
+            n_s = diff / np.maximum(np.linalg.norm(diff, axis=-1, keepdims=True), 1e-12)
+            mag = forces.repulsion_magnitude(d_s, p.k_r, p.d0_self)
+            a, b = self._self.pairs[rp, 0], self._self.pairs[rp, 1]
+            points += [ev.self_pa[:, rp], ev.self_pb[:, rp]]
+            dirs += [n_s, -n_s]
+            mags += [mag, mag]
+            stiff += [np.where(d_s < p.d0_self, p.k_r, 0.0)] * 2
+            joints += [self._spine_joint[a], self._spine_joint[b]]
         G = forces.row_jacobians(kin.J, np.concatenate(points, 1), np.concatenate(dirs, 1), np.concatenate(joints), self._support)
         f = np.concatenate(mags, 1)
         w = np.concatenate(stiff, 1)

@@ -1,0 +1,137 @@
+"""Self-collision certificates between consecutive configurations.
+
+For each collision pair of the robot's model (adjacent links are already excluded there) a lower
+bound on the distance between the two bodies is needed at every configuration: the capsule
+distance of their spines first (vectorised), and where that is too small to certify, coal's exact
+distance between the convex hulls of the real collision geometry (a hull contains its mesh, so
+its distance is a lower bound too).
+
+Between configurations q_i and q_j the two bodies move *relative to each other* only through the
+joints below their deepest common ancestor; the chain-length bound of
+:func:`kinematics.motion_bound_coefficients`, restricted to those joints, bounds that relative
+motion by L_a + L_b. The distance along the straight joint-space motion then stays above
+``(d_i + d_j - L_a - L_b) / 2``, so the pair is certified when ``d_i + d_j > L_a + L_b``.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import pinocchio as pin
+
+from .distance import segment_segment_params
+from .kinematics import BatchKinematics, motion_bound_coefficients
+from .robot import Robot
+
+#: Below this capsule clearance [m] the exact convex-hull distance is computed.
+EXACT_BELOW = 0.1
+_CACHE_SIZE = 4096
+
+
+def _hull_model(gm: pin.GeometryModel) -> pin.GeometryModel:
+    """A copy of ``gm`` whose meshes are replaced by their convex hulls (primitives kept)."""
+    out = pin.GeometryModel()
+    for geom in gm.geometryObjects:
+        g = geom.geometry
+        if type(g).__name__.startswith("BVHModel"):
+            g = g.clone()
+            g.buildConvexHull(True, "Qt")
+            g = g.convex
+        out.addGeometryObject(pin.GeometryObject(geom.name, geom.parentJoint, geom.parentFrame, geom.placement, g))
+    for p in gm.collisionPairs:
+        out.addCollisionPair(pin.CollisionPair(p.first, p.second))
+    return out
+
+
+class SelfCollision:
+    """Self-collision distances and certificates for one robot."""
+
+    def __init__(self, robot: Robot):
+        model, gm, sp = robot.model, robot.collision_model, robot.spines
+        pairs = np.array([(p.first, p.second) for p in gm.collisionPairs], dtype=int).reshape(-1, 2)
+        self.pairs = pairs
+        self.count = len(pairs)
+        self._sp = sp
+        self._model = model
+        self._hulls = _hull_model(gm)
+        self._geom_datas: list[pin.GeometryData] = []
+        # Relative-motion coefficients of each body of each pair, shape (P, nv) each: the
+        # bound for any point of the capsule (ends' bound plus the radius for revolute joints).
+        C_a = motion_bound_coefficients(robot, sp.joint, sp.a)
+        C_b = motion_bound_coefficients(robot, sp.joint, sp.b)
+        C_body = np.maximum(C_a, C_b) + np.where(C_a > 0, sp.radius[:, None], 0.0)
+        prismatic = np.isclose(C_a, 1.0) & np.isclose(C_b, 1.0)
+        C_body = np.where(prismatic, 1.0, C_body)
+        rel = np.zeros((self.count, model.nv))
+        for k, (a, b) in enumerate(pairs):
+            ja, jb = int(sp.joint[a]), int(sp.joint[b])
+            sa = set(model.supports[ja]) if ja else {0}
+            sb = set(model.supports[jb]) if jb else {0}
+            common = sa & sb
+            for body, joints in ((a, sa), (b, sb)):
+                for j in joints - common - {0}:
+                    v = model.joints[j].idx_v
+                    rel[k, v] += C_body[body, v]
+        self._rel = rel
+        self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+
+    def capsule_distances(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Capsule clearance of every pair in every configuration and the closest spine points.
+
+        Args:
+            A, B: spine ends in the world, shape (n, S, 3) each.
+
+        Returns:
+            (d (n, P) [m], pa (n, P, 3), pb (n, P, 3)): clearance (negative when the capsules
+            overlap) and the closest points on the two spines.
+        """
+        a, b = self.pairs[:, 0], self.pairs[:, 1]
+        Aa, Ba, Ab, Bb = A[:, a], B[:, a], A[:, b], B[:, b]
+        s, t = segment_segment_params(Aa, Ba, Ab, Bb)
+        pa = Aa + s[..., None] * (Ba - Aa)
+        pb = Ab + t[..., None] * (Bb - Ab)
+        d = np.linalg.norm(pa - pb, axis=-1) - self._sp.radius[a] - self._sp.radius[b]
+        return d, pa, pb
+
+    def distances(self, Q: np.ndarray, kin: BatchKinematics, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """Lower bounds on the distance of every collision pair in every configuration, (n, P) [m].
+
+        ``kin`` must hold the kinematics of ``Q`` (its last ``compute``).
+        """
+        n = len(Q)
+        if self.count == 0:
+            return np.zeros((n, 0))
+        d = self.capsule_distances(A, B)[0]
+        ci, pi = np.nonzero(d < EXACT_BELOW)
+        if len(ci):
+            d[ci, pi] = np.maximum(d[ci, pi], self._exact(Q, kin, ci, pi))
+        return d
+
+    def _exact(self, Q: np.ndarray, kin: BatchKinematics, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
+        """Convex-hull distances of pairs pi in configurations ci, whose kinematics ``kin`` holds."""
+        out = np.empty(len(ci))
+        placed = -1
+        while len(self._geom_datas) < len(Q):
+            self._geom_datas.append(pin.GeometryData(self._hulls))
+        for k, (c, p) in enumerate(zip(ci, pi)):
+            key = Q[c].tobytes() + int(p).to_bytes(4, "little")
+            hit = self._cache.get(key)
+            if hit is None:
+                gd = self._geom_datas[c]
+                if placed != c:
+                    pin.updateGeometryPlacements(self._model, kin.data(c), self._hulls, gd)
+                    placed = c
+                hit = pin.computeDistance(self._hulls, gd, int(p)).min_distance
+                self._cache[key] = hit
+                if len(self._cache) > _CACHE_SIZE:
+                    self._cache.popitem(last=False)
+            out[k] = hit
+        return out
+
+    def connected(self, d: np.ndarray, Q: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Is the straight motion from Q[i] to Q[j] free of self-collision? shape (len(i),)."""
+        if self.count == 0:
+            return np.ones(len(i), dtype=bool)
+        L = np.abs(Q[j] - Q[i]) @ self._rel.T  # (P_pairs, P)
+        return np.all(d[i] + d[j] > L, axis=1)
