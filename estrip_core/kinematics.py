@@ -68,7 +68,8 @@ def motion_bound_coefficients(robot: Robot, joint: np.ndarray, local: np.ndarray
     and ``|p - o_k|`` is bounded by the chain length from joint k to the point (sum of the joint
     placement offsets in between, the travel of prismatic joints in between, and ``|local|``);
     a prismatic joint moves it at unit speed. This is the bound that accounts for rotation
-    between consecutive configurations (paper §2.4).
+    between consecutive configurations (paper §2.4). :class:`MotionBound` tightens it for the
+    prismatic joints at the root (a holonomic base).
     """
     model = robot.model
     kinds = _joint_kinds(model)
@@ -92,6 +93,51 @@ def motion_bound_coefficients(robot: Robot, joint: np.ndarray, local: np.ndarray
                 q = model.joints[k].idx_q
                 reach += float(max(abs(lower[q]), abs(upper[q])))
     return C
+
+
+def root_prismatic(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity indices and world axes (3, m) of the prismatic joints with no revolute ancestor.
+
+    Their axes never rotate, so together they translate every point by exactly
+    ``axes @ dq[idx]``: a Euclidean, not a summed, contribution to the arc length.
+    """
+    model = robot.model
+    kinds = _joint_kinds(model)
+    idx = []
+    for j in range(1, model.njoints):
+        if kinds[j - 1] != "prismatic" or any(kinds[k - 1] != "prismatic" for k in model.supports[j][1:]):
+            break
+        idx.append(model.joints[j].idx_v)
+    data = model.createData()
+    pin.computeJointJacobians(model, data, pin.neutral(model))
+    return np.asarray(idx, dtype=int), np.asarray(data.J[:3, idx]).reshape(3, len(idx))
+
+
+class MotionBound:
+    """Upper bound on the path length of points under straight joint-space motions.
+
+    ``L = |axes @ dq_root| + C' @ |dq|``: the root prismatic joints (a holonomic base) as one
+    translation, every other joint by :func:`motion_bound_coefficients`.
+
+    Args:
+        robot: the robot.
+        joint: the joint each point is attached to, shape (n_pts,).
+        local: the points in their joint frames [m], shape (n_pts, 3).
+    """
+
+    def __init__(self, robot: Robot, joint: np.ndarray, local: np.ndarray):
+        self.C = motion_bound_coefficients(robot, joint, local)
+        self.root_idx, self.root_axes = root_prismatic(robot)
+        self._moved_by_root = support_matrix(robot.model)[np.asarray(joint)][:, self.root_idx].any(axis=1)
+        self.C[:, self.root_idx] = 0.0
+
+    def arc_length(self, dQ: np.ndarray) -> np.ndarray:
+        """Path-length bounds [m] for joint steps ``dQ`` (P, nv), shape (P, n_pts)."""
+        L = np.abs(dQ) @ self.C.T
+        if len(self.root_idx):
+            shift = np.linalg.norm(dQ[:, self.root_idx] @ self.root_axes.T, axis=1)
+            L += shift[:, None] * self._moved_by_root[None, :]
+        return L
 
 
 class BatchKinematics:

@@ -38,6 +38,12 @@ MOBILE: dict[str, str] = {"mobile_ur5": "ur5", "mobile_panda": "panda"}
 
 DEFAULT_ROBOT = "mobile_ur5"
 
+#: Comfortable arm postures (elbow up, tool forward) where example-robot-data's q0 is a
+#: stretched-out singular pose; other arms use their q0.
+_POSTURES: dict[str, list[float]] = {
+    name: [0.0, -1.2, 1.5, -0.3, 1.57, 0.0] for name in ARMS if name.startswith("ur")
+}
+
 # Holonomic base dimensions, the analogue of the Stanford Mobile Platform.
 BASE_SIZE = (0.6, 0.5, 0.3)  # platform box, full extents [m]
 BASE_MASS = 40.0  # [kg]
@@ -146,13 +152,18 @@ def _visual_base() -> pin.GeometryModel:
     return geom
 
 
+def _posture(name: str, arm) -> np.ndarray:
+    q = np.asarray(_POSTURES.get(name, arm.q0), dtype=float)
+    return np.clip(q, arm.model.lowerPositionLimit, arm.model.upperPositionLimit)
+
+
 def _build(name: str) -> Robot:
     if name in ARMS:
         arm = _load_erd(name)
         _check_arm(name, arm.model)
         model, collision, visual = arm.model, arm.collision_model, arm.visual_model
         tool = ARMS[name]
-        q_nominal = np.clip(np.asarray(arm.q0, dtype=float), model.lowerPositionLimit, model.upperPositionLimit)
+        q_nominal = _posture(name, arm)
     elif name in MOBILE:
         arm_name = MOBILE[name]
         arm = _load_erd(arm_name)
@@ -161,8 +172,7 @@ def _build(name: str) -> Robot:
         model, collision = pin.appendModel(base, arm.model, base_geom, arm.collision_model, mount, pin.SE3.Identity())
         _, visual = pin.appendModel(base, arm.model, _visual_base(), arm.visual_model, mount, pin.SE3.Identity())
         tool = ARMS[arm_name]
-        q_arm = np.clip(np.asarray(arm.q0, dtype=float), arm.model.lowerPositionLimit, arm.model.upperPositionLimit)
-        q_nominal = np.concatenate([np.zeros(3), q_arm])
+        q_nominal = np.concatenate([np.zeros(3), _posture(arm_name, arm)])
     else:
         raise RobotError(f"unknown robot {name!r}; valid names: {', '.join(robot_names())}")
     if not model.existFrame(tool):

@@ -15,7 +15,7 @@ import numpy as np
 from . import forces
 from .errors import SceneError
 from .hulls import MAX_LEVEL, Bubbles, ProtectiveHulls, rotation_bound
-from .kinematics import BatchKinematics, KinematicsBatch, motion_bound_coefficients, support_matrix
+from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, support_matrix
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import Robot
@@ -70,6 +70,11 @@ class StripState:
     @property
     def n_configs(self) -> int:
         return len(self.configurations)
+
+
+def _finite_world(world: ObstacleSet) -> bool:
+    arrays = (world.centre, world.rot, world.radius, world.half, world.half_length)
+    return all(bool(np.all(np.isfinite(a))) for a in arrays)
 
 
 @dataclass
@@ -148,12 +153,16 @@ class ElasticStrip:
         self._spine_joint = sp.joint
         self._radius = sp.radius
         self._control_row_joint = np.repeat(np.arange(1, model.njoints), 3)  # 3 axis rows per joint origin
-        self._C_ends = motion_bound_coefficients(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
+        self._motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self._lower, self._upper = lo, hi
         self._self = SelfCollision(robot)
         plan = self.plan_at(np.linspace(0.0, 1.0, 64))
         A_plan, B_plan = self._spine_ends(self._plan_kin.compute(plan, jacobians=False))
-        self._repel = self._self.capsule_distances(A_plan, B_plan)[0].min(axis=0) > 0.0 if self._self.count else np.zeros(0, bool)
+        # Link-link repulsion acts on pairs whose capsules are apart along the whole plan, and
+        # only once they come closer than they are there: the plan itself feels no force.
+        plan_clear = self._self.capsule_distances(A_plan, B_plan)[0].min(axis=0) if self._self.count else np.zeros(0)
+        self._repel = plan_clear > 0.0
+        self._self_d0_cap = np.where(self._repel, plan_clear, 0.0)
         self._plan_cache: tuple[bytes, np.ndarray] | None = None
         self._eval: _Evaluation | None = None
         self.reset()
@@ -178,6 +187,10 @@ class ElasticStrip:
         self._Q = self.plan_at(self._u)
         self._eval = None
 
+    def spine_ends(self) -> tuple[np.ndarray, np.ndarray]:
+        """Spine ends of the current strip in the world [m], shape (n, S, 3) each."""
+        return self._spine_ends(self._kin.compute(self._Q, jacobians=False))
+
     @property
     def configurations(self) -> np.ndarray:
         """The current strip, shape (n, nq) (a copy)."""
@@ -196,7 +209,7 @@ class ElasticStrip:
     def _delta(self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Rotation bound of each spine for each pair (i, j), shape (P, S) [m]."""
         S = A.shape[1]
-        L = np.abs(Q[j] - Q[i]) @ self._C_ends.T  # (P, 2S) arc-length bounds of the spine ends
+        L = self._motion.arc_length(Q[j] - Q[i])  # (P, 2S) path-length bounds of the spine ends
         chord_a = np.linalg.norm(A[j] - A[i], axis=-1)
         chord_b = np.linalg.norm(B[j] - B[i], axis=-1)
         return np.maximum(rotation_bound(L[:, :S], chord_a), rotation_bound(L[:, S:], chord_b))
@@ -274,6 +287,38 @@ class ElasticStrip:
         cert.hulls = hulls
         return len(chosen)
 
+    def _uncertified_state(self, world: ObstacleSet, t0: float) -> StripState:
+        """The strip unchanged and reported invalid: a world with NaN or inf cannot certify it."""
+        kin = self._kin.compute(self._Q, jacobians=False)
+        A, B = self._spine_ends(kin)
+        n = len(self._Q)
+        self._eval = None
+        empty = Bubbles(np.zeros((0, 3)), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+        return StripState(
+            configurations=_frozen(self._Q),
+            path_parameter=_frozen(self._u),
+            connected=_frozen(np.zeros(n - 1, dtype=bool)),
+            valid=False,
+            status=INVALID,
+            min_clearance=float("nan"),
+            joint_positions=_frozen(kin.joint_pos[:, 1:]),
+            spine_a=_frozen(A),
+            spine_b=_frozen(B),
+            bubbles=empty,
+            insertions=0,
+            removals=0,
+            held=True,
+            update_ms=(time.perf_counter() - t0) * 1e3,
+        )
+
+    def certify(self, world: ObstacleSet) -> np.ndarray:
+        """Connectedness of each consecutive pair of the current strip in ``world``, (n-1,) bool.
+
+        Nothing is inserted or moved: this is the certificate of the strip as it stands.
+        """
+        p = self.params.replace(insert_rounds=0)
+        return self._certify(self._Q, self._u, world, p).connected.copy()
+
     # -- one update -------------------------------------------------------------------------
     def step(self, world: ObstacleSet, params: StripParams | None = None) -> StripState:
         """One strip update against ``world``: forces, deformation, certification (§2.6).
@@ -287,6 +332,8 @@ class ElasticStrip:
         t0 = time.perf_counter()
         p = params if params is not None else self.params
         Q, u = self._Q, self._u
+        if not _finite_world(world):
+            return self._uncertified_state(world, t0)
         ev = self._eval
         if ev is None or ev.Q is not Q or not ev.world.same_as(world):
             ev = self._evaluate(Q, world)
@@ -318,12 +365,13 @@ class ElasticStrip:
             d_s = ev.self_d[:, rp]
             diff = ev.self_pa[:, rp] - ev.self_pb[:, rp]
             n_s = diff / np.maximum(np.linalg.norm(diff, axis=-1, keepdims=True), 1e-12)
-            mag = forces.repulsion_magnitude(d_s, p.k_r, p.d0_self)
+            d0 = np.minimum(p.d0_self, self._self_d0_cap[rp])
+            mag = np.where(d_s < d0, p.k_r * (d0 - d_s), 0.0)
             a, b = self._self.pairs[rp, 0], self._self.pairs[rp, 1]
             points += [ev.self_pa[:, rp], ev.self_pb[:, rp]]
             dirs += [n_s, -n_s]
             mags += [mag, mag]
-            stiff += [np.where(d_s < p.d0_self, p.k_r, 0.0)] * 2
+            stiff += [np.where(d_s < d0, p.k_r, 0.0)] * 2
             joints += [self._spine_joint[a], self._spine_joint[b]]
         G = forces.row_jacobians(kin.J, np.concatenate(points, 1), np.concatenate(dirs, 1), np.concatenate(joints), self._support)
         f = np.concatenate(mags, 1)

@@ -1,0 +1,183 @@
+"""Batched distances cross-checked against coal on thousands of random cases."""
+
+import coal
+import numpy as np
+import pytest
+
+from estrip_core import Obstacle, ObstacleSet, point_clearance, point_distances, segment_distances
+from estrip_core.distance import segment_segment_params
+from estrip_core.obstacles import SHAPES, wxyz_to_matrix
+
+from .judge import coal_shape
+
+
+def _random_obstacles(rng, n=40):
+    out = []
+    for i in range(n):
+        out.append(
+            Obstacle(
+                name=f"o{i}",
+                shape=SHAPES[i % 4],
+                position=rng.uniform(-1, 1, 3),
+                wxyz=rng.normal(size=4),
+                radius=float(rng.uniform(0.05, 0.4)),
+                size=rng.uniform(0.05, 0.8, 3),
+                length=float(rng.uniform(0.05, 0.8)),
+            )
+        )
+    return out
+
+
+def _coal_distance(shape_a, Ta, o):
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    To = coal.Transform3s(wxyz_to_matrix(o.wxyz), o.position)
+    return coal.distance(shape_a, Ta, coal_shape(o), To, req, res)
+
+
+def _coal_collide(shape_a, Ta, o):
+    req, res = coal.CollisionRequest(), coal.CollisionResult()
+    To = coal.Transform3s(wxyz_to_matrix(o.wxyz), o.position)
+    return coal.collide(shape_a, Ta, coal_shape(o), To, req, res) > 0
+
+
+def _local_depth(o, p):
+    """Independent penetration depth of a point inside a convex primitive (positive inside)."""
+    q = wxyz_to_matrix(o.wxyz).T @ (p - o.position)
+    if o.shape == "sphere":
+        return o.radius - np.linalg.norm(q)
+    if o.shape == "box":
+        return np.min(o.size / 2 - np.abs(q))
+    if o.shape == "capsule":
+        z = np.clip(q[2], -o.length / 2, o.length / 2)
+        return o.radius - np.linalg.norm(q - [0, 0, z])
+    return min(o.radius - np.hypot(q[0], q[1]), o.length / 2 - abs(q[2]))
+
+
+def _capsule_transform(a, b):
+    ab = b - a
+    z = ab / np.linalg.norm(ab)
+    v = np.cross([0.0, 0.0, 1.0], z)
+    c = z[2]
+    if np.linalg.norm(v) < 1e-9:
+        R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        R = np.eye(3) + vx + vx @ vx / (1 + c)
+    return coal.Transform3s(R, (a + b) / 2), float(np.linalg.norm(ab))
+
+
+def test_points_against_coal():
+    rng = np.random.default_rng(1)
+    obs = _random_obstacles(rng)
+    world = ObstacleSet.from_obstacles(obs)
+    # Half the queries anywhere, half close to obstacle centres, so many penetrate.
+    near = np.array([o.position for o in obs])[rng.integers(0, len(obs), 75)] + rng.normal(size=(75, 3)) * 0.1
+    P = np.vstack([rng.uniform(-1.5, 1.5, (75, 3)), near])
+    D = point_distances(P, world)
+    tiny = coal.Sphere(1e-9)
+    separated = penetrating = 0
+    for n in range(len(P)):
+        T = coal.Transform3s(np.eye(3), P[n])
+        for m, o in enumerate(obs):
+            d = D.distance[n, m]
+            if d > 1e-6:
+                assert _coal_distance(tiny, T, o) + 1e-9 == pytest.approx(d, abs=1e-6)
+                separated += 1
+            elif d < -1e-6:
+                # coal's EPA depth is not minimal for cylinders; the sign must agree, and the depth
+                # must equal an independent closed form.
+                assert _coal_collide(tiny, T, o)
+                assert -d == pytest.approx(_local_depth(o, P[n]), abs=1e-9)
+                penetrating += 1
+    assert separated > 3000 and penetrating > 50
+
+
+def test_point_clearance_is_the_minimum():
+    rng = np.random.default_rng(2)
+    world = ObstacleSet.from_obstacles(_random_obstacles(rng, 12))
+    P = rng.uniform(-1.5, 1.5, (500, 3))
+    np.testing.assert_allclose(point_clearance(P, world), point_distances(P, world).distance.min(axis=1))
+
+
+def test_segments_against_coal():
+    rng = np.random.default_rng(3)
+    obs = _random_obstacles(rng)
+    world = ObstacleSet.from_obstacles(obs)
+    near = np.array([o.position for o in obs])[rng.integers(0, len(obs), 60)] + rng.normal(size=(60, 3)) * 0.2
+    A = np.vstack([rng.uniform(-1.5, 1.5, (60, 3)), near])
+    B = A + rng.normal(size=(120, 3)) * 0.4
+    D = segment_distances(A, B, world)
+    separated = penetrating = 0
+    for n in range(len(A)):
+        T, length = _capsule_transform(A[n], B[n])
+        seg = coal.Capsule(1e-9, length)
+        for m, o in enumerate(obs):
+            d = D.distance[n, m]
+            if d > 1e-5:
+                assert _coal_distance(seg, T, o) + 1e-9 == pytest.approx(d, abs=1e-5)
+                separated += 1
+            elif d < -1e-5:
+                assert _coal_collide(seg, T, o)
+                penetrating += 1
+    assert separated > 3000 and penetrating > 50
+
+
+def test_touching_cases_are_zero():
+    rng = np.random.default_rng(4)
+    obs = _random_obstacles(rng, 16)
+    world = ObstacleSet.from_obstacles(obs)
+    # Project random points onto each obstacle's surface: the distance there is 0.
+    P = rng.uniform(-1.5, 1.5, (60, 3))
+    D = point_distances(P, world)
+    on_surface = D.closest.reshape(-1, 3)
+    again = point_distances(on_surface, world).distance.reshape(60, 16, 16)
+    for m in range(16):
+        np.testing.assert_allclose(again[:, m, m], 0.0, atol=1e-9)
+
+
+def test_closest_points_and_normals_are_consistent():
+    rng = np.random.default_rng(5)
+    world = ObstacleSet.from_obstacles(_random_obstacles(rng, 20))
+    A = rng.uniform(-1.5, 1.5, (200, 3))
+    B = A + rng.normal(size=(200, 3)) * 0.4
+    for D, Q in ((point_distances(A, world), A[:, None, :]), (segment_distances(A, B, world), None)):
+        q = Q if Q is not None else D.point
+        np.testing.assert_allclose(np.linalg.norm(D.normal, axis=-1), 1.0, atol=1e-12)
+        np.testing.assert_allclose(D.closest + D.distance[..., None] * D.normal, np.broadcast_to(q, D.closest.shape), atol=1e-9)
+
+
+def test_segment_distance_is_the_minimum_along_the_segment():
+    rng = np.random.default_rng(6)
+    world = ObstacleSet.from_obstacles(_random_obstacles(rng, 16))
+    A = rng.uniform(-1.5, 1.5, (80, 3))
+    B = A + rng.normal(size=(80, 3)) * 0.5
+    D = segment_distances(A, B, world)
+    s = np.linspace(0, 1, 501)
+    samples = point_distances((A[:, None] + s[None, :, None] * (B - A)[:, None]).reshape(-1, 3), world)
+    brute = samples.distance.reshape(80, 501, 16).min(axis=1)
+    assert np.all(D.distance <= brute + 1e-9)
+    assert np.all(brute - D.distance < 2e-3)  # the sampling step bounds the gap
+
+
+def test_segment_segment_params_are_the_closest_pair():
+    rng = np.random.default_rng(7)
+    A, C = rng.normal(size=(400, 3)), rng.normal(size=(400, 3))
+    B, D = A + rng.normal(size=(400, 3)), C + rng.normal(size=(400, 3))
+    D[:100] = C[:100] + (B[:100] - A[:100]) * rng.uniform(-2, 2, (100, 1))  # parallel
+    B[100:150] = A[100:150]  # a point
+    s, t = segment_segment_params(A, B, C, D)
+    d = np.linalg.norm(A + s[:, None] * (B - A) - (C + t[:, None] * (D - C)), axis=1)
+    best = np.full(400, np.inf)
+    for g in np.linspace(0, 1, 401):
+        P = A + g * (B - A)
+        cd = D - C
+        tt = np.clip(np.einsum("ij,ij->i", P - C, cd) / np.maximum(np.einsum("ij,ij->i", cd, cd), 1e-18), 0, 1)
+        best = np.minimum(best, np.linalg.norm(P - (C + tt[:, None] * cd), axis=1))
+    assert np.all(d <= best + 1e-12)
+    assert np.all(best - d < 1e-4)
+
+
+def test_empty_world_is_infinitely_far():
+    world = ObstacleSet.from_obstacles([])
+    assert np.all(np.isinf(point_clearance(np.zeros((3, 3)), world)))
+    assert segment_distances(np.zeros((2, 3)), np.ones((2, 3)), world).distance.shape == (2, 0)

@@ -1,0 +1,128 @@
+"""Each force law of §2.5, and the joint-space mapping of Eq. (3), against independent references."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from estrip_core import Obstacle, ObstacleSet, point_distances
+from estrip_core import forces as F
+from estrip_core.kinematics import BatchKinematics, support_matrix
+
+
+def test_contraction_force_vanishes_on_the_planned_straight_line():
+    rng = np.random.default_rng(0)
+    # Unequal spacing along a line: the force keeps the planned ratios, so the plan is at rest.
+    s = np.sort(rng.uniform(0, 1, 10))
+    P = s[:, None, None] * np.array([[[1.0, 2.0, 0.5]]])
+    d = F.plan_spacing(P)
+    np.testing.assert_allclose(F.contraction_force(P, d, k_c=3.0), 0.0, atol=1e-12)
+
+
+def test_contraction_force_formula_and_held_ends():
+    P = np.array([[[0.0, 0, 0]], [[1.0, 0.5, 0]], [[3.0, 0, 0]]])  # (n=3, J=1, 3)
+    d = np.array([[1.0], [2.0]])  # planned spacing: ratio 1/3
+    Fi = F.contraction_force(P, d, k_c=2.0)
+    expected = 2.0 * ((1 / 3) * (P[2, 0] - P[0, 0]) - (P[1, 0] - P[0, 0]))
+    np.testing.assert_allclose(Fi[1, 0], expected)
+    np.testing.assert_array_equal(Fi[0], 0.0)
+    np.testing.assert_array_equal(Fi[2], 0.0)
+
+
+def test_contraction_force_is_independent_of_elongation():
+    # "The force depends only on the local curvature, not on the elongation" (§2.5).
+    P = np.array([[[0.0, 0, 0]], [[1.0, 0, 0]], [[2.0, 0, 0]]])
+    d = np.array([[1.0], [1.0]])
+    np.testing.assert_allclose(F.contraction_force(3 * P, d, 1.0), 0.0, atol=1e-12)
+
+
+def test_repulsive_force_is_minus_the_potential_gradient():
+    world = ObstacleSet.from_obstacles([Obstacle(name="b", shape="box", size=np.array([0.4, 0.3, 0.2]), position=np.zeros(3))])
+    k_r, d0 = 2.0, 0.3
+    rng = np.random.default_rng(1)
+    P = rng.uniform(-0.45, 0.45, (200, 3))
+
+    def V(p):
+        d = point_distances(p, world).distance[:, 0]
+        return np.where(d < d0, 0.5 * k_r * (d0 - d) ** 2, 0.0)
+
+    D = point_distances(P, world)
+    force = F.repulsive_force(D.distance[:, 0], D.normal[:, 0], k_r, d0)
+    h = 1e-6
+    grad = np.stack([(V(P + h * e) - V(P - h * e)) / (2 * h) for e in np.eye(3)], axis=1)
+    ok = np.abs(D.distance[:, 0] - d0) > 1e-3  # away from the kink at d0
+    np.testing.assert_allclose(force[ok], -grad[ok], atol=1e-5)
+    assert np.all(force[D.distance[:, 0] >= d0] == 0.0)
+
+
+def test_joint_limit_torque_pushes_away_inside_the_margin():
+    lower, upper = np.array([-1.0, 0.0]), np.array([1.0, 2.0])
+    Q = np.array([[-0.95, 1.0], [0.0, 1.97], [0.0, 1.0]])
+    tau = F.joint_limit_torque(Q, lower, upper, k_l=2.0, margin=0.1)
+    np.testing.assert_allclose(tau, [[2.0 * 0.05, 0.0], [0.0, -2.0 * 0.07], [0.0, 0.0]])
+    K = F.joint_limit_stiffness(Q, lower, upper, 2.0, 0.1)
+    np.testing.assert_allclose(K[0], np.diag([2.0, 0.0]))
+
+
+@pytest.mark.parametrize("robot_name", ["mobile_ur5", "panda"])
+def test_point_jacobian_rows_match_finite_differences(robot_name, request):
+    robot = request.getfixturevalue(robot_name)
+    model = robot.model
+    rng = np.random.default_rng(2)
+    kin = BatchKinematics(robot, 4)
+    support = support_matrix(model)
+    Q = np.stack([rng.uniform(np.maximum(robot.lower, -3), np.minimum(robot.upper, 3)) for _ in range(4)])
+    batch = kin.compute(Q)
+    joints = rng.integers(1, model.njoints, 12)
+    local = rng.normal(size=(12, 3)) * 0.2
+    points = np.einsum("nrij,rj->nri", batch.joint_rot[:, joints], local) + batch.joint_pos[:, joints]
+    dirs = rng.normal(size=(4, 12, 3))
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    G = F.row_jacobians(batch.J, points, dirs, joints, support)
+    data = model.createData()
+
+    def world_points(q):
+        pin.forwardKinematics(model, data, q)
+        return np.array([data.oMi[int(j)].act(x) for j, x in zip(joints, local)])
+
+    h = 1e-6
+    for c in range(4):
+        for k in range(model.nv):
+            e = np.zeros(model.nv)
+            e[k] = h
+            fd = (world_points(Q[c] + e) - world_points(Q[c] - e)) / (2 * h)  # (12, 3)
+            np.testing.assert_allclose(G[c, :, k], np.einsum("ri,ri->r", fd, dirs[c]), atol=1e-6)
+
+
+def test_torque_is_jacobian_transpose_force(mobile_ur5):
+    # Eq. (3), against Pinocchio's own frame Jacobian at the tool (LOCAL_WORLD_ALIGNED).
+    model = mobile_ur5.model
+    q = mobile_ur5.q_nominal + 0.3
+    data = model.createData()
+    fid = model.getFrameId("tool0")
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    Jf = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+    force = np.array([0.3, -1.0, 2.0])
+    batch = BatchKinematics(mobile_ur5, 1).compute(q[None])
+    joint = model.frames[fid].parentJoint
+    p = data.oMf[fid].translation
+    n = np.linalg.norm(force)
+    G = F.row_jacobians(batch.J, p[None, None], (force / n)[None, None], np.array([joint]), support_matrix(model))
+    np.testing.assert_allclose(n * G[0, 0], Jf.T @ force, atol=1e-10)
+
+
+def test_joint_displacement_is_bounded_and_dynamic_for_small_steps():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(5, 4, 4))
+    M = X @ X.transpose(0, 2, 1) + 4 * np.eye(4)
+    tau = rng.normal(size=(5, 4))
+    K = np.zeros_like(M)
+    small = F.joint_displacement(M, K, tau, step=1e-4, max_step=1.0)
+    np.testing.assert_allclose(small, 1e-4 * np.linalg.solve(M, tau[..., None])[..., 0], rtol=1e-10)
+    big = F.joint_displacement(M, K, 1e3 * tau, step=1.0, max_step=0.02)
+    assert np.abs(big).max() <= 0.02 + 1e-15
+    direction = np.linalg.solve(M, tau[..., None])[..., 0]
+    cos = np.einsum("ij,ij->i", big, direction) / np.linalg.norm(big, axis=1) / np.linalg.norm(direction, axis=1)
+    np.testing.assert_allclose(cos, 1.0)  # scaled, not clipped per joint
+    stiff = F.joint_displacement(M, 1e6 * np.eye(4)[None].repeat(5, 0), tau, step=1.0, max_step=1.0)
+    assert np.abs(stiff).max() < 1e-5  # a stiff spring resists, without oscillation

@@ -1,0 +1,126 @@
+"""Protective hulls and connectedness: the rotation bound and the soundness of the certificate."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_robot
+from estrip_core.hulls import ProtectiveHulls, rotation_bound
+from estrip_core.kinematics import MotionBound
+
+from .judge import Judge
+
+
+@pytest.mark.parametrize("robot_name", ["mobile_ur5", "panda"])
+def test_spine_ends_stay_within_the_rotation_bound(robot_name, request):
+    robot = request.getfixturevalue(robot_name)
+    model, sp = robot.model, robot.spines
+    data = model.createData()
+    rng = np.random.default_rng(0)
+    bound = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
+    lo, hi = np.maximum(robot.lower, -3), np.minimum(robot.upper, 3)
+
+    def ends(q):
+        pin.forwardKinematics(model, data, q)
+        return np.array([data.oMi[int(j)].act(x) for j, x in zip(np.r_[sp.joint, sp.joint], np.r_[sp.a, sp.b])])
+
+    for _ in range(30):
+        q0 = rng.uniform(lo, hi)
+        q1 = np.clip(q0 + rng.normal(size=model.nq) * rng.choice([0.05, 0.3, 1.0]), lo, hi)
+        s = np.linspace(0, 1, 201)
+        path = np.array([ends(q0 + si * (q1 - q0)) for si in s])  # (201, 2S, 3)
+        L = bound.arc_length((q1 - q0)[None])[0]
+        chord = np.linalg.norm(path[-1] - path[0], axis=-1)
+        arc = np.linalg.norm(np.diff(path, axis=0), axis=-1).sum(axis=0)
+        assert np.all(arc <= L + 1e-9), "the chain-length bound must bound the arc length"
+        lin = path[0][None] + s[:, None, None] * (path[-1] - path[0])[None]
+        deviation = np.linalg.norm(path - lin, axis=-1).max(axis=0)
+        assert np.all(deviation <= rotation_bound(L, chord) + 1e-9)
+
+
+def test_rotation_bound_is_zero_for_pure_translation(mobile_ur5):
+    q0 = mobile_ur5.q_nominal.copy()
+    q1 = q0.copy()
+    q1[:2] += [0.3, -0.2]
+    sp = mobile_ur5.spines
+    L = MotionBound(mobile_ur5, sp.joint, sp.a).arc_length((q1 - q0)[None])[0]
+    assert np.allclose(rotation_bound(L, np.full_like(L, np.hypot(0.3, 0.2))), 0.0)
+
+
+def test_hull_levels_refine_only_near_obstacles():
+    # One spine, far from a ball at one end of the strip and near it at the other.
+    A = np.array([[[0.0, 0, 0]], [[0.0, 0, 1.0]]])
+    B = A + [1.0, 0, 0]
+    world = ObstacleSet.from_obstacles([Obstacle(name="ball", shape="sphere", radius=0.3, position=np.array([0.5, 0, 1.45]))])
+    hulls = ProtectiveHulls(A, B, np.array([0.05]), world)
+    every = np.arange(2)
+    free, level = hulls.connected(every, every, np.zeros((2, 1)))
+    assert free.all()
+    assert level[0, 0] == 0 and level[1, 0] > 0  # few bubbles with clearance, more near the ball
+    b = hulls.bubbles()
+    assert np.sum(b.config == 0) == 1 and np.sum(b.config == 1) == 2 ** level[1, 0]
+
+
+_ROBOT = "mobile_ur5"
+
+
+@st.composite
+def _cases(draw):
+    robot = load_robot(_ROBOT)
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    lo, hi = np.maximum(robot.lower, -2.5), np.minimum(robot.upper, 2.5)
+    q0 = robot.q_nominal + rng.normal(size=robot.nq) * 0.3
+    q0[:2] = rng.uniform(-0.3, 0.3, 2)
+    scale = draw(st.sampled_from([0.01, 0.03, 0.1, 0.3]))
+    q1 = np.clip(q0 + rng.normal(size=robot.nq) * scale, lo, hi)
+    q0 = np.clip(q0, lo, hi)
+    n_obs = draw(st.integers(1, 4))
+    # Obstacles near the robot: around a random point of its spines at q0, 25-100 cm out.
+    strip = ElasticStrip(robot, np.stack([q0, q1]), n_configs=2, params=StripParams(min_configs=2))
+    spine_a = strip.spine_ends()[0][0]
+    obstacles = []
+    for k in range(n_obs):
+        shape = draw(st.sampled_from(["sphere", "box", "capsule", "cylinder"]))
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        anchor = spine_a[rng.integers(len(spine_a))]
+        obstacles.append(
+            Obstacle(
+                name=f"o{k}",
+                shape=shape,
+                position=anchor + direction * rng.uniform(0.25, 1.0),
+                wxyz=rng.normal(size=4),
+                radius=float(rng.uniform(0.03, 0.25)),
+                size=rng.uniform(0.05, 0.5, 3),
+                length=float(rng.uniform(0.05, 0.5)),
+            )
+        )
+    return q0, q1, obstacles
+
+
+_stats = {"connected": 0, "total": 0}
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_cases())
+def test_connected_means_collision_free_under_dense_coal_check(case):
+    """Soundness: whenever the certificate says "connected", no collision on the way, ever."""
+    q0, q1, obstacles = case
+    robot = load_robot(_ROBOT)
+    strip = ElasticStrip(robot, np.stack([q0, q1]), n_configs=2, params=StripParams(min_configs=2))
+    connected = strip.certify(ObstacleSet.from_obstacles(obstacles))
+    _stats["total"] += 1
+    if connected[0]:
+        _stats["connected"] += 1
+        judge = Judge(robot, obstacles)
+        assert not judge.segment_collides(q0, q1, samples=80)
+
+
+def test_soundness_property_exercised_both_outcomes():
+    # Runs after the property test in this module: it must have seen both answers.
+    assert _stats["total"] >= 250
+    print(_stats)
+    assert 0.1 * _stats["total"] < _stats["connected"] < 0.95 * _stats["total"]

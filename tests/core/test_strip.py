@@ -1,0 +1,133 @@
+"""The elastic strip's behaviour: the paper's Fig. 7 as a test, insertion/removal, invalid worlds."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_scene
+from estrip_core.scene import shipped_scenes
+
+from .judge import Judge, joint_points
+
+PLAN = np.array([[0, 0, 0, 0, -1.2, 1.5, -0.3, 1.57, 0], [3, 0, 0, 0, -1.2, 1.5, -0.3, 1.57, 0]], dtype=float)
+
+
+def _deviation_from_plan(robot, strip_Q, plan_path):
+    """Largest distance of a joint frame of the strip from the planned sweep of that frame [m]."""
+    s = np.linspace(0, 1, 301)
+    dense = plan_path[0] + s[:, None] * (plan_path[-1] - plan_path[0])
+    plan_pts = joint_points(robot, dense)  # (301, J, 3)
+    pts = joint_points(robot, strip_Q)  # (n, J, 3)
+    return float(np.max([np.min(np.max(np.linalg.norm(plan_pts - p, axis=2), axis=1)) for p in pts]))
+
+
+@pytest.fixture(scope="module")
+def crossing_run(mobile_ur5):
+    """The shipped crossing scene, stepped as ``estrip run`` does; every state kept."""
+    scene = load_scene(shipped_scenes()["crossing"])
+    strip = ElasticStrip(mobile_ur5, scene.path, scene.n_configs, scene.params)
+    states, worlds = [], []
+    for k in range(int(round(scene.duration / scene.dt))):
+        t = (k + 1) * scene.dt
+        world = ObstacleSet.from_obstacles(scene.obstacles, t)
+        for _ in range(scene.updates_per_step):
+            state = strip.step(world)
+        states.append(state)
+        worlds.append(t)
+    return scene, states, worlds
+
+
+def test_crossing_deforms_away_stays_valid_and_recovers(mobile_ur5, crossing_run):
+    scene, states, times = crossing_run
+    assert all(s.valid and s.status == "valid" for s in states), "the strip must stay valid at every step"
+    planned_collides = 0
+    for k in range(0, len(states), 5):
+        judge = Judge(mobile_ur5, list(scene.obstacles), times[k])
+        Q = states[k].configurations
+        assert not judge.strip_collides(Q, samples=4), f"step {k}: a valid strip collides"
+        if judge.strip_collides(np.linspace(PLAN[0], PLAN[1], scene.n_configs), samples=2):
+            planned_collides += 1
+    assert planned_collides >= 5, "the original path must collide while the ball crosses it"
+    peak = max(_deviation_from_plan(mobile_ur5, states[k].configurations, PLAN) for k in range(100, 250, 10))
+    assert peak > 0.15, f"the strip must deform away from the ball (peak deviation {peak:.3f} m)"
+    final = _deviation_from_plan(mobile_ur5, states[-1].configurations, PLAN)
+    assert final < 0.02, f"after the ball left, the strip must return within 2 cm (got {final:.4f} m)"
+
+
+def test_start_and_goal_are_held(crossing_run):
+    _, states, _ = crossing_run
+    for s in states[::25]:
+        np.testing.assert_array_equal(s.configurations[0], PLAN[0])
+        np.testing.assert_array_equal(s.configurations[-1], PLAN[1])
+
+
+def test_state_is_frozen(crossing_run):
+    state = crossing_run[1][-1]
+    with pytest.raises(ValueError):
+        state.configurations[0, 0] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        state.valid = False
+    assert state.bubbles.centre.flags.writeable is False
+    assert state.connected.shape == (state.n_configs - 1,)
+    assert state.joint_positions.shape == (state.n_configs, 9, 3)
+
+
+def test_no_obstacles_leave_the_plan_alone(mobile_ur5):
+    strip = ElasticStrip(mobile_ur5, PLAN, 16)
+    world = ObstacleSet.from_obstacles([])
+    for _ in range(50):
+        state = strip.step(world)
+    assert state.valid and state.n_configs == 16
+    np.testing.assert_allclose(state.configurations, np.linspace(PLAN[0], PLAN[1], 16), atol=1e-12)
+    assert state.min_clearance == np.inf
+
+
+def test_configurations_are_inserted_near_obstacles_and_removed_after(mobile_ur5):
+    # Few configurations: a ball brought close disconnects consecutive hulls, so the strip
+    # inserts configurations; when it leaves, the redundant ones are removed again.
+    params = StripParams(min_configs=4)
+    strip = ElasticStrip(mobile_ur5, PLAN, 4, params)
+    ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
+    inserted = 0
+    for _ in range(40):
+        state = strip.step(ObstacleSet.from_obstacles([ball]))
+        inserted += state.insertions
+    assert inserted > 0 and state.n_configs > 4 and state.valid
+    judge = Judge(mobile_ur5, [ball])
+    assert not judge.strip_collides(state.configurations, samples=6)
+    removed = 0
+    for _ in range(200):
+        state = strip.step(ObstacleSet.from_obstacles([]))
+        removed += state.removals
+    assert removed > 0 and state.n_configs == 4 and state.valid
+
+
+def test_obstacle_inside_the_held_start_makes_the_strip_invalid_without_raising(mobile_ur5):
+    strip = ElasticStrip(mobile_ur5, PLAN, 12)
+    block = Obstacle(name="block", shape="box", size=np.array([0.4, 0.4, 0.4]), position=np.array([0.0, 0.0, 0.5]))
+    for _ in range(5):
+        state = strip.step(ObstacleSet.from_obstacles([block]))
+        assert not state.valid and state.status == "invalid"
+        assert state.min_clearance < 0
+    state = strip.step(ObstacleSet.from_obstacles([]))
+    assert state.valid, "the strip is certified again once the obstacle is gone"
+
+
+def test_non_finite_world_is_never_certified(mobile_ur5):
+    strip = ElasticStrip(mobile_ur5, PLAN, 8)
+    world = ObstacleSet.from_obstacles([Obstacle(name="b", shape="sphere", radius=0.1, position=np.array([1.0, 1.0, 1.0]))])
+    bad = dataclasses.replace(world, centre=np.array([[np.nan, 0.0, 0.0]]))
+    before = strip.configurations
+    state = strip.step(bad)
+    assert not state.valid and state.status == "invalid"
+    np.testing.assert_array_equal(state.configurations, before)
+    assert strip.step(world).valid
+
+
+def test_deformed_strip_never_leaves_joint_limits(ur5):
+    scene = load_scene(shipped_scenes()["arm_only"])
+    strip = ElasticStrip(ur5, scene.path, scene.n_configs, scene.params)
+    for k in range(150):
+        state = strip.step(ObstacleSet.from_obstacles(scene.obstacles, 0.03 * k))
+        assert np.all(state.configurations >= ur5.lower) and np.all(state.configurations <= ur5.upper)
