@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from . import forces
 from .errors import SceneError
@@ -70,6 +71,41 @@ class StripState:
     @property
     def n_configs(self) -> int:
         return len(self.configurations)
+
+
+#: Distance of a rotation witness from its joint's axis [m].
+WITNESS_OFFSET = 0.1
+
+
+def _rotation_witnesses(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """Extra control points for revolute joints whose rotation moves no joint frame origin.
+
+    The paper's control points are the joint frame origins. A joint whose rotation leaves every
+    origin in place (a UR5's last wrist joint spins the tool about its own axis) would feel no
+    internal force at all and drift freely; one point off its axis, on its own body, restores the
+    contraction for it. Returns (joint (E,), local position (E, 3) [m]).
+    """
+    model = robot.model
+    data = model.createData()
+    q = robot.q_nominal
+    pin.computeJointJacobians(model, data, q)
+    joints, local = [], []
+    for j in range(1, model.njoints):
+        v = model.joints[j].idx_v
+        moved = False
+        for k in range(j + 1, model.njoints):
+            if j in model.supports[k]:
+                p = data.oMi[k].translation
+                col = data.J[:3, v] + np.cross(data.J[3:, v], p)
+                moved |= bool(np.linalg.norm(col) > 1e-6)
+        axis_world = data.J[3:, v]
+        if moved or np.linalg.norm(axis_world) < 1e-9:  # prismatic joints move their own origin
+            continue
+        axis = data.oMi[j].rotation.T @ axis_world
+        perp = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+        joints.append(j)
+        local.append(WITNESS_OFFSET * perp / np.linalg.norm(perp))
+    return np.asarray(joints, dtype=int), np.asarray(local, dtype=float).reshape(-1, 3)
 
 
 def _finite_world(world: ObstacleSet) -> bool:
@@ -152,7 +188,9 @@ class ElasticStrip:
         sp = robot.spines
         self._spine_joint = sp.joint
         self._radius = sp.radius
-        self._control_row_joint = np.repeat(np.arange(1, model.njoints), 3)  # 3 axis rows per joint origin
+        self._extra_joint, self._extra_local = _rotation_witnesses(robot)
+        control_joint = np.concatenate([np.arange(1, model.njoints), self._extra_joint])
+        self._control_row_joint = np.repeat(control_joint, 3)  # 3 axis rows per control point
         self._motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self._lower, self._upper = lo, hi
         self._self = SelfCollision(robot)
@@ -178,7 +216,7 @@ class ElasticStrip:
         key = u.tobytes()
         if self._plan_cache is None or self._plan_cache[0] != key:
             kin = self._plan_kin.compute(self.plan_at(u), jacobians=False)
-            self._plan_cache = (key, forces.plan_spacing(kin.joint_pos[:, 1:]))
+            self._plan_cache = (key, forces.plan_spacing(self._control_points(kin)))
         return self._plan_cache[1]
 
     def reset(self) -> None:
@@ -205,6 +243,12 @@ class ElasticStrip:
         A = np.einsum("nsij,sj->nsi", R, sp.a) + t
         B = np.einsum("nsij,sj->nsi", R, sp.b) + t
         return A, B
+
+    def _control_points(self, kin: KinematicsBatch) -> np.ndarray:
+        """Control points of §2.5: joint frame origins, plus witnesses of rotations that move
+        no origin (see :func:`_rotation_witnesses`), shape (n, njoints - 1 + E, 3)."""
+        extra = np.einsum("neij,ej->nei", kin.joint_rot[:, self._extra_joint], self._extra_local)
+        return np.concatenate([kin.joint_pos[:, 1:], extra + kin.joint_pos[:, self._extra_joint]], axis=1)
 
     def _delta(self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Rotation bound of each spine for each pair (i, j), shape (P, S) [m]."""
@@ -279,7 +323,9 @@ class ElasticStrip:
         idx = np.flatnonzero(keep)
         cert.Q, cert.u, cert.A, cert.B = cert.Q[idx], cert.u[idx], cert.A[idx], cert.B[idx]
         cert.self_distance = cert.self_distance[idx]
-        cert.connected = np.ones(len(idx) - 1, dtype=bool)
+        # A new pair (k-1, k+1) was certified above; every other pair keeps its answer.
+        adjacent = np.diff(idx) == 1
+        cert.connected = np.where(adjacent, cert.connected[idx[:-1]], True)
         level = cert.hulls.level[idx]
         rho = [r[idx] for r in cert.hulls._rho]
         hulls = ProtectiveHulls(cert.A, cert.B, self._radius, cert.hulls.obstacles, cert.hulls.max_level)
@@ -341,7 +387,7 @@ class ElasticStrip:
         n = len(Q)
 
         # Internal contraction forces at the joint frame origins (§2.5), one row per axis.
-        P = kin.joint_pos[:, 1:]
+        P = self._control_points(kin)
         F_int = forces.contraction_force(P, self._plan_spacing(u), p.k_c)
         Jc = P.shape[1]
         points = [np.repeat(P, 3, axis=1)]
@@ -391,7 +437,9 @@ class ElasticStrip:
             previous = self._certify(Q, u, world, p)
             if previous.valid:
                 cert, held = previous, True
-        removals = self._remove_redundant(cert, p) if cert.valid else 0
+        # Removal is local (the merged pair is certified), so it runs on invalid strips too and
+        # keeps the configurations inserted around a blocked spot from piling up.
+        removals = self._remove_redundant(cert, p)
 
         self._Q, self._u = cert.Q, cert.u
         self._eval = self._evaluate(self._Q, world)
