@@ -7,7 +7,8 @@ pointing from the obstacle towards the query, and ``closest`` the nearest obstac
 
 Segments against spheres and capsules use closed forms; against boxes and cylinders the
 distance along the segment is a convex function of the segment parameter (the signed distance
-to a convex set is convex), so a vectorised golden-section search finds its minimum.
+to a convex set is convex): for boxes its minimum is found exactly among a few candidate
+parameters, for cylinders by a vectorised golden-section search.
 """
 
 from __future__ import annotations
@@ -128,8 +129,11 @@ def _local_sdf(kind: int, q: np.ndarray, obs: ObstacleSet, idx: np.ndarray, full
         normal = np.where(inside, face_n, out_n)
         z_clip = np.clip(q[..., 2], -hl, hl)
         closest_out = np.minimum(rho, R)[..., None] * er + z_clip[..., None] * ez * ez[..., 2:3]
-        closest_in = np.where(radial_face, R[..., None] * er + q[..., 2:3] * np.abs(ez),
-                              q * np.array([1.0, 1.0, 0.0]) + hl[..., None] * ez)
+        closest_in = np.where(
+            radial_face,
+            R[..., None] * er + q[..., 2:3] * np.abs(ez),
+            q * np.array([1.0, 1.0, 0.0]) + hl[..., None] * ez,
+        )
         return d, normal, np.where(inside, closest_in, closest_out)
     raise ValueError(f"unknown obstacle kind {kind}")
 
@@ -188,7 +192,9 @@ def segment_segment_params(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.nd
     A_ok, E_ok = A > eps, E > eps
     A_safe, E_safe = np.where(A_ok, A, 1.0), np.where(E_ok, E, 1.0)
     denom = A * E - B * B
-    s = np.where(denom > eps * np.maximum(A * E, eps), np.clip((B * F - C * E) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
+    s = np.where(
+        denom > eps * np.maximum(A * E, eps), np.clip((B * F - C * E) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0
+    )
     t = (B * s + F) / E_safe
     s = np.where(t < 0.0, np.clip(-C / A_safe, 0.0, 1.0), np.where(t > 1.0, np.clip((B - C) / A_safe, 0.0, 1.0), s))
     t = np.clip(t, 0.0, 1.0)
@@ -200,61 +206,148 @@ def segment_segment_params(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.nd
     return np.where(A_ok | E_ok, s, 0.0), np.where(A_ok | E_ok, t, 0.0)
 
 
-def segment_distances(Pa: np.ndarray, Pb: np.ndarray, obs: ObstacleSet, iterations: int = SEGMENT_ITERATIONS) -> Distances:
+def _box_segment_t(qa: np.ndarray, ab: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Exact segment parameter of the minimum signed distance to boxes, shape (N, m).
+
+    The signed distance along a segment is convex and piecewise smooth; its minimum lies at a
+    segment end, where the closest box feature changes (the segment crosses a face plane
+    ``q_i = +-h_i``), at the closest approach to an edge or a vertex, or, inside the box where it
+    is ``max_i(|q_i| - h_i)``, where ``q_i = 0`` or two of those terms are equal. Evaluating the
+    distance at all these candidates and keeping the best is exact.
+
+    Args:
+        qa: segment starts in the box frames, shape (N, m, 3); ab: segment directions, (N, m, 3).
+        h: half extents, shape (m, 3).
+    """
+    N, m = qa.shape[:2]
+    hb = np.broadcast_to(h, (N, m, 3))
+    safe = np.where(np.abs(ab) > 1e-15, ab, 1e-15)
+    cands = [np.zeros((N, m, 1)), np.ones((N, m, 1))]
+    cands += [(hb - qa) / safe, (-hb - qa) / safe, -qa / safe]  # face planes and q_i = 0
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        for si in (1.0, -1.0):
+            for sj in (1.0, -1.0):
+                den = si * ab[..., i] - sj * ab[..., j]
+                num = h[:, i] - h[:, j] - si * qa[..., i] + sj * qa[..., j]
+                cands.append((num / np.where(np.abs(den) > 1e-15, den, 1e-15))[..., None])
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    vertices = signs[None, None] * hb[:, :, None, :]  # (N, m, 8, 3)
+    L2 = np.maximum(np.einsum("nmi,nmi->nm", ab, ab), 1e-18)
+    cands.append(np.einsum("nmvi,nmi->nmv", vertices - qa[:, :, None], ab) / L2[..., None])
+    for axis in range(3):  # the 4 edges along each axis
+        others = [k for k in range(3) if k != axis]
+        for s1 in (-1.0, 1.0):
+            for s2 in (-1.0, 1.0):
+                e0 = np.zeros((N, m, 3))
+                e0[..., others[0]] = s1 * h[:, others[0]]
+                e0[..., others[1]] = s2 * h[:, others[1]]
+                e1 = e0.copy()
+                e0[..., axis] = -h[:, axis]
+                e1[..., axis] = h[:, axis]
+                cands.append(segment_segment_params(qa, qa + ab, e0, e1)[0][..., None])
+    T = np.clip(np.concatenate(cands, axis=-1), 0.0, 1.0)  # (N, m, K)
+    q = qa[:, :, None, :] + T[..., None] * ab[:, :, None, :]
+    e = np.abs(q) - hb[:, :, None, :]
+    e_max = e.max(axis=-1)
+    d = np.where(e_max > 0.0, np.linalg.norm(np.maximum(e, 0.0), axis=-1), e_max)
+    return np.take_along_axis(T, np.argmin(d, axis=-1)[..., None], axis=-1)[..., 0]
+
+
+def _golden_segment_t(kind: int, qa: np.ndarray, ab: np.ndarray, obs: ObstacleSet, idx: np.ndarray, iterations: int):
+    """Segment parameter of the minimum signed distance by golden-section search, (N, m).
+
+    Valid because the signed distance to a convex set is convex along a segment.
+    """
+
+    def f(t: np.ndarray) -> np.ndarray:
+        return _local_sdf(kind, qa + t[..., None] * ab, obs, idx, full=False)[0]
+
+    lo = np.zeros(qa.shape[:2])
+    hi = np.ones(qa.shape[:2])
+    x1 = hi - _GOLDEN * (hi - lo)
+    x2 = lo + _GOLDEN * (hi - lo)
+    f1, f2 = f(x1), f(x2)
+    for _ in range(iterations):
+        left = f1 < f2  # the minimum lies in [lo, x2]
+        hi = np.where(left, x2, hi)
+        lo = np.where(left, lo, x1)
+        x2n = np.where(left, x1, lo + _GOLDEN * (hi - lo))
+        x1n = np.where(left, hi - _GOLDEN * (hi - lo), x2)
+        fn = f(np.where(left, x1n, x2n))
+        f1, f2 = np.where(left, fn, f2), np.where(left, f1, fn)
+        x1, x2 = x1n, x2n
+    t = 0.5 * (lo + hi)
+    # The ends are candidates too (a convex minimum may sit exactly on a boundary).
+    t = np.where(f(np.zeros_like(t)) <= f(t), 0.0, t)
+    return np.where(f(np.ones_like(t)) < f(t), 1.0, t)
+
+
+def bounding_radius(obs: ObstacleSet) -> np.ndarray:
+    """Radius of the smallest centred sphere containing each obstacle [m], shape (M,)."""
+    r = np.where(obs.kind == SPHERE, obs.radius, 0.0)
+    r = np.where(obs.kind == BOX, np.linalg.norm(obs.half, axis=1), r)
+    r = np.where(obs.kind == CAPSULE, obs.radius + obs.half_length, r)
+    return np.where(obs.kind == CYLINDER, np.hypot(obs.radius, obs.half_length), r)
+
+
+def _segment_t_local(kind: int, qa: np.ndarray, ab: np.ndarray, obs: ObstacleSet, idx: np.ndarray, iterations: int):
+    """Segment parameter of the closest point to obstacles ``idx`` of one kind, (N, m)."""
+    if kind == SPHERE:
+        L2 = np.einsum("nmi,nmi->nm", ab, ab)
+        t = np.clip(-np.einsum("nmi,nmi->nm", qa, ab) / np.where(L2 > 1e-18, L2, 1.0), 0.0, 1.0)
+        return np.where(L2 > 1e-18, t, 0.0)
+    if kind == CAPSULE:
+        c = np.zeros_like(qa)
+        c[..., 2] = -obs.half_length[idx]
+        return segment_segment_params(qa, qa + ab, c, -c)[0]
+    if kind == BOX:
+        return _box_segment_t(qa, ab, obs.half[idx])
+    return _golden_segment_t(kind, qa, ab, obs, idx, iterations)
+
+
+def segment_distances(
+    Pa: np.ndarray,
+    Pb: np.ndarray,
+    obs: ObstacleSet,
+    cutoff: float | None = None,
+    iterations: int = SEGMENT_ITERATIONS,
+) -> Distances:
     """Signed distance of each segment [Pa, Pb] to each obstacle, with the closest points.
 
     Args:
         Pa, Pb: segment ends [m], shape (N, 3) each (equal ends make a point query).
-        iterations: golden-section iterations for boxes and cylinders.
+        cutoff: when given, pairs whose bounding-sphere distance exceeds it are not resolved:
+            their ``distance`` is that lower bound (> cutoff) and their closest points and
+            normal are the bounding sphere's. Pairs within ``cutoff`` are exact.
+        iterations: golden-section iterations for cylinders.
     """
     N, M = len(Pa), obs.count
-    dist = np.full((N, M), np.inf)
-    t_all = np.zeros((N, M))
-    closest = np.zeros((N, M, 3))
-    normal = np.zeros((N, M, 3))
-    for kind, idx in _groups(obs):
-        qa = _to_local(Pa, obs, idx)  # (N, m, 3)
-        qb = _to_local(Pb, obs, idx)
-        ab = qb - qa
-        if kind == SPHERE:
-            L2 = np.einsum("nmi,nmi->nm", ab, ab)
-            t = np.clip(-np.einsum("nmi,nmi->nm", qa, ab) / np.where(L2 > 1e-18, L2, 1.0), 0.0, 1.0)
-            t = np.where(L2 > 1e-18, t, 0.0)
-        elif kind == CAPSULE:
-            hl = obs.half_length[idx][None, :, None]
-            c = np.zeros_like(qa)
-            c[..., 2] = -hl[..., 0]
-            e = np.zeros_like(qa)
-            e[..., 2] = hl[..., 0]
-            t = segment_segment_params(qa, qb, c, e)[0]
-        else:
-            lo = np.zeros(qa.shape[:2])
-            hi = np.ones(qa.shape[:2])
-            x1 = hi - _GOLDEN * (hi - lo)
-            x2 = lo + _GOLDEN * (hi - lo)
+    ab_w = Pb - Pa
+    # Closest point of each segment to each obstacle centre, and the bounding-sphere bound.
+    L2 = np.maximum(np.einsum("ni,ni->n", ab_w, ab_w), 1e-18)
+    t_c = np.clip(np.einsum("nmi,ni->nm", obs.centre[None] - Pa[:, None], ab_w) / L2[:, None], 0.0, 1.0)
+    p_c = Pa[:, None] + t_c[..., None] * ab_w[:, None]
+    away = p_c - obs.centre[None]
+    n_c = np.linalg.norm(away, axis=-1)
+    lower = n_c - bounding_radius(obs)[None]
+    near = np.ones((N, M), dtype=bool) if cutoff is None else lower <= cutoff
 
-            def f(t):
-                return _local_sdf(kind, qa + t[..., None] * ab, obs, idx, full=False)[0]
-
-            f1, f2 = f(x1), f(x2)
-            for _ in range(iterations):
-                left = f1 < f2  # the minimum lies in [lo, x2]
-                hi = np.where(left, x2, hi)
-                lo = np.where(left, lo, x1)
-                x2n = np.where(left, x1, lo + _GOLDEN * (hi - lo))
-                x1n = np.where(left, hi - _GOLDEN * (hi - lo), x2)
-                fn = f(np.where(left, x1n, x2n))
-                f1, f2 = np.where(left, fn, f2), np.where(left, f1, fn)
-                x1, x2 = x1n, x2n
-            t = 0.5 * (lo + hi)
-            # The ends are candidates too (a convex minimum may sit exactly on a boundary).
-            t = np.where(f(np.zeros_like(t)) <= f(t), 0.0, t)
-            t = np.where(f(np.ones_like(t)) < f(t), 1.0, t)
-        q = qa + t[..., None] * ab
-        d, n, c = _local_sdf(kind, q, obs, idx, full=True)
-        dist[:, idx] = d
-        t_all[:, idx] = t
-        normal[:, idx] = _to_world(n, obs, idx, point=False)
-        closest[:, idx] = _to_world(c, obs, idx, point=True)
-    point = Pa[:, None, :] + t_all[..., None] * (Pb - Pa)[:, None, :]
+    dist = lower.copy()
+    t_all = t_c.copy()
+    normal = np.where(n_c[..., None] > 1e-12, away / np.maximum(n_c, 1e-12)[..., None], np.array([1.0, 0.0, 0.0]))
+    closest = p_c - lower[..., None] * normal
+    for kind, _ in _groups(obs):
+        seg, ob = np.nonzero(near & (obs.kind == kind)[None])
+        if len(seg) == 0:
+            continue
+        # Near pairs of this kind as one batch: N' = 1 query row, m' = K pairs.
+        qa = _to_local(Pa[seg][None], obs, ob)  # (1, K, 3)
+        ab = _to_local(Pb[seg][None], obs, ob) - qa
+        t = _segment_t_local(kind, qa, ab, obs, ob, iterations)
+        d, n, c = _local_sdf(kind, qa + t[..., None] * ab, obs, ob, full=True)
+        dist[seg, ob] = d[0]
+        t_all[seg, ob] = t[0]
+        normal[seg, ob] = _to_world(n, obs, ob, point=False)[0]
+        closest[seg, ob] = _to_world(c, obs, ob, point=True)[0]
+    point = Pa[:, None, :] + t_all[..., None] * ab_w[:, None, :]
     return Distances(dist, closest, normal, t_all, point)

@@ -88,7 +88,9 @@ def point_wrench(points: np.ndarray, forces: np.ndarray) -> np.ndarray:
     return np.concatenate([forces, np.cross(points, forces)], axis=-1)
 
 
-def row_jacobians(J: np.ndarray, points: np.ndarray, directions: np.ndarray, joint: np.ndarray, support: np.ndarray) -> np.ndarray:
+def row_jacobians(
+    J: np.ndarray, points: np.ndarray, directions: np.ndarray, joint: np.ndarray, support: np.ndarray
+) -> np.ndarray:
     """Rows ``u^T J_p`` of point Jacobians along directions, shape (n, R, nv).
 
     With Pinocchio's WORLD Jacobian J (spatial velocity at the world origin), the velocity of a

@@ -70,7 +70,9 @@ class ProtectiveHulls:
     certify; every request is one vectorised distance call.
     """
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, radius: np.ndarray, obstacles: ObstacleSet, max_level: int = MAX_LEVEL):
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, radius: np.ndarray, obstacles: ObstacleSet, max_level: int = MAX_LEVEL
+    ):
         self.A, self.B, self.r = A, B, radius
         self.obstacles = obstacles
         self.max_level = max_level
@@ -104,7 +106,9 @@ class ProtectiveHulls:
                 store[uc, us] = np.inf
         return store[ci, si]
 
-    def connected(self, i: np.ndarray, j: np.ndarray, delta: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def connected(
+        self, i: np.ndarray, j: np.ndarray, delta: np.ndarray, margin: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Are the hulls of configurations i[p] and j[p] connected (condition (2))?
 
         Args:
@@ -136,7 +140,7 @@ class ProtectiveHulls:
     def bubbles(self) -> Bubbles:
         """The bubbles of every configuration at the finest level its checks used."""
         n, S = self.level.shape
-        cs, ss, rs, cfg, sp = [], [], [], [], []
+        cs, rs, cfg, sp = [], [], [], []
         for L in range(self.max_level + 1):
             ci, si = np.nonzero(self.level == L)
             if len(ci) == 0:

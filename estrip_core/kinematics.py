@@ -49,7 +49,9 @@ def _joint_kinds(model: pin.Model) -> list[str]:
     for j in range(1, model.njoints):
         sn = model.joints[j].shortname()
         if model.joints[j].nv != 1:
-            raise RobotError(f"joint {model.names[j]!r} ({sn}) has {model.joints[j].nv} DOF; only 1-DOF joints are supported")
+            raise RobotError(
+                f"joint {model.names[j]!r} ({sn}) has {model.joints[j].nv} DOF; only 1-DOF joints are supported"
+            )
         if sn.startswith("JointModelP"):  # PX, PY, PZ, PrismaticUnaligned
             kinds.append("prismatic")
         elif sn.startswith("JointModelR"):  # RX, RY, RZ, RevoluteUnaligned
@@ -76,7 +78,7 @@ def motion_bound_coefficients(robot: Robot, joint: np.ndarray, local: np.ndarray
     lower = np.asarray(model.lowerPositionLimit)
     upper = np.asarray(model.upperPositionLimit)
     C = np.zeros((len(joint), model.nv))
-    for p, (j, x) in enumerate(zip(joint, local)):
+    for p, (j, x) in enumerate(zip(joint, local, strict=True)):
         if j == 0:
             continue
         chain = list(model.supports[int(j)])[1:]  # joints from the root to j

@@ -100,7 +100,9 @@ class Obstacle:
 
     def moved(self, position: np.ndarray, wxyz: np.ndarray | None = None) -> Obstacle:
         """A copy at a new pose (the whole pose at once; keyframes kept)."""
-        return replace(self, position=np.asarray(position, float), wxyz=self.wxyz if wxyz is None else np.asarray(wxyz, float))
+        return replace(
+            self, position=np.asarray(position, float), wxyz=self.wxyz if wxyz is None else np.asarray(wxyz, float)
+        )
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,10 @@ class ObstacleSet:
             return True
         if other is None or other.names != self.names:
             return False
-        return bool(np.array_equal(other.centre, self.centre) and np.array_equal(other.rot, self.rot)
-                    and np.array_equal(other.radius, self.radius) and np.array_equal(other.half, self.half)
-                    and np.array_equal(other.half_length, self.half_length))
+        return bool(
+            np.array_equal(other.centre, self.centre)
+            and np.array_equal(other.rot, self.rot)
+            and np.array_equal(other.radius, self.radius)
+            and np.array_equal(other.half, self.half)
+            and np.array_equal(other.half_length, self.half_length)
+        )

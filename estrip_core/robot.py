@@ -40,9 +40,7 @@ DEFAULT_ROBOT = "mobile_ur5"
 
 #: Comfortable arm postures (elbow up, tool forward) where example-robot-data's q0 is a
 #: stretched-out singular pose; other arms use their q0.
-_POSTURES: dict[str, list[float]] = {
-    name: [0.0, -1.2, 1.5, -0.3, 1.57, 0.0] for name in ARMS if name.startswith("ur")
-}
+_POSTURES: dict[str, list[float]] = {name: [0.0, -1.2, 1.5, -0.3, 1.57, 0.0] for name in ARMS if name.startswith("ur")}
 
 # Holonomic base dimensions, the analogue of the Stanford Mobile Platform.
 BASE_SIZE = (0.6, 0.5, 0.3)  # platform box, full extents [m]
@@ -146,7 +144,9 @@ def _visual_base() -> pin.GeometryModel:
 
     sx, sy, sz = BASE_SIZE
     geom = pin.GeometryModel()
-    obj = pin.GeometryObject("mobile_base_box_visual", 3, pin.SE3(np.eye(3), np.array([0, 0, sz / 2])), coal.Box(sx, sy, sz))
+    obj = pin.GeometryObject(
+        "mobile_base_box_visual", 3, pin.SE3(np.eye(3), np.array([0, 0, sz / 2])), coal.Box(sx, sy, sz)
+    )
     obj.meshColor = np.array([0.35, 0.38, 0.42, 1.0])
     geom.addGeometryObject(obj)
     return geom

@@ -19,7 +19,20 @@ TASK_MODES = ("free", "end_effector", "base")
 #: Task modes the strip implements today; the others are accepted by the format but refused.
 SUPPORTED_TASK_MODES = ("free",)
 
-_TOP_KEYS = {"robot", "path", "n_configs", "task", "gains", "execute", "obstacles", "duration", "dt", "updates_per_step", "name", "description"}
+_TOP_KEYS = {
+    "robot",
+    "path",
+    "n_configs",
+    "task",
+    "gains",
+    "execute",
+    "obstacles",
+    "duration",
+    "dt",
+    "updates_per_step",
+    "name",
+    "description",
+}
 _SHAPE_KEYS = {
     "sphere": {"radius"},
     "box": {"size"},
@@ -190,7 +203,10 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
     bad = np.argwhere((path_arr < lo - 1e-9) | (path_arr > hi + 1e-9))
     if len(bad):
         k, j = bad[0]
-        raise SceneError(f"path[{k}][{j}] ({robot.joint_names[j]}) = {path_arr[k, j]:.4g} is outside the joint limits [{lo[j]:.4g}, {hi[j]:.4g}]")
+        raise SceneError(
+            f"path[{k}][{j}] ({robot.joint_names[j]}) = {path_arr[k, j]:.4g} "
+            f"is outside the joint limits [{lo[j]:.4g}, {hi[j]:.4g}]"
+        )
 
     n_configs = _integer("n_configs", data.get("n_configs", 24), 2)
     task = _object("task", data.get("task", {"mode": "free"}))
@@ -223,7 +239,9 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
     obstacles = tuple(_obstacle(i, o) for i, o in enumerate(raw_obs))
     names = [o.name for o in obstacles]
     if len(set(names)) != len(names):
-        raise SceneError(f"obstacle names must be unique, {sorted(n for n in names if names.count(n) > 1)[0]!r} repeats")
+        raise SceneError(
+            f"obstacle names must be unique, {sorted(n for n in names if names.count(n) > 1)[0]!r} repeats"
+        )
     for key in ("name", "description"):
         if key in data and not isinstance(data[key], str):
             raise SceneError(f"{key} must be a string")

@@ -74,6 +74,7 @@ class SelfCollision:
                     v = model.joints[j].idx_v
                     rel[k, v] += C_body[body, v]
         self._rel = rel
+        self._rel_joints = [np.flatnonzero(r > 0) for r in rel]
         self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
 
     def capsule_distances(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -114,8 +115,10 @@ class SelfCollision:
         placed = -1
         while len(self._geom_datas) < len(Q):
             self._geom_datas.append(pin.GeometryData(self._hulls))
-        for k, (c, p) in enumerate(zip(ci, pi)):
-            key = Q[c].tobytes() + int(p).to_bytes(4, "little")
+        for k, (c, p) in enumerate(zip(ci, pi, strict=True)):
+            # The pair's distance depends only on the joints that move one body relative to
+            # the other, so those values alone key the cache.
+            key = Q[c, self._rel_joints[p]].tobytes() + int(p).to_bytes(4, "little")
             hit = self._cache.get(key)
             if hit is None:
                 gd = self._geom_datas[c]

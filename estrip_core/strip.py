@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import forces
+from .distance import segment_distances
 from .errors import SceneError
 from .hulls import MAX_LEVEL, Bubbles, ProtectiveHulls, rotation_bound
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, support_matrix
@@ -21,7 +22,6 @@ from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import Robot
 from .selfcollision import SelfCollision
-from .distance import segment_distances
 
 VALID, INVALID = "valid", "invalid"
 
@@ -43,7 +43,8 @@ class StripState:
         valid: True only when every consecutive pair is connected: the whole motion is certified.
         status: ``"valid"`` or ``"invalid"``.
         min_clearance: smallest distance between a spine capsule and an obstacle [m]
-            (+inf without obstacles).
+            (+inf without obstacles). Exact when below the influence distance d0; beyond it,
+            a lower bound (farther pairs are not resolved, as no force acts there).
         joint_positions: joint frame origins (control points) [m], shape (n, J, 3).
         spine_a, spine_b: spine ends in the world [m], shape (n, S, 3).
         bubbles: the protective hulls' bubbles.
@@ -138,6 +139,7 @@ class _Evaluation:
 
     Q: np.ndarray
     world: ObstacleSet
+    d0: float  # distances are exact below this clearance [m]; beyond, lower bounds
     kin: KinematicsBatch
     clearance: np.ndarray | None  # (n, S, M) capsule clearance [m]
     normal: np.ndarray | None  # (n, S, M, 3)
@@ -171,7 +173,10 @@ class ElasticStrip:
         outside = np.argwhere((path < lo - 1e-9) | (path > hi + 1e-9))
         if len(outside):
             k, j = outside[0]
-            raise SceneError(f"path waypoint {k} joint {robot.joint_names[j]!r} = {path[k, j]:.4g} is outside its limits [{lo[j]:.4g}, {hi[j]:.4g}]")
+            raise SceneError(
+                f"path waypoint {k} joint {robot.joint_names[j]!r} = {path[k, j]:.4g} "
+                f"is outside its limits [{lo[j]:.4g}, {hi[j]:.4g}]"
+            )
         if n_configs < 2:
             raise SceneError(f"n_configs must be >= 2, got {n_configs}")
         self.robot = robot
@@ -258,18 +263,29 @@ class ElasticStrip:
         chord_b = np.linalg.norm(B[j] - B[i], axis=-1)
         return np.maximum(rotation_bound(L[:, :S], chord_a), rotation_bound(L[:, S:], chord_b))
 
-    def _evaluate(self, Q: np.ndarray, world: ObstacleSet) -> _Evaluation:
+    def _evaluate(self, Q: np.ndarray, world: ObstacleSet, p: StripParams) -> _Evaluation:
         kin = self._kin.compute(Q, jacobians=True, inertia=True)
         A, B = self._spine_ends(kin)
         self_d, self_pa, self_pb = self._self.capsule_distances(A, B)
         if world.count == 0:
-            return _Evaluation(Q, world, kin, None, None, None, self_d, self_pa, self_pb)
+            return _Evaluation(Q, world, p.d0, kin, None, None, None, self_d, self_pa, self_pb)
         n, S = A.shape[:2]
-        seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), world)
+        # Forces need exact distances only inside d0; farther pairs get a cheap lower bound.
+        cutoff = p.d0 + float(self._radius.max())
+        seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), world, cutoff=cutoff)
         M = world.count
         clearance = seg.distance.reshape(n, S, M) - self._radius[None, :, None]
         return _Evaluation(
-            Q, world, kin, clearance, seg.normal.reshape(n, S, M, 3), seg.point.reshape(n, S, M, 3), self_d, self_pa, self_pb
+            Q,
+            world,
+            p.d0,
+            kin,
+            clearance,
+            seg.normal.reshape(n, S, M, 3),
+            seg.point.reshape(n, S, M, 3),
+            self_d,
+            self_pa,
+            self_pb,
         )
 
     def _certify(self, Q: np.ndarray, u: np.ndarray, world: ObstacleSet, p: StripParams) -> _Certificate:
@@ -308,7 +324,9 @@ class ElasticStrip:
         if n <= floor:
             return 0
         mid = np.arange(1, n - 1)
-        ok, _ = cert.hulls.connected(mid - 1, mid + 1, self._delta(cert.Q, cert.A, cert.B, mid - 1, mid + 1), p.removal_margin)
+        ok, _ = cert.hulls.connected(
+            mid - 1, mid + 1, self._delta(cert.Q, cert.A, cert.B, mid - 1, mid + 1), p.removal_margin
+        )
         ok &= self._self.connected(cert.self_distance - p.removal_margin, cert.Q, mid - 1, mid + 1)
         chosen: list[int] = []
         for k in mid[ok]:  # a greedy non-adjacent set: each new pair (k-1, k+1) was certified
@@ -381,8 +399,8 @@ class ElasticStrip:
         if not _finite_world(world):
             return self._uncertified_state(world, t0)
         ev = self._eval
-        if ev is None or ev.Q is not Q or not ev.world.same_as(world):
-            ev = self._evaluate(Q, world)
+        if ev is None or ev.Q is not Q or ev.d0 < p.d0 or not ev.world.same_as(world):
+            ev = self._evaluate(Q, world, p)
         kin = ev.kin
         n = len(Q)
 
@@ -419,7 +437,9 @@ class ElasticStrip:
             mags += [mag, mag]
             stiff += [np.where(d_s < d0, p.k_r, 0.0)] * 2
             joints += [self._spine_joint[a], self._spine_joint[b]]
-        G = forces.row_jacobians(kin.J, np.concatenate(points, 1), np.concatenate(dirs, 1), np.concatenate(joints), self._support)
+        G = forces.row_jacobians(
+            kin.J, np.concatenate(points, 1), np.concatenate(dirs, 1), np.concatenate(joints), self._support
+        )
         f = np.concatenate(mags, 1)
         w = np.concatenate(stiff, 1)
         w[[0, -1]] = 0.0
@@ -442,7 +462,7 @@ class ElasticStrip:
         removals = self._remove_redundant(cert, p)
 
         self._Q, self._u = cert.Q, cert.u
-        self._eval = self._evaluate(self._Q, world)
+        self._eval = self._evaluate(self._Q, world, p)
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
         return StripState(

@@ -143,7 +143,9 @@ def test_closest_points_and_normals_are_consistent():
     for D, Q in ((point_distances(A, world), A[:, None, :]), (segment_distances(A, B, world), None)):
         q = Q if Q is not None else D.point
         np.testing.assert_allclose(np.linalg.norm(D.normal, axis=-1), 1.0, atol=1e-12)
-        np.testing.assert_allclose(D.closest + D.distance[..., None] * D.normal, np.broadcast_to(q, D.closest.shape), atol=1e-9)
+        np.testing.assert_allclose(
+            D.closest + D.distance[..., None] * D.normal, np.broadcast_to(q, D.closest.shape), atol=1e-9
+        )
 
 
 def test_segment_distance_is_the_minimum_along_the_segment():
@@ -181,3 +183,17 @@ def test_empty_world_is_infinitely_far():
     world = ObstacleSet.from_obstacles([])
     assert np.all(np.isinf(point_clearance(np.zeros((3, 3)), world)))
     assert segment_distances(np.zeros((2, 3)), np.ones((2, 3)), world).distance.shape == (2, 0)
+
+
+def test_cutoff_is_exact_inside_and_a_lower_bound_outside():
+    rng = np.random.default_rng(8)
+    world = ObstacleSet.from_obstacles(_random_obstacles(rng, 16))
+    A = rng.uniform(-2.5, 2.5, (300, 3))
+    B = A + rng.normal(size=(300, 3)) * 0.4
+    exact = segment_distances(A, B, world)
+    cut = segment_distances(A, B, world, cutoff=0.3)
+    inside = cut.distance <= 0.3
+    np.testing.assert_allclose(cut.distance[inside], exact.distance[inside], atol=1e-12)
+    assert np.all(cut.distance[~inside] <= exact.distance[~inside] + 1e-12)
+    assert np.all(exact.distance[~inside] > 0.3)
+    assert inside.sum() > 50 and (~inside).sum() > 100

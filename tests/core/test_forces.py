@@ -36,7 +36,9 @@ def test_contraction_force_is_independent_of_elongation():
 
 
 def test_repulsive_force_is_minus_the_potential_gradient():
-    world = ObstacleSet.from_obstacles([Obstacle(name="b", shape="box", size=np.array([0.4, 0.3, 0.2]), position=np.zeros(3))])
+    world = ObstacleSet.from_obstacles(
+        [Obstacle(name="b", shape="box", size=np.array([0.4, 0.3, 0.2]), position=np.zeros(3))]
+    )
     k_r, d0 = 2.0, 0.3
     rng = np.random.default_rng(1)
     P = rng.uniform(-0.45, 0.45, (200, 3))
@@ -82,7 +84,7 @@ def test_point_jacobian_rows_match_finite_differences(robot_name, request):
 
     def world_points(q):
         pin.forwardKinematics(model, data, q)
-        return np.array([data.oMi[int(j)].act(x) for j, x in zip(joints, local)])
+        return np.array([data.oMi[int(j)].act(x) for j, x in zip(joints, local, strict=True)])
 
     h = 1e-6
     for c in range(4):

@@ -24,7 +24,9 @@ def test_spine_ends_stay_within_the_rotation_bound(robot_name, request):
 
     def ends(q):
         pin.forwardKinematics(model, data, q)
-        return np.array([data.oMi[int(j)].act(x) for j, x in zip(np.r_[sp.joint, sp.joint], np.r_[sp.a, sp.b])])
+        return np.array(
+            [data.oMi[int(j)].act(x) for j, x in zip(np.r_[sp.joint, sp.joint], np.r_[sp.a, sp.b], strict=True)]
+        )
 
     for _ in range(30):
         q0 = rng.uniform(lo, hi)
@@ -53,7 +55,9 @@ def test_hull_levels_refine_only_near_obstacles():
     # One spine, far from a ball at one end of the strip and near it at the other.
     A = np.array([[[0.0, 0, 0]], [[0.0, 0, 1.0]]])
     B = A + [1.0, 0, 0]
-    world = ObstacleSet.from_obstacles([Obstacle(name="ball", shape="sphere", radius=0.3, position=np.array([0.5, 0, 1.45]))])
+    world = ObstacleSet.from_obstacles(
+        [Obstacle(name="ball", shape="sphere", radius=0.3, position=np.array([0.5, 0, 1.45]))]
+    )
     hulls = ProtectiveHulls(A, B, np.array([0.05]), world)
     every = np.arange(2)
     free, level = hulls.connected(every, every, np.zeros((2, 1)))

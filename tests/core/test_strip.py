@@ -116,7 +116,9 @@ def test_obstacle_inside_the_held_start_makes_the_strip_invalid_without_raising(
 
 def test_non_finite_world_is_never_certified(mobile_ur5):
     strip = ElasticStrip(mobile_ur5, PLAN, 8)
-    world = ObstacleSet.from_obstacles([Obstacle(name="b", shape="sphere", radius=0.1, position=np.array([1.0, 1.0, 1.0]))])
+    world = ObstacleSet.from_obstacles(
+        [Obstacle(name="b", shape="sphere", radius=0.1, position=np.array([1.0, 1.0, 1.0]))]
+    )
     bad = dataclasses.replace(world, centre=np.array([[np.nan, 0.0, 0.0]]))
     before = strip.configurations
     state = strip.step(bad)

@@ -1,0 +1,171 @@
+"""Scene files and the ``estrip`` command: shipped presets, malformed input, results, progress."""
+
+import json
+import os
+import pty
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from estrip_core import SceneError, load_scene, parse_scene
+from estrip_core.scene import shipped_scenes
+
+GOOD = {
+    "robot": "mobile_ur5",
+    "path": [[0, 0, 0, 0, -1.2, 1.5, -0.3, 1.57, 0], [3, 0, 0, 0, -1.2, 1.5, -0.3, 1.57, 0]],
+    "n_configs": 8,
+    "obstacles": [{"name": "ball", "shape": "sphere", "radius": 0.2, "position": [1.5, 1.5, 0.8]}],
+    "duration": 0.1,
+    "dt": 0.02,
+    "updates_per_step": 2,
+}
+
+
+def _estrip(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "estrip_core", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_shipped_scenes_parse_and_round_trip():
+    scenes = shipped_scenes()
+    assert {"crossing", "cluttered", "arm_only"} <= set(scenes)
+    for path in scenes.values():
+        scene = load_scene(path)
+        again = parse_scene(json.loads(json.dumps(scene.to_dict())))
+        np.testing.assert_array_equal(again.path, scene.path)
+        assert again.params == scene.params and len(again.obstacles) == len(scene.obstacles)
+    crossing = load_scene(scenes["crossing"])
+    assert crossing.robot == "mobile_ur5" and crossing.path.shape == (2, 9)
+    assert crossing.path[1, 0] - crossing.path[0, 0] == 3.0  # the base translates 3 m
+    np.testing.assert_array_equal(crossing.path[0, 3:], crossing.path[1, 3:])  # arm held
+    assert any(o.shape == "box" for o in load_scene(scenes["cluttered"]).obstacles)
+    assert any(o.shape == "sphere" for o in load_scene(scenes["cluttered"]).obstacles)
+    assert load_scene(scenes["arm_only"]).robot in ("ur5", "panda")
+
+
+def _with(**changes):
+    d = json.loads(json.dumps(GOOD))
+    d.update(changes)
+    return d
+
+
+def _obstacle(**changes):
+    o = dict(GOOD["obstacles"][0])
+    o.update(changes)
+    return _with(obstacles=[o])
+
+
+MALFORMED = {
+    "unknown key": (_with(colour="red"), "colour"),
+    "unknown obstacle key": (_obstacle(mass=3), "mass"),
+    "wrong type": (_with(n_configs="many"), "n_configs"),
+    "wrong joint count": (_with(path=[[0, 0, 0], [1, 0, 0]]), "path[0]"),
+    "NaN": (_obstacle(position=[1.0, float("nan"), 0.5]), "position"),
+    "negative radius": (_obstacle(radius=-0.2), "radius"),
+    "unknown robot": (_with(robot="r2d2"), "r2d2"),
+    "bad shape": (_obstacle(shape="torus"), "shape"),
+    "joint limit": (_with(path=[[0, 0, 0, 0, -1.2, 9.0, -0.3, 1.57, 0], GOOD["path"][1]]), "elbow_joint"),
+    "NaN gain": (_with(gains={"k_c": float("nan")}), "k_c"),
+    "negative gain": (_with(gains={"d0": -1.0}), "d0"),
+    "unknown gain": (_with(gains={"k_z": 1.0}), "k_z"),
+    "duplicate names": (_with(obstacles=[GOOD["obstacles"][0], GOOD["obstacles"][0]]), "ball"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_malformed_scene_is_one_clear_line_and_exit_2(case, tmp_path):
+    data, needle = MALFORMED[case]
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data, allow_nan=True))
+    with pytest.raises(SceneError, match=None) as err:
+        load_scene(path)
+    assert needle in str(err.value)
+    out = _estrip("run", str(path), "--out", str(tmp_path / "r.json"))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_not_json_and_missing_file(tmp_path):
+    bad = tmp_path / "x.json"
+    bad.write_text("{ not json")
+    for target in (str(bad), str(tmp_path / "missing.json")):
+        out = _estrip("run", target)
+        assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+
+
+def test_run_writes_the_result_format(tmp_path):
+    scene = tmp_path / "s.json"
+    scene.write_text(json.dumps(GOOD))
+    out = _estrip("run", str(scene), "--out", str(tmp_path / "r.json"))
+    assert out.returncode == 0, out.stderr
+    assert len(out.stdout.strip().splitlines()) == 1 and "updates/s" in out.stdout
+    assert out.stderr == ""  # no progress bar when stderr is not a terminal
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["robot"] == "mobile_ur5" and res["nq"] == 9 and res["joint_names"][0] == "base_x"
+    assert len(res["steps"]) == 5
+    step = res["steps"][0]
+    for key in (
+        "t",
+        "status",
+        "valid",
+        "configurations",
+        "robot_q",
+        "obstacles",
+        "min_clearance",
+        "n_configs",
+        "update_ms",
+        "task_error",
+    ):
+        assert key in step
+    assert step["status"] == "valid" and step["valid"] is True and step["task_error"] is None
+    assert len(step["configurations"]) == step["n_configs"] and all(len(q) == 9 for q in step["configurations"])
+    assert step["obstacles"][0]["name"] == "ball" and len(step["obstacles"][0]["wxyz"]) == 4
+    summary = res["summary"]
+    assert summary["updates"] == 10 and summary["steps"] == 5 and summary["valid_fraction"] == 1.0
+    for key in ("update_ms_median", "updates_per_s", "min_clearance", "insertions", "removals", "replans"):
+        assert key in summary
+
+
+def test_progress_bar_on_a_terminal(tmp_path):
+    scene = tmp_path / "s.json"
+    scene.write_text(json.dumps(GOOD))
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "estrip_core", "run", str(scene)], stdout=subprocess.PIPE, stderr=slave
+    )
+    os.close(slave)
+    proc.wait(timeout=120)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    assert proc.returncode == 0
+    assert b"5/5 steps" in b"".join(chunks)
+
+
+def test_unimplemented_modes_are_refused_clearly():
+    with pytest.raises(SceneError, match="end_effector"):
+        parse_scene(_with(task={"mode": "end_effector"}))
+    with pytest.raises(SceneError, match="execute"):
+        parse_scene(_with(execute={"speed": 0.5}))
+
+
+def test_importing_the_library_does_not_import_viser():
+    code = "import sys, estrip_core; estrip_core.load_robot('ur5'); print('viser' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_readme_quick_start_names_real_commands():
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    assert "estrip run static/scenes/crossing.json" in readme
