@@ -38,6 +38,8 @@ class StripParams:
     """Configurations are inserted only while the strip has fewer than this many."""
     insert_rounds: int = 3
     """Rounds of midpoint insertion per update to reconnect hulls (§2.6)."""
+    removal_delay: int = 25
+    """Updates an inserted configuration is kept at least, against insert/remove flicker."""
     removal_margin: float = 0.01
     """Extra clearance [m] a removal must leave, so insertion and removal do not alternate."""
 
@@ -70,3 +72,8 @@ class StripParams:
     @staticmethod
     def names() -> list[str]:
         return [f.name for f in fields(StripParams)]
+
+    @staticmethod
+    def integer_names() -> set[str]:
+        """The fields that take whole numbers (counts)."""
+        return {f.name for f in fields(StripParams) if f.type in (int, "int")}

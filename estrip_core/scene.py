@@ -219,7 +219,7 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
     gains = _object("gains", data.get("gains", {}))
     _unknown("in gains: ", gains, set(StripParams.names()))
     for k, v in gains.items():
-        if k.endswith("configs") or k == "insert_rounds":
+        if k in StripParams.integer_names():
             _integer(f"gains.{k}", v, 0)
         else:
             _number(f"gains.{k}", v)

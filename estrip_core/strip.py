@@ -227,6 +227,8 @@ class ElasticStrip:
     def reset(self) -> None:
         """Back to the planned path, sampled with the initial number of configurations."""
         self._u = np.linspace(0.0, 1.0, self.n_initial)
+        self._born = np.full(self.n_initial, -(10**9))  # update count at each configuration's insertion
+        self._updates = 0
         self._Q = self.plan_at(self._u)
         self._eval = None
 
@@ -317,13 +319,21 @@ class ElasticStrip:
             inserted += len(bad)
         return _Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d)
 
-    def _remove_redundant(self, cert: _Certificate, p: StripParams) -> int:
-        """Drop configurations whose neighbours' hulls are connected (§2.6); returns the count."""
+    def _remove_redundant(self, cert: _Certificate, born: np.ndarray, p: StripParams) -> np.ndarray:
+        """Drop configurations whose neighbours' hulls are connected (§2.6).
+
+        Configurations inserted less than ``p.removal_delay`` updates ago stay, so that a pair
+        at the edge of connectedness does not make the strip insert and remove every update.
+        Returns the indices kept.
+        """
         n = len(cert.Q)
+        keep_all = np.arange(n)
         floor = max(p.min_configs, 2)
         if n <= floor:
-            return 0
-        mid = np.arange(1, n - 1)
+            return keep_all
+        mid = np.flatnonzero(born[1:-1] <= self._updates - p.removal_delay) + 1
+        if len(mid) == 0:
+            return keep_all
         ok, _ = cert.hulls.connected(
             mid - 1, mid + 1, self._delta(cert.Q, cert.A, cert.B, mid - 1, mid + 1), p.removal_margin
         )
@@ -335,7 +345,7 @@ class ElasticStrip:
             if not chosen or k - chosen[-1] >= 2:
                 chosen.append(int(k))
         if not chosen:
-            return 0
+            return keep_all
         keep = np.ones(n, dtype=bool)
         keep[chosen] = False
         idx = np.flatnonzero(keep)
@@ -349,7 +359,7 @@ class ElasticStrip:
         hulls = ProtectiveHulls(cert.A, cert.B, self._radius, cert.hulls.obstacles, cert.hulls.max_level)
         hulls._rho, hulls.level = rho, level
         cert.hulls = hulls
-        return len(chosen)
+        return idx
 
     def _uncertified_state(self, world: ObstacleSet, t0: float) -> StripState:
         """The strip unchanged and reported invalid: a world with NaN or inf cannot certify it."""
@@ -459,7 +469,15 @@ class ElasticStrip:
                 cert, held = previous, True
         # Removal is local (the merged pair is certified), so it runs on invalid strips too and
         # keeps the configurations inserted around a blocked spot from piling up.
-        removals = self._remove_redundant(cert, p)
+        self._updates += 1
+        born = np.where(
+            np.isin(cert.u, self._u),
+            self._born[np.searchsorted(self._u, cert.u).clip(0, len(self._u) - 1)],
+            self._updates,
+        )
+        kept = self._remove_redundant(cert, born, p)
+        removals = len(born) - len(kept)
+        self._born = born[kept]
 
         self._Q, self._u = cert.Q, cert.u
         self._eval = self._evaluate(self._Q, world, p)
