@@ -133,3 +133,18 @@ def test_deformed_strip_never_leaves_joint_limits(ur5):
     for k in range(150):
         state = strip.step(ObstacleSet.from_obstacles(scene.obstacles, 0.03 * k))
         assert np.all(state.configurations >= ur5.lower) and np.all(state.configurations <= ur5.upper)
+
+
+def test_spacing_is_rederived_from_the_plan_after_insertion(mobile_ur5):
+    from estrip_core import forces
+
+    strip = ElasticStrip(mobile_ur5, PLAN, 4, StripParams(min_configs=4))
+    ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
+    for _ in range(5):
+        state = strip.step(ObstacleSet.from_obstacles([ball]))
+    assert state.n_configs > 4
+    u = state.path_parameter
+    assert np.all(np.diff(u) > 0)
+    expected_pts = joint_points(mobile_ur5, strip.plan_at(u))
+    d = strip._plan_spacing(u)
+    np.testing.assert_allclose(d[:, : expected_pts.shape[1]], forces.plan_spacing(expected_pts), atol=1e-12)

@@ -1,0 +1,79 @@
+"""Parameter validation and obstacle descriptions."""
+
+import math
+
+import numpy as np
+import pytest
+
+from estrip_core import Obstacle, ObstacleSet, ParameterError, SceneError, StripParams
+from estrip_core.obstacles import wxyz_to_matrix
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"k_c": math.nan},
+        {"k_r": math.inf},
+        {"d0": 0.0},
+        {"step": -1.0},
+        {"max_step": "fast"},
+        {"min_configs": 1},
+        {"max_configs": 2.5},
+        {"removal_delay": True},
+        {"min_configs": 50, "max_configs": 10},
+    ],
+)
+def test_bad_parameters_are_rejected_with_the_field_name(change):
+    with pytest.raises(ParameterError) as err:
+        StripParams(**change)
+    assert any(name in str(err.value) for name in change)
+
+
+def test_replace_validates_and_rejects_unknown_names():
+    p = StripParams()
+    assert p.replace(k_c=2.0).k_c == 2.0 and p.k_c == 1.0
+    with pytest.raises(ParameterError, match="k_x"):
+        p.replace(k_x=1.0)
+    with pytest.raises(ParameterError, match="d0"):
+        p.replace(d0=math.nan)
+
+
+def test_keyframed_motion_interpolates_and_holds():
+    o = Obstacle(
+        name="ball",
+        shape="sphere",
+        radius=0.1,
+        position=np.zeros(3),
+        motion=np.array([[1.0, 0, 0, 0], [3.0, 2.0, 0, 0]]),
+    )
+    np.testing.assert_allclose(o.position_at(0.0), [0, 0, 0])  # held before the first keyframe
+    np.testing.assert_allclose(o.position_at(2.0), [1.0, 0, 0])
+    np.testing.assert_allclose(o.position_at(10.0), [2.0, 0, 0])  # and after the last
+    world = ObstacleSet.from_obstacles([o], t=2.0)
+    np.testing.assert_allclose(world.centre[0], [1.0, 0, 0])
+    with pytest.raises(ValueError):
+        world.centre[0, 0] = 5.0  # worlds are read-only snapshots
+
+
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"shape": "torus"}, "shape"),
+        ({"shape": "sphere", "radius": -1.0}, "radius"),
+        ({"shape": "box", "size": np.array([1.0, 0.0, 1.0])}, "size"),
+        ({"shape": "cylinder", "radius": 0.1, "length": 0.0}, "length"),
+        ({"shape": "sphere", "radius": 0.1, "position": np.array([0.0, np.nan, 0.0])}, "position"),
+        ({"shape": "sphere", "radius": 0.1, "wxyz": np.zeros(4)}, "wxyz"),
+        ({"shape": "sphere", "radius": 0.1, "motion": np.array([[1.0, 0, 0, 0], [0.5, 0, 0, 0]])}, "motion"),
+    ],
+)
+def test_bad_obstacles_are_rejected(kwargs, needle):
+    args = {"name": "o", "position": np.zeros(3), **kwargs}
+    with pytest.raises(SceneError, match=needle):
+        Obstacle(**args)
+
+
+def test_quaternion_convention_is_wxyz():
+    # 90 degrees about z: x maps to y.
+    R = wxyz_to_matrix(np.array([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)]))
+    np.testing.assert_allclose(R @ [1, 0, 0], [0, 1, 0], atol=1e-12)
