@@ -14,6 +14,7 @@ from .errors import EstripError, SceneError
 from .obstacles import SHAPES, Obstacle
 from .params import StripParams
 from .robot import DEFAULT_ROBOT, Robot, load_robot
+from .strip import check_path
 
 TASK_MODES = ("free", "end_effector", "base")
 #: Task modes the strip implements today; the others are accepted by the format but refused.
@@ -198,15 +199,7 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
             got = len(w) if isinstance(w, list) else type(w).__name__
             raise SceneError(f"path[{k}] must have {robot.nq} joint values for robot {robot_name!r}, got {got}")
         path.append(_vector(f"path[{k}]", w))
-    path_arr = np.array(path)
-    lo, hi = robot.lower, robot.upper
-    bad = np.argwhere((path_arr < lo - 1e-9) | (path_arr > hi + 1e-9))
-    if len(bad):
-        k, j = bad[0]
-        raise SceneError(
-            f"path[{k}][{j}] ({robot.joint_names[j]}) = {path_arr[k, j]:.4g} "
-            f"is outside the joint limits [{lo[j]:.4g}, {hi[j]:.4g}]"
-        )
+    path_arr = check_path(robot, path)
 
     n_configs = _integer("n_configs", data.get("n_configs", 24), 2)
     task = _object("task", data.get("task", {"mode": "free"}))

@@ -74,6 +74,28 @@ class StripState:
         return len(self.configurations)
 
 
+def check_path(robot: Robot, path) -> np.ndarray:
+    """The planned path as a float array (K, nq), checked: finite, K >= 2, inside the joint limits.
+
+    Raises:
+        SceneError: naming the first offending waypoint and joint.
+    """
+    path = np.asarray(path, dtype=float)
+    if path.ndim != 2 or path.shape[0] < 2 or path.shape[1] != robot.nq:
+        raise SceneError(f"path must have shape (K >= 2, {robot.nq}) for robot {robot.name!r}, got {path.shape}")
+    if not np.all(np.isfinite(path)):
+        raise SceneError("path must be finite")
+    lo, hi = robot.lower, robot.upper
+    outside = np.argwhere((path < lo - 1e-9) | (path > hi + 1e-9))
+    if len(outside):
+        k, j = outside[0]
+        raise SceneError(
+            f"path[{k}][{j}] ({robot.joint_names[j]}) = {path[k, j]:.4g} "
+            f"is outside the joint limits [{lo[j]:.4g}, {hi[j]:.4g}]"
+        )
+    return path
+
+
 #: Distance of a rotation witness from its joint's axis [m].
 WITNESS_OFFSET = 0.1
 
@@ -160,23 +182,11 @@ class ElasticStrip:
         robot: the robot (``load_robot``).
         path: joint-space waypoints of the planned, collision-free path, shape (K, nq), K >= 2.
         n_configs: number of configurations sampled on the path initially.
-        params: gains and limits; ``min_configs`` defaults to ``n_configs`` when left at 2.
+        params: gains and limits; by default ``StripParams(min_configs=n_configs)``.
     """
 
     def __init__(self, robot: Robot, path: np.ndarray, n_configs: int = 24, params: StripParams | None = None):
-        path = np.asarray(path, dtype=float)
-        if path.ndim != 2 or path.shape[0] < 2 or path.shape[1] != robot.nq:
-            raise SceneError(f"path must have shape (K >= 2, {robot.nq}) for robot {robot.name!r}, got {path.shape}")
-        if not np.all(np.isfinite(path)):
-            raise SceneError("path must be finite")
-        lo, hi = robot.lower, robot.upper
-        outside = np.argwhere((path < lo - 1e-9) | (path > hi + 1e-9))
-        if len(outside):
-            k, j = outside[0]
-            raise SceneError(
-                f"path waypoint {k} joint {robot.joint_names[j]!r} = {path[k, j]:.4g} "
-                f"is outside its limits [{lo[j]:.4g}, {hi[j]:.4g}]"
-            )
+        path = check_path(robot, path)
         if n_configs < 2:
             raise SceneError(f"n_configs must be >= 2, got {n_configs}")
         self.robot = robot
@@ -197,7 +207,7 @@ class ElasticStrip:
         control_joint = np.concatenate([np.arange(1, model.njoints), self._extra_joint])
         self._control_row_joint = np.repeat(control_joint, 3)  # 3 axis rows per control point
         self._motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
-        self._lower, self._upper = lo, hi
+        self._lower, self._upper = robot.lower, robot.upper
         self._self = SelfCollision(robot)
         plan = self.plan_at(np.linspace(0.0, 1.0, 64))
         A_plan, B_plan = self._spine_ends(self._plan_kin.compute(plan, jacobians=False))
