@@ -44,7 +44,8 @@ def support_matrix(model: pin.Model) -> np.ndarray:
     return S
 
 
-def _joint_kinds(model: pin.Model) -> list[str]:
+def joint_kinds(model: pin.Model) -> list[str]:
+    """``'prismatic'`` or ``'revolute'`` for each joint in velocity order (1-DOF joints only)."""
     kinds = []
     for j in range(1, model.njoints):
         sn = model.joints[j].shortname()
@@ -74,7 +75,7 @@ def motion_bound_coefficients(robot: Robot, joint: np.ndarray, local: np.ndarray
     prismatic joints at the root (a holonomic base).
     """
     model = robot.model
-    kinds = _joint_kinds(model)
+    kinds = joint_kinds(model)
     lower = np.asarray(model.lowerPositionLimit)
     upper = np.asarray(model.upperPositionLimit)
     C = np.zeros((len(joint), model.nv))
@@ -104,7 +105,7 @@ def root_prismatic(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     ``axes @ dq[idx]``: a Euclidean, not a summed, contribution to the arc length.
     """
     model = robot.model
-    kinds = _joint_kinds(model)
+    kinds = joint_kinds(model)
     idx = []
     for j in range(1, model.njoints):
         if kinds[j - 1] != "prismatic" or any(kinds[k - 1] != "prismatic" for k in model.supports[j][1:]):

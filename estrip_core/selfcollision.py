@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from .distance import segment_segment_params
-from .kinematics import BatchKinematics, motion_bound_coefficients
+from .kinematics import BatchKinematics, joint_kinds, motion_bound_coefficients
 from .robot import Robot
 
 #: Below this capsule clearance [m] the exact convex-hull distance is computed.
@@ -29,8 +29,9 @@ EXACT_BELOW = 0.1
 _CACHE_SIZE = 4096
 
 
-def _hull_model(gm: pin.GeometryModel) -> pin.GeometryModel:
-    """A copy of ``gm`` whose meshes are replaced by their convex hulls (primitives kept)."""
+def _hull_model(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
+    """A copy of ``gm`` whose meshes are replaced by their convex hulls (primitives kept),
+    with the collision pairs ``pairs`` (P, 2) in that order."""
     out = pin.GeometryModel()
     for geom in gm.geometryObjects:
         g = geom.geometry
@@ -39,8 +40,8 @@ def _hull_model(gm: pin.GeometryModel) -> pin.GeometryModel:
             g.buildConvexHull(True, "Qt")
             g = g.convex
         out.addGeometryObject(pin.GeometryObject(geom.name, geom.parentJoint, geom.parentFrame, geom.placement, g))
-    for p in gm.collisionPairs:
-        out.addCollisionPair(pin.CollisionPair(p.first, p.second))
+    for a, b in pairs:
+        out.addCollisionPair(pin.CollisionPair(int(a), int(b)))
     return out
 
 
@@ -54,15 +55,14 @@ class SelfCollision:
         self.count = len(pairs)
         self._sp = sp
         self._model = model
-        self._hulls = _hull_model(gm)
+        self._hulls = _hull_model(gm, pairs)
         self._geom_datas: list[pin.GeometryData] = []
         # Relative-motion coefficients of each body of each pair, shape (P, nv) each: the
         # bound for any point of the capsule (ends' bound plus the radius for revolute joints).
         C_a = motion_bound_coefficients(robot, sp.joint, sp.a)
         C_b = motion_bound_coefficients(robot, sp.joint, sp.b)
-        C_body = np.maximum(C_a, C_b) + np.where(C_a > 0, sp.radius[:, None], 0.0)
-        prismatic = np.isclose(C_a, 1.0) & np.isclose(C_b, 1.0)
-        C_body = np.where(prismatic, 1.0, C_body)
+        prismatic = np.array([kind == "prismatic" for kind in joint_kinds(model)])  # by velocity index
+        C_body = np.where(prismatic[None, :], C_a, np.maximum(C_a, C_b) + np.where(C_a > 0, sp.radius[:, None], 0.0))
         rel = np.zeros((self.count, model.nv))
         for k, (a, b) in enumerate(pairs):
             ja, jb = int(sp.joint[a]), int(sp.joint[b])
@@ -75,7 +75,54 @@ class SelfCollision:
                     rel[k, v] += C_body[body, v]
         self._rel = rel
         self._rel_joints = [np.flatnonzero(r > 0) for r in rel]
+        # Pairs that move relative to each other through one joint only and are certified free
+        # over its whole range can never collide: they are dropped (soundly, see _never_collide).
+        keep = [k for k in range(self.count) if not self._never_collide(robot, k)]
+        dropped = sorted(set(range(self.count)) - set(keep))
+        self.pruned = [(gm.geometryObjects[int(a)].name, gm.geometryObjects[int(b)].name) for a, b in pairs[dropped]]
+        self.pairs, self._rel = pairs[keep], rel[keep]
+        self._rel_joints = [self._rel_joints[k] for k in keep]
+        self.count = len(keep)
+        self._hulls = _hull_model(gm, self.pairs)
         self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+
+    def _never_collide(self, robot: Robot, k: int, max_samples: int = 5000) -> bool:
+        """Certify pair k free over the whole range of its single relative joint, if it has one.
+
+        Sweeping that joint from its lower to its upper limit, each sample's convex-hull distance
+        d covers the next step w with ``d_i + d_{i+1} > C w`` (C the pair's relative-motion
+        coefficient), the same certificate as between strip configurations. Any other joint
+        moves both bodies rigidly together, so the pair's distance depends on this joint alone.
+        """
+        joints = self._rel_joints[k]
+        if len(joints) != 1:
+            return False
+        v = int(joints[0])
+        C = float(self._rel[k, v])
+        model = self._model
+        lo, hi = float(model.lowerPositionLimit[v]), float(model.upperPositionLimit[v])
+        data, gd = model.createData(), pin.GeometryData(self._hulls)
+        q = robot.q_nominal.copy()
+
+        def distance(x: float) -> float:
+            q[v] = x
+            pin.forwardKinematics(model, data, q)
+            pin.updateGeometryPlacements(model, data, self._hulls, gd)
+            return pin.computeDistance(self._hulls, gd, k).min_distance
+
+        x, d = lo, distance(lo)
+        for _ in range(max_samples):
+            if d <= 0.0:
+                return False
+            if x >= hi:
+                return True
+            w = min(0.9 * d / C, hi - x)
+            x_next = x + w
+            d_next = distance(x_next)
+            if d + d_next <= C * w:
+                return False
+            x, d = x_next, d_next
+        return False
 
     def capsule_distances(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Capsule clearance of every pair in every configuration and the closest spine points.
