@@ -24,8 +24,6 @@ from .distance import segment_segment_params
 from .kinematics import BatchKinematics, joint_kinds, motion_bound_coefficients
 from .robot import Robot
 
-#: Below this capsule clearance [m] the exact convex-hull distance is computed.
-EXACT_BELOW = 0.1
 _CACHE_SIZE = 4096
 
 
@@ -142,19 +140,19 @@ class SelfCollision:
         d = np.linalg.norm(pa - pb, axis=-1) - self._sp.radius[a] - self._sp.radius[b]
         return d, pa, pb
 
-    def distances(self, Q: np.ndarray, kin: BatchKinematics, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """Lower bounds on the distance of every collision pair in every configuration, (n, P) [m].
+    def distances(self, Q: np.ndarray, kin: BatchKinematics, A: np.ndarray, B: np.ndarray) -> SelfDistances:
+        """Lower bounds on the distance of every collision pair in every configuration.
 
-        ``kin`` must hold the kinematics of ``Q`` (its last ``compute``).
+        Capsule distances at first; the certificate refines them to convex-hull distances
+        only where it needs to. ``kin`` must hold the kinematics of ``Q`` (its last
+        ``compute``) until :meth:`SelfDistances.freeze` is called.
         """
-        n = len(Q)
-        if self.count == 0:
-            return np.zeros((n, 0))
-        d = self.capsule_distances(A, B)[0]
-        ci, pi = np.nonzero(d < EXACT_BELOW)
-        if len(ci):
-            d[ci, pi] = np.maximum(d[ci, pi], self._exact(Q, kin, ci, pi))
-        return d
+        d = self.capsule_distances(A, B)[0] if self.count else np.zeros((len(Q), 0))
+        return SelfDistances(self, Q, kin, d)
+
+    def relative_motion(self, dQ: np.ndarray) -> np.ndarray:
+        """Bound on how far the two bodies of each pair move relative to each other, (P', P) [m]."""
+        return np.abs(dQ) @ self._rel.T
 
     def _exact(self, Q: np.ndarray, kin: BatchKinematics, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
         """Convex-hull distances of pairs pi in configurations ci, whose kinematics ``kin`` holds."""
@@ -179,9 +177,56 @@ class SelfCollision:
             out[k] = hit
         return out
 
-    def connected(self, d: np.ndarray, Q: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """Is the straight motion from Q[i] to Q[j] free of self-collision? shape (len(i),)."""
-        if self.count == 0:
+
+class SelfDistances:
+    """Distance lower bounds of the self-collision pairs for n configurations, shape (n, P).
+
+    Starts from capsule distances and is refined, entry by entry, to the exact distance of the
+    convex hulls (also a lower bound, and a much tighter one) where a certificate fails.
+    """
+
+    def __init__(self, owner: SelfCollision, Q: np.ndarray, kin: BatchKinematics | None, d: np.ndarray):
+        self._owner, self.Q, self._kin = owner, Q, kin
+        self.d = d
+        self.exact = np.zeros(d.shape, dtype=bool)
+
+    def freeze(self) -> None:
+        """Stop refining: the kinematics this was built from may now be overwritten."""
+        self._kin = None
+
+    def take(self, idx: np.ndarray) -> SelfDistances:
+        """The rows of configurations ``idx``, frozen."""
+        out = SelfDistances(self._owner, self.Q[idx], None, self.d[idx])
+        out.exact = self.exact[idx]
+        return out
+
+    def _refine(self, ci: np.ndarray, pi: np.ndarray) -> None:
+        todo = ~self.exact[ci, pi]
+        if self._kin is None or not todo.any():
+            return
+        key = np.unique(ci[todo] * self.d.shape[1] + pi[todo])
+        c, p = np.divmod(key, self.d.shape[1])
+        self.d[c, p] = np.maximum(self.d[c, p], self._owner._exact(self.Q, self._kin, c, p))
+        self.exact[c, p] = True
+
+    def free(self) -> np.ndarray:
+        """Is each configuration free of self-collision? shape (n,)."""
+        ci, pi = np.nonzero(self.d <= 0.0)
+        self._refine(ci, pi)
+        return np.all(self.d > 0.0, axis=1)
+
+    def connected(self, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Is the straight motion from Q[i] to Q[j] free of self-collision? shape (len(i),).
+
+        Certified when ``d_i + d_j > L_a + L_b`` for every pair (module docstring), with
+        ``margin`` [m] of extra clearance demanded on each side.
+        """
+        if self.d.shape[1] == 0:
             return np.ones(len(i), dtype=bool)
-        L = np.abs(Q[j] - Q[i]) @ self._rel.T  # (P_pairs, P)
-        return np.all(d[i] + d[j] > L, axis=1)
+        L = self._owner.relative_motion(self.Q[j] - self.Q[i])
+        ok = self.d[i] + self.d[j] - 2.0 * margin > L
+        bad_k, bad_p = np.nonzero(~ok)
+        if len(bad_k) and self._kin is not None:
+            self._refine(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]))
+            ok[bad_k, bad_p] = self.d[i[bad_k], bad_p] + self.d[j[bad_k], bad_p] - 2.0 * margin > L[bad_k, bad_p]
+        return ok.all(axis=1)

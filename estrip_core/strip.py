@@ -21,7 +21,7 @@ from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, support_m
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import Robot
-from .selfcollision import SelfCollision
+from .selfcollision import SelfCollision, SelfDistances
 
 VALID, INVALID = "valid", "invalid"
 
@@ -148,7 +148,7 @@ class _Certificate:
     hulls: ProtectiveHulls
     connected: np.ndarray
     insertions: int
-    self_distance: np.ndarray  # (n, P) lower bounds of the self-collision pairs' distances [m]
+    self_distance: SelfDistances  # lower bounds of the self-collision pairs' distances
 
     @property
     def valid(self) -> bool:
@@ -310,7 +310,7 @@ class ElasticStrip:
             i = np.arange(len(Q) - 1)
             connected, _ = hulls.connected(i, i + 1, self._delta(Q, A, B, i, i + 1))
             self_d = self._self.distances(Q, self._kin, A, B)
-            connected &= self._self.connected(self_d, Q, i, i + 1)
+            connected &= self_d.connected(i, i + 1)
             room = p.max_configs - len(Q)
             if connected.all() or round_ == p.insert_rounds or room <= 0:
                 break
@@ -318,7 +318,7 @@ class ElasticStrip:
             # collides, so only pairs of individually free configurations are split.
             every = np.arange(len(Q))
             free, _ = hulls.connected(every, every, np.zeros((len(Q), A.shape[1])))
-            free &= np.all(self_d > 0.0, axis=1)
+            free &= self_d.free()
             bad = np.flatnonzero(~connected & free[:-1] & free[1:])[:room]
             if len(bad) == 0:
                 break
@@ -327,6 +327,7 @@ class ElasticStrip:
             Q = np.insert(Q, bad + 1, 0.5 * (Q[bad] + Q[bad + 1]), axis=0)
             u = np.insert(u, bad + 1, 0.5 * (u[bad] + u[bad + 1]))
             inserted += len(bad)
+        self_d.freeze()  # the next kinematics call overwrites what refinement reads
         return _Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d)
 
     def _remove_redundant(self, cert: _Certificate, born: np.ndarray, p: StripParams) -> np.ndarray:
@@ -347,7 +348,7 @@ class ElasticStrip:
         ok, _ = cert.hulls.connected(
             mid - 1, mid + 1, self._delta(cert.Q, cert.A, cert.B, mid - 1, mid + 1), p.removal_margin
         )
-        ok &= self._self.connected(cert.self_distance - p.removal_margin, cert.Q, mid - 1, mid + 1)
+        ok &= cert.self_distance.connected(mid - 1, mid + 1, p.removal_margin)
         chosen: list[int] = []
         for k in mid[ok]:  # a greedy non-adjacent set: each new pair (k-1, k+1) was certified
             if len(chosen) >= n - floor:
@@ -360,7 +361,7 @@ class ElasticStrip:
         keep[chosen] = False
         idx = np.flatnonzero(keep)
         cert.Q, cert.u, cert.A, cert.B = cert.Q[idx], cert.u[idx], cert.A[idx], cert.B[idx]
-        cert.self_distance = cert.self_distance[idx]
+        cert.self_distance = cert.self_distance.take(idx)
         # A new pair (k-1, k+1) was certified above; every other pair keeps its answer.
         adjacent = np.diff(idx) == 1
         cert.connected = np.where(adjacent, cert.connected[idx[:-1]], True)
