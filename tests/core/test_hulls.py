@@ -70,61 +70,58 @@ def test_hull_levels_refine_only_near_obstacles():
 _ROBOT = "mobile_ur5"
 
 
-@st.composite
-def _cases(draw):
-    robot = load_robot(_ROBOT)
-    seed = draw(st.integers(0, 2**32 - 1))
-    rng = np.random.default_rng(seed)
+def _case(robot, rng, scale: float, shapes: list[str]):
+    """Two nearby configurations of the robot and obstacles 25-100 cm from its spines."""
     lo, hi = np.maximum(robot.lower, -2.5), np.minimum(robot.upper, 2.5)
     q0 = robot.q_nominal + rng.normal(size=robot.nq) * 0.3
     q0[:2] = rng.uniform(-0.3, 0.3, 2)
-    scale = draw(st.sampled_from([0.01, 0.03, 0.1, 0.3]))
     q1 = np.clip(q0 + rng.normal(size=robot.nq) * scale, lo, hi)
     q0 = np.clip(q0, lo, hi)
-    n_obs = draw(st.integers(1, 4))
-    # Obstacles near the robot: around a random point of its spines at q0, 25-100 cm out.
     strip = ElasticStrip(robot, np.stack([q0, q1]), n_configs=2, params=StripParams(min_configs=2))
     spine_a = strip.spine_ends()[0][0]
     obstacles = []
-    for k in range(n_obs):
-        shape = draw(st.sampled_from(["sphere", "box", "capsule", "cylinder"]))
+    for k, shape in enumerate(shapes):
         direction = rng.normal(size=3)
         direction /= np.linalg.norm(direction)
-        anchor = spine_a[rng.integers(len(spine_a))]
         obstacles.append(
             Obstacle(
                 name=f"o{k}",
                 shape=shape,
-                position=anchor + direction * rng.uniform(0.25, 1.0),
+                position=spine_a[rng.integers(len(spine_a))] + direction * rng.uniform(0.25, 1.0),
                 wxyz=rng.normal(size=4),
                 radius=float(rng.uniform(0.03, 0.25)),
                 size=rng.uniform(0.05, 0.5, 3),
                 length=float(rng.uniform(0.05, 0.5)),
             )
         )
-    return q0, q1, obstacles
+    return strip, q0, q1, obstacles
 
 
-_stats = {"connected": 0, "total": 0}
+def _check(robot, case) -> bool:
+    """Certify the motion; when connected, the dense coal check must find no collision."""
+    strip, q0, q1, obstacles = case
+    connected = bool(strip.certify(ObstacleSet.from_obstacles(obstacles))[0])
+    if connected:
+        assert not Judge(robot, obstacles).segment_collides(q0, q1, samples=80), "certified but colliding"
+    return connected
+
+
+_SHAPES = st.lists(st.sampled_from(["sphere", "box", "capsule", "cylinder"]), min_size=1, max_size=4)
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(_cases())
-def test_connected_means_collision_free_under_dense_coal_check(case):
+@given(seed=st.integers(0, 2**32 - 1), scale=st.sampled_from([0.01, 0.03, 0.1, 0.3]), shapes=_SHAPES)
+def test_connected_means_collision_free_under_dense_coal_check(seed, scale, shapes):
     """Soundness: whenever the certificate says "connected", no collision on the way, ever."""
-    q0, q1, obstacles = case
-    robot = load_robot(_ROBOT)
-    strip = ElasticStrip(robot, np.stack([q0, q1]), n_configs=2, params=StripParams(min_configs=2))
-    connected = strip.certify(ObstacleSet.from_obstacles(obstacles))
-    _stats["total"] += 1
-    if connected[0]:
-        _stats["connected"] += 1
-        judge = Judge(robot, obstacles)
-        assert not judge.segment_collides(q0, q1, samples=80)
+    robot = load_robot("mobile_ur5")
+    _check(robot, _case(robot, np.random.default_rng(seed), scale, shapes))
 
 
-def test_soundness_property_exercised_both_outcomes():
-    # Runs after the property test in this module: it must have seen both answers.
-    assert _stats["total"] >= 250
-    print(_stats)
-    assert 0.1 * _stats["total"] < _stats["connected"] < 0.95 * _stats["total"]
+def test_soundness_on_seeded_cases_sees_both_answers(mobile_ur5):
+    # The same check on a fixed set of cases, which must contain both answers in earnest.
+    rng = np.random.default_rng(11)
+    answers = []
+    for k in range(200):
+        shapes = list(rng.choice(["sphere", "box", "capsule", "cylinder"], size=1 + k % 4))
+        answers.append(_check(mobile_ur5, _case(mobile_ur5, rng, [0.01, 0.03, 0.1, 0.3][k % 4], shapes)))
+    assert 20 < sum(answers) < 190
