@@ -404,27 +404,14 @@ class ElasticStrip:
         p = self.params.replace(insert_rounds=0)
         return self._certify(self._Q, self._u, world, p).connected.copy()
 
-    # -- one update -------------------------------------------------------------------------
-    def step(self, world: ObstacleSet, params: StripParams | None = None) -> StripState:
-        """One strip update against ``world``: forces, deformation, certification (§2.6).
+    def _displacement(self, ev: _Evaluation, u: np.ndarray, p: StripParams) -> np.ndarray:
+        """Joint displacement of every configuration under all forces (§2.5-2.6), (n, nq).
 
-        Start and goal are held. The deformed strip is adopted when its hulls are connected
-        (after inserting configurations where needed); otherwise the previous strip is kept
-        if it is still certified in this world, and if neither is, the deformed strip is
-        adopted and reported ``invalid``. Never raises for a bad world: an uncertifiable strip
-        is a status, not an exception.
+        Every force is a row: an application point, a unit direction, a magnitude and a
+        stiffness; one batched product maps them all to torques (Eq. (3)) and stiffness.
         """
-        t0 = time.perf_counter()
-        p = params if params is not None else self.params
-        Q, u = self._Q, self._u
-        if not _finite_world(world):
-            return self._uncertified_state(world, t0)
-        ev = self._eval
-        if ev is None or ev.Q is not Q or ev.d0 < p.d0 or not ev.world.same_as(world):
-            ev = self._evaluate(Q, world, p)
-        kin = ev.kin
+        Q, kin = ev.Q, ev.kin
         n = len(Q)
-
         # Internal contraction forces at the joint frame origins (§2.5), one row per axis.
         P = self._control_points(kin)
         F_int = forces.contraction_force(P, self._plan_spacing(u), p.k_c)
@@ -470,6 +457,27 @@ class ElasticStrip:
         K += forces.joint_limit_stiffness(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
         dQ = forces.joint_displacement(kin.M, K, torque, p.step, p.max_step)
         dQ[0] = dQ[-1] = 0.0  # start and goal are held
+        return dQ
+
+    # -- one update -------------------------------------------------------------------------
+    def step(self, world: ObstacleSet, params: StripParams | None = None) -> StripState:
+        """One strip update against ``world``: forces, deformation, certification (§2.6).
+
+        Start and goal are held. The deformed strip is adopted when its hulls are connected
+        (after inserting configurations where needed); otherwise the previous strip is kept
+        if it is still certified in this world, and if neither is, the deformed strip is
+        adopted and reported ``invalid``. Never raises for a bad world: an uncertifiable strip
+        is a status, not an exception.
+        """
+        t0 = time.perf_counter()
+        p = params if params is not None else self.params
+        Q, u = self._Q, self._u
+        if not _finite_world(world):
+            return self._uncertified_state(world, t0)
+        ev = self._eval
+        if ev is None or ev.Q is not Q or ev.d0 < p.d0 or not ev.world.same_as(world):
+            ev = self._evaluate(Q, world, p)
+        dQ = self._displacement(ev, u, p)
         Q_new = np.clip(Q + dQ, self._lower, self._upper)
 
         cert = self._certify(Q_new, u, world, p)
