@@ -112,8 +112,8 @@ def root_prismatic(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
             break
         idx.append(model.joints[j].idx_v)
     data = model.createData()
-    pin.computeJointJacobians(model, data, pin.neutral(model))
-    return np.asarray(idx, dtype=int), np.asarray(data.J[:3, idx]).reshape(3, len(idx))
+    J = np.asarray(pin.computeJointJacobians(model, data, pin.neutral(model))).reshape(6, model.nv)
+    return np.asarray(idx, dtype=int), J[:3, idx].reshape(3, len(idx))
 
 
 class MotionBound:
@@ -185,11 +185,11 @@ class BatchKinematics:
         if inertia:
             for i in range(n):
                 pin.crba(model, datas[i], Q[i])
-            M = np.triu(np.array(self._M_views[:n]))
+            M = np.triu(np.array(self._M_views[:n]).reshape(n, model.nv, model.nv))
             M = M + np.triu(M, 1).transpose(0, 2, 1)  # crba fills the upper triangle only
         return KinematicsBatch(
             joint_pos=np.array(self._pos_views[:n]),
             joint_rot=np.array(self._rot_views[:n]),
-            J=np.array(self._J_views[:n]) if jacobians else None,
+            J=np.array(self._J_views[:n]).reshape(n, 6, model.nv) if jacobians else None,  # 1-DOF: vectors
             M=M,
         )

@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from .distance import segment_segment_params
-from .kinematics import BatchKinematics, joint_kinds, motion_bound_coefficients
+from .kinematics import BatchKinematics, joint_kinds, motion_bound_coefficients, support_matrix
 from .robot import Robot
 
 _CACHE_SIZE = 4096
@@ -59,8 +59,12 @@ class SelfCollision:
         # bound for any point of the capsule (ends' bound plus the radius for revolute joints).
         C_a = motion_bound_coefficients(robot, sp.joint, sp.a)
         C_b = motion_bound_coefficients(robot, sp.joint, sp.b)
+        # Any point of a body lies within r of its spine, so for a revolute joint moving the body
+        # it is at most max(|a|, |b|) + r farther from the joint than the chain to the ends.
         prismatic = np.array([kind == "prismatic" for kind in joint_kinds(model)])  # by velocity index
-        C_body = np.where(prismatic[None, :], C_a, np.maximum(C_a, C_b) + np.where(C_a > 0, sp.radius[:, None], 0.0))
+        moved = support_matrix(model)[sp.joint] > 0  # (S, nv): joint v moves body s
+        revolute_bound = np.maximum(C_a, C_b) + sp.radius[:, None]
+        C_body = np.where(moved, np.where(prismatic[None, :], 1.0, revolute_bound), 0.0)
         rel = np.zeros((self.count, model.nv))
         for k, (a, b) in enumerate(pairs):
             ja, jb = int(sp.joint[a]), int(sp.joint[b])

@@ -111,7 +111,7 @@ def _rotation_witnesses(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     model = robot.model
     data = model.createData()
     q = robot.q_nominal
-    pin.computeJointJacobians(model, data, q)
+    J = np.asarray(pin.computeJointJacobians(model, data, q)).reshape(6, model.nv)  # 1-DOF: a vector
     joints, local = [], []
     for j in range(1, model.njoints):
         v = model.joints[j].idx_v
@@ -121,7 +121,7 @@ def _rotation_witnesses(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
                 p = data.oMi[k].translation
                 col = data.J[:3, v] + np.cross(data.J[3:, v], p)
                 moved |= bool(np.linalg.norm(col) > 1e-6)
-        axis_world = data.J[3:, v]
+        axis_world = J[3:, v]
         if moved or np.linalg.norm(axis_world) < 1e-9:  # prismatic joints move their own origin
             continue
         axis = data.oMi[j].rotation.T @ axis_world

@@ -46,3 +46,49 @@ def test_certified_motions_never_self_collide(name):
             certified += 1
             assert not judge.segment_collides(q0, q1, samples=60)
     assert certified > 20
+
+
+def _disc_and_post_robot(n_joints: int = 2):
+    """A revolute disc whose spine starts at its joint origin, and a tiny post on its rim's path."""
+    import coal
+
+    from estrip_core.robot import Robot
+    from estrip_core.spines import build_spines
+
+    model = pin.Model()
+    j1 = model.addJoint(0, pin.JointModelRX(), pin.SE3.Identity(), "j1")
+    model.appendBodyToJoint(j1, pin.Inertia(1.0, np.zeros(3), np.eye(3) * 1e-2), pin.SE3.Identity())
+    if n_joints == 2:
+        j2 = model.addJoint(j1, pin.JointModelRY(), pin.SE3(np.eye(3), np.array([0, 0, 0.05])), "j2")
+        model.appendBodyToJoint(j2, pin.Inertia(0.1, np.zeros(3), np.eye(3) * 1e-3), pin.SE3.Identity())
+    model.lowerPositionLimit = -np.ones(n_joints) * 3.0
+    model.upperPositionLimit = np.ones(n_joints) * 3.0
+    model.addFrame(pin.Frame("tool", j1, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+    gm = pin.GeometryModel()
+    radius, length = 0.05, 0.01  # a wide, short disc from the joint origin along +z
+    disc = pin.GeometryObject(
+        "disc", j1, pin.SE3(np.eye(3), np.array([0, 0, length / 2])), coal.Cylinder(radius, length)
+    )
+    gm.addGeometryObject(disc)
+    rim = np.array([0, radius, length])
+    half, penetration = 0.002, 0.0005
+    post_at = rim / np.linalg.norm(rim) * (np.linalg.norm(rim) + half - penetration)
+    gm.addGeometryObject(pin.GeometryObject("post", 0, pin.SE3(np.eye(3), post_at), coal.Box(*(3 * [2 * half]))))
+    gm.addCollisionPair(pin.CollisionPair(0, 1))
+    q_nominal = np.full(n_joints, 0.5) if n_joints == 1 else np.array([0.5, 0.0])
+    return Robot("disc", model, gm, gm, build_spines(gm), "tool", q_nominal)
+
+
+@pytest.mark.parametrize("n_joints", [1, 2])
+def test_rim_of_a_body_whose_spine_starts_at_its_joint_is_bounded(n_joints):
+    # Regression: the rim of the disc moves at radius x speed even though the spine end sits on
+    # the axis; the motion q0 -> q1 sweeps the rim through the post and must not be certified.
+    robot = _disc_and_post_robot(n_joints)
+    q0, q1 = np.full(n_joints, -0.3), np.full(n_joints, 0.3)
+    if n_joints == 2:
+        q0[1] = q1[1] = 0.0
+    judge = Judge(robot, [])
+    assert not judge.collides(q0) and not judge.collides(q1)
+    assert judge.segment_collides(q0, q1, samples=400)
+    strip = ElasticStrip(robot, np.stack([q0, q1]), 2, StripParams(min_configs=2))
+    assert not strip.certify(ObstacleSet.from_obstacles([]))[0]
