@@ -25,6 +25,9 @@ from .kinematics import BatchKinematics, joint_kinds, motion_bound_coefficients,
 from .robot import Robot
 
 _CACHE_SIZE = 4096
+#: Subtracted from coal's GJK distances [m]: they are accurate to about 1e-6 m, and a lower
+#: bound must stay one.
+GJK_TOLERANCE = 1e-5
 
 
 def _hull_model(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
@@ -110,7 +113,7 @@ class SelfCollision:
             q[v] = x
             pin.forwardKinematics(model, data, q)
             pin.updateGeometryPlacements(model, data, self._hulls, gd)
-            return pin.computeDistance(self._hulls, gd, k).min_distance
+            return pin.computeDistance(self._hulls, gd, k).min_distance - GJK_TOLERANCE
 
         x, d = lo, distance(lo)
         for _ in range(max_samples):
@@ -174,7 +177,7 @@ class SelfCollision:
                 if placed != c:
                     pin.updateGeometryPlacements(self._model, kin.data(c), self._hulls, gd)
                     placed = c
-                hit = pin.computeDistance(self._hulls, gd, int(p)).min_distance
+                hit = pin.computeDistance(self._hulls, gd, int(p)).min_distance - GJK_TOLERANCE
                 self._cache[key] = hit
                 if len(self._cache) > _CACHE_SIZE:
                     self._cache.popitem(last=False)
