@@ -81,6 +81,13 @@ class ProtectiveHulls:
         self._rho = [np.full((n, S, 2**L), np.nan) for L in range(max_level + 1)]
         self.level = np.zeros((n, S), dtype=int)  # finest level requested per (config, spine), for display
 
+    def take(self, idx: np.ndarray) -> ProtectiveHulls:
+        """The hulls of configurations ``idx`` only, with every bubble already computed."""
+        out = ProtectiveHulls(self.A[idx], self.B[idx], self.r, self.obstacles, self.max_level)
+        out._rho = [r[idx] for r in self._rho]
+        out.level = self.level[idx]
+        return out
+
     @staticmethod
     def _tau(L: int) -> np.ndarray:
         return (np.arange(2**L) + 0.5) / 2**L

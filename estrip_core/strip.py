@@ -365,11 +365,7 @@ class ElasticStrip:
         # A new pair (k-1, k+1) was certified above; every other pair keeps its answer.
         adjacent = np.diff(idx) == 1
         cert.connected = np.where(adjacent, cert.connected[idx[:-1]], True)
-        level = cert.hulls.level[idx]
-        rho = [r[idx] for r in cert.hulls._rho]
-        hulls = ProtectiveHulls(cert.A, cert.B, self._radius, cert.hulls.obstacles, cert.hulls.max_level)
-        hulls._rho, hulls.level = rho, level
-        cert.hulls = hulls
+        cert.hulls = cert.hulls.take(idx)
         return idx
 
     def _uncertified_state(self, world: ObstacleSet, t0: float) -> StripState:
