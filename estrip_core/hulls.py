@@ -9,8 +9,9 @@ more near obstacles: each body uses the coarsest level that certifies it.
 Connectedness, soundly, including rotation. Let the configurations q_i, q_j be joined by the
 straight joint-space motion q(s), s in [0, 1] (what a controller interpolating the strip does).
 A spine end p moves along a curve of length at most L = C @ |q_j - q_i| (chain-length bound,
-:func:`kinematics.motion_bound_coefficients`); its distance to the chord between its end
-positions is then at most ``delta = sqrt(L**2 - c**2) / 2`` (c the chord length), because
+:func:`kinematics.motion_bound_coefficients`); at every s its distance to the point
+``m_s = (1-s) p0 + s p1`` of the chord between its end positions is then at most
+``delta = sqrt(L**2 - c**2) / 2`` (c the chord length), because
 ``(1-s)|x-p0|**2 + s|x-p1|**2 = |x-m_s|**2 + s(1-s)c**2`` with ``|x-p0| <= sL``, ``|x-p1| <= (1-s)L``.
 So at every s the body lies within ``r + delta`` of the bilinear patch swept by the straight
 interpolation of its spine ends. A point of that patch at cell k is within
@@ -37,7 +38,7 @@ MAX_LEVEL = 4
 
 
 def rotation_bound(arc_length: np.ndarray, chord: np.ndarray) -> np.ndarray:
-    """Largest distance of a point's true path from its chord, ``sqrt(L^2 - c^2) / 2`` [m].
+    """Largest distance of a point's true path at s from the chord point at s, ``sqrt(L^2 - c^2) / 2`` [m].
 
     Args:
         arc_length: upper bound L on the path length [m], any shape.

@@ -1,6 +1,7 @@
 """Self-collision certificates between consecutive configurations.
 
-For each collision pair of the robot's model (adjacent links are already excluded there) a lower
+For each collision pair of the robot's model (as the model lists them: most exclude adjacent links,
+z1's does not, so its always-touching stator/mover pair makes every z1 strip invalid) a lower
 bound on the distance between the two bodies is needed at every configuration: the capsule
 distance of their spines first (vectorised), and where that is too small to certify, coal's exact
 distance between the convex hulls of the real collision geometry (a hull contains its mesh, so
