@@ -77,3 +77,14 @@ def test_quaternion_convention_is_wxyz():
     # 90 degrees about z: x maps to y.
     R = wxyz_to_matrix(np.array([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)]))
     np.testing.assert_allclose(R @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+
+
+def test_moved_replaces_the_whole_pose_and_keeps_the_shape():
+    o = Obstacle(name="b", shape="box", size=np.array([0.2, 0.3, 0.4]), position=np.zeros(3))
+    m = o.moved(np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, 0.0, 2.0]))
+    np.testing.assert_allclose(m.position, [1, 2, 3])
+    np.testing.assert_allclose(m.wxyz, [0, 0, 0, 1])  # normalised
+    np.testing.assert_allclose(m.size, o.size)
+    np.testing.assert_allclose(o.position, 0.0)  # the original is untouched
+    with pytest.raises(SceneError, match="position"):
+        o.moved(np.array([np.nan, 0.0, 0.0]))
