@@ -1,17 +1,69 @@
-"""``estrip-app``: the live browser UI is not built yet; say so plainly instead of pretending."""
+"""``estrip-app``: serve the live elastic strip in the browser.
+
+    estrip-app [--host 127.0.0.1] [--port 8080] [--robot NAME] [--scene FILE] [--light] [--max-rate HZ]
+
+SIGTERM and Ctrl-C stop it cleanly. A bad scene or robot is one line on stderr and exit code 2.
+"""
 
 from __future__ import annotations
 
+import argparse
+import logging
+import signal
 import sys
+import threading
+
+from estrip_core import EstripError
+
+from .server import AppConfig, EstripApp
+
+
+def parse_args(argv: list[str] | None) -> AppConfig:
+    p = argparse.ArgumentParser(prog="estrip-app", description="Elastic strips, live in the browser (viser).")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback; viser has no login)")
+    p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
+    p.add_argument("--robot", default=None, help="robot name (see 'estrip robots'); default: the scene's")
+    p.add_argument("--scene", default=None, help="scene file (default: the shipped crossing scene)")
+    p.add_argument("--light", action="store_true", help="show collision meshes instead of visual meshes")
+    p.add_argument("--max-rate", type=float, default=None, metavar="HZ", help="cap the strip update rate")
+    p.add_argument("--no-animate", action="store_true", help="start with scripted obstacle motion paused")
+    a = p.parse_args(argv)
+    if not 0 <= a.port <= 65535:
+        p.error(f"--port must be in 0..65535, got {a.port}")
+    if a.max_rate is not None and not a.max_rate > 0:
+        p.error(f"--max-rate must be > 0, got {a.max_rate}")
+    return AppConfig(
+        host=a.host,
+        port=a.port,
+        robot=a.robot,
+        scene=a.scene,
+        light_geometry=a.light,
+        max_rate_hz=a.max_rate,
+        animate=not a.no_animate,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
-    print(
-        "estrip-app: the live browser app is not implemented yet; "
-        "run scenes headless with 'estrip run static/scenes/crossing.json'",
-        file=sys.stderr,
-    )
-    return 2
+    config = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    for noisy in ("websockets", "viser", "trimesh"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        app = EstripApp(config).start()
+    except EstripError as exc:
+        print(f"estrip-app: {exc}", file=sys.stderr)
+        return 2
+    print(f"estrip-app: open {app.url} in a browser (Ctrl-C stops)", flush=True)
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        app.stop()
+    print("estrip-app: stopped", flush=True)
+    return 0
 
 
 if __name__ == "__main__":

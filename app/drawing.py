@@ -1,0 +1,275 @@
+"""The 3D scene: nodes created once, then updated in place from loop snapshots.
+
+What is drawn (paper Fig. 7): the robot at its current configuration, a few translucent ghost
+robots along the strip, the strip itself as line segments joining each joint frame across
+consecutive configurations, the protective hulls' bubbles as one batched translucent sphere
+mesh, and the obstacles as solid shapes under transform gizmos. Consecutive hulls are coloured
+by connectedness: green connected, red not.
+
+Only the publisher thread calls :meth:`SceneView.update`; drag callbacks arrive on viser's
+thread pool and go straight to the Inbox.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+import viser
+
+from estrip_core import Obstacle, Robot, StripState
+
+from .geometry import BodyMesh, obstacle_mesh, placements, robot_meshes
+
+GREEN = np.array([40, 170, 70], np.uint8)
+RED = np.array([225, 45, 45], np.uint8)
+GHOSTS = 4
+OBSTACLE_COLOR = (230, 150, 40)
+SELECTED_COLOR = (250, 210, 60)
+
+
+@dataclass(frozen=True)
+class Display:
+    """What the user chose to see."""
+
+    bubbles: bool = True
+    lines: bool = True
+    ghosts: bool = True
+    robot: bool = True
+    light_geometry: bool = False
+
+
+def hull_pair_colors(connected: np.ndarray) -> np.ndarray:
+    """Colour of each pair of consecutive hulls: (n-1, 3) uint8, green connected, red not."""
+    return np.where(np.asarray(connected, bool)[:, None], GREEN, RED).astype(np.uint8)
+
+
+def strip_segments(joint_positions: np.ndarray, connected: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The strip's lines: each joint frame joined across consecutive configurations.
+
+    Args:
+        joint_positions: (n, J, 3) [m].
+        connected: (n-1,) bool.
+
+    Returns:
+        points (N, 2, 3) float32 and colours (N, 2, 3) uint8, N = (n-1) J.
+    """
+    jp = np.asarray(joint_positions, np.float32)
+    n, J = jp.shape[:2]
+    if n < 2:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    points = np.stack([jp[:-1], jp[1:]], axis=2).reshape(-1, 2, 3)
+    colors = np.repeat(hull_pair_colors(connected)[:, None, None, :], J, axis=1)
+    colors = np.broadcast_to(colors, (n - 1, J, 2, 3)).reshape(-1, 2, 3)
+    return points, np.ascontiguousarray(colors)
+
+
+def bubble_instances(state: StripState, cap: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The bubbles as sphere instances: centres (B, 3), radii (B,) capped at ``cap`` [m] for
+    display (free space is unbounded without obstacles), colours (B, 3): red when a hull pair
+    the bubble's configuration belongs to is not connected, and opacity multipliers (B,):
+    faint where the bubble is capped (nothing within ``cap``), strong where an obstacle is near."""
+    b = state.bubbles
+    radius = np.minimum(np.asarray(b.radius, float), cap)
+    ok = np.ones(state.n_configs, bool)
+    bad = ~np.asarray(state.connected, bool)
+    ok[:-1] &= ~bad
+    ok[1:] &= ~bad
+    colors = np.where(ok[np.asarray(b.config, int)][:, None], GREEN, RED).astype(np.uint8)
+    opacity = np.where(np.asarray(b.radius, float) < cap, 1.0, 0.25).astype(np.float32)
+    return np.asarray(b.centre, np.float32), radius.astype(np.float32), colors, opacity
+
+
+def ghost_indices(n: int, k: int = GHOSTS) -> np.ndarray:
+    """Indices of ``k`` configurations spread inside a strip of ``n`` (ends excluded when possible)."""
+    if n <= 2:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, k + 2).round().astype(int)[1:-1])
+
+
+class SceneView:
+    """Owns the scene nodes of one viser server."""
+
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        scene = server.scene
+        scene.add_grid("/grid", width=8, height=6, cell_size=0.5, position=(1.5, 0.0, 0.0))
+        sphere = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
+        self._sphere = (np.asarray(sphere.vertices, np.float32), np.asarray(sphere.faces, np.uint32))
+        self.lines = scene.add_line_segments(
+            "/strip/lines", np.zeros((1, 2, 3), np.float32), (40, 170, 70), thickness=0.012
+        )
+        self.bubbles = scene.add_batched_meshes_simple(
+            "/strip/bubbles",
+            *self._sphere,
+            batched_wxyzs=np.array([[1.0, 0, 0, 0]], np.float32),
+            batched_positions=np.zeros((1, 3), np.float32),
+            batched_scales=np.zeros(1, np.float32),
+            opacity=0.3,
+            cast_shadow=False,
+            receive_shadow=False,
+            lod="off",
+        )
+        self._n_bubbles = 1
+        self.robot_nodes: list[tuple[BodyMesh, viser.MeshHandle]] = []
+        self.ghost_nodes: list[tuple[BodyMesh, viser.BatchedMeshHandle]] = []
+        self._robot_key: tuple[str, bool] | None = None
+        self._robot: Robot | None = None
+        self._data = None
+        self.obstacles: dict[str, tuple[Obstacle, viser.TransformControlsHandle, viser.MeshHandle]] = {}
+        self.selected: str | None = None
+
+    # -- robot -----------------------------------------------------------------------------
+    def set_robot(self, robot: Robot, light_geometry: bool) -> None:
+        """(Re)create the robot and ghost nodes when the robot or the geometry choice changes."""
+        key = (robot.name, light_geometry)
+        if key == self._robot_key:
+            return
+        for _, h in self.robot_nodes + self.ghost_nodes:
+            h.remove()
+        scene = self.server.scene
+        shown = robot.collision_model if light_geometry else robot.visual_model
+        self.robot_nodes = [
+            (m, scene.add_mesh_simple(f"/robot/{m.index}", m.vertices, m.faces, color=m.color, flat_shading=False))
+            for m in robot_meshes(shown)
+        ]
+        one = np.zeros((1, 3), np.float32)
+        self.ghost_nodes = [
+            (
+                m,
+                scene.add_batched_meshes_simple(
+                    f"/ghosts/{m.index}",
+                    m.vertices,
+                    m.faces,
+                    batched_wxyzs=np.array([[1.0, 0, 0, 0]], np.float32),
+                    batched_positions=one,
+                    batched_colors=(120, 160, 230),
+                    opacity=0.25,
+                    cast_shadow=False,
+                    receive_shadow=False,
+                    lod="off",
+                ),
+            )
+            for m in robot_meshes(robot.collision_model)
+        ]
+        self._robot_key = key
+        self._robot = robot
+        self._data = (
+            robot.model.createData(),
+            robot.visual_model.createData(),
+            robot.collision_model.createData(),
+        )
+
+    def _place_robot(self, q: np.ndarray, show: bool) -> None:
+        robot = self._robot
+        assert robot is not None and self._data is not None
+        light = self._robot_key is not None and self._robot_key[1]
+        gm = robot.collision_model if light else robot.visual_model
+        gd = self._data[2] if light else self._data[1]
+        pos, wxyz = placements(robot.model, gm, q[None], self._data[0], gd)
+        for m, h in self.robot_nodes:
+            h.visible = show
+            if show:
+                h.position = pos[0, m.index]
+                h.wxyz = wxyz[0, m.index]
+
+    def _place_ghosts(self, Q: np.ndarray, show: bool) -> None:
+        robot = self._robot
+        assert robot is not None and self._data is not None
+        if not show or len(Q) == 0:
+            for _, h in self.ghost_nodes:
+                h.visible = False
+            return
+        pos, wxyz = placements(robot.model, robot.collision_model, Q, self._data[0], self._data[2])
+        for m, h in self.ghost_nodes:
+            h.visible = True
+            h.batched_positions = pos[:, m.index].astype(np.float32)
+            h.batched_wxyzs = wxyz[:, m.index].astype(np.float32)
+
+    # -- obstacles -------------------------------------------------------------------------
+    def sync_obstacles(
+        self,
+        obstacles: tuple[Obstacle, ...],
+        moving: bool,
+        on_drag: Callable[[str, np.ndarray, np.ndarray, object], None],
+        on_click: Callable[[str], None],
+        rebuild: bool = False,
+    ) -> None:
+        """Create gizmos for new obstacles, remove gone ones, and move scripted ones.
+
+        A gizmo is only moved from here while its obstacle follows a script (``moving``);
+        otherwise the gizmo *is* the obstacle's pose and writing it back would fight the user.
+        ``rebuild`` recreates every gizmo (a new scene was loaded: poses come from the file).
+        """
+        names = {o.name for o in obstacles} if not rebuild else set()
+        for name in [n for n in self.obstacles if n not in names]:
+            _, ctl, _ = self.obstacles.pop(name)
+            ctl.remove()
+        for o in obstacles:
+            entry = self.obstacles.get(o.name)
+            if entry is not None and _same_shape(entry[0], o):
+                _, ctl, mesh = entry
+                if moving and o.motion is not None:
+                    ctl.position, ctl.wxyz = o.position, o.wxyz
+                self.obstacles[o.name] = (o, ctl, mesh)
+                continue
+            if entry is not None:
+                entry[1].remove()
+            self.obstacles[o.name] = self._add_obstacle(o, on_drag, on_click)
+        for name, (_, _, mesh) in self.obstacles.items():
+            mesh.color = SELECTED_COLOR if name == self.selected else OBSTACLE_COLOR
+
+    def _add_obstacle(
+        self,
+        o: Obstacle,
+        on_drag: Callable[[str, np.ndarray, np.ndarray, object], None],
+        on_click: Callable[[str], None],
+    ) -> tuple[Obstacle, viser.TransformControlsHandle, viser.MeshHandle]:
+        scene = self.server.scene
+        size = o.radius if o.shape != "box" else float(np.max(o.size)) / 2
+        ctl = scene.add_transform_controls(
+            f"/obstacles/{o.name}", scale=max(0.35, 1.6 * size), position=o.position, wxyz=o.wxyz
+        )
+        vertices, faces = obstacle_mesh(o)
+        mesh = scene.add_mesh_simple(f"/obstacles/{o.name}/shape", vertices, faces, color=OBSTACLE_COLOR)
+        name = o.name
+
+        @ctl.on_update
+        def _(event) -> None:
+            on_drag(name, np.array(event.target.position), np.array(event.target.wxyz), event.client)
+
+        @mesh.on_click
+        def _(event) -> None:
+            on_click(name)
+
+        return o, ctl, mesh
+
+    # -- every frame -----------------------------------------------------------------------
+    def update(self, state: StripState | None, display: Display, d0: float) -> None:
+        """Draw ``state``. Call inside ``server.atomic()``."""
+        if state is None or self._robot is None:
+            return
+        Q = np.asarray(state.configurations)
+        self._place_robot(Q[0], display.robot)
+        self._place_ghosts(Q[ghost_indices(len(Q))], display.ghosts)
+        points, colors = strip_segments(state.joint_positions, state.connected)
+        self.lines.visible = display.lines and len(points) > 0
+        if display.lines and len(points) > 0:
+            self.lines.points = points
+            self.lines.colors = colors
+        centres, radii, bubble_colors, bubble_opacity = bubble_instances(state, cap=d0)
+        self.bubbles.visible = display.bubbles and len(centres) > 0
+        if display.bubbles and len(centres) > 0:
+            if len(centres) != self._n_bubbles:  # a new instance count: every per-instance array at once
+                self.bubbles.batched_wxyzs = np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (len(centres), 1))
+                self._n_bubbles = len(centres)
+            self.bubbles.batched_positions = centres
+            self.bubbles.batched_scales = radii
+            self.bubbles.batched_colors = bubble_colors
+            self.bubbles.batched_opacities = bubble_opacity
+
+
+def _same_shape(a: Obstacle, b: Obstacle) -> bool:
+    return a.shape == b.shape and a.radius == b.radius and a.length == b.length and np.array_equal(a.size, b.size)

@@ -1,0 +1,147 @@
+"""Display geometry: robot meshes as vertex/face arrays, and the one quaternion conversion.
+
+Pinocchio stores rotations as matrices (and quaternions as xyzw); viser takes wxyz. Every
+conversion the app makes goes through :func:`matrix_to_wxyz` here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+import trimesh
+
+from estrip_core import Obstacle
+
+
+def matrix_to_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (w, x, y, z) of rotation matrices.
+
+    Args:
+        R: rotations, shape (..., 3, 3).
+
+    Returns:
+        Quaternions, shape (..., 4), w >= 0.
+    """
+    R = np.asarray(R, float)
+    flat = R.reshape(-1, 3, 3)
+    out = np.empty((len(flat), 4))
+    for k, m in enumerate(flat):
+        xyzw = pin.Quaternion(m).coeffs()  # Pinocchio's order: x, y, z, w
+        q = np.array([xyzw[3], xyzw[0], xyzw[1], xyzw[2]])
+        out[k] = q if q[0] >= 0 else -q
+    return out.reshape(*R.shape[:-2], 4)
+
+
+@dataclass(frozen=True)
+class BodyMesh:
+    """One geometry object of a robot, ready to draw.
+
+    Attributes:
+        name: the geometry object's name (unique in its model).
+        index: its index in the GeometryModel (for ``GeometryData.oMg``).
+        vertices: mesh vertices in the geometry frame [m], shape (V, 3), float32.
+        faces: triangle indices, shape (F, 3), uint32.
+        color: RGB in 0..255, shape (3,).
+    """
+
+    name: str
+    index: int
+    vertices: np.ndarray
+    faces: np.ndarray
+    color: tuple[int, int, int]
+
+
+def _primitive(geometry: coal.CollisionGeometry) -> trimesh.Trimesh | None:
+    if isinstance(geometry, coal.Box):
+        return trimesh.creation.box(extents=2 * np.asarray(geometry.halfSide))
+    if isinstance(geometry, coal.Sphere):
+        return trimesh.creation.icosphere(subdivisions=2, radius=geometry.radius)
+    if isinstance(geometry, coal.Cylinder):
+        return trimesh.creation.cylinder(radius=geometry.radius, height=2 * geometry.halfLength, sections=24)
+    if isinstance(geometry, coal.Capsule):
+        return trimesh.creation.capsule(height=2 * geometry.halfLength, radius=geometry.radius, count=[12, 12])
+    return None
+
+
+def _mesh(obj: pin.GeometryObject) -> trimesh.Trimesh | None:
+    mesh = _primitive(obj.geometry)
+    if mesh is not None:
+        return mesh
+    if not obj.meshPath:
+        return None
+    loaded = trimesh.load(obj.meshPath, force="mesh")
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        return None
+    loaded.apply_scale(np.asarray(obj.meshScale, float))
+    return loaded
+
+
+def robot_meshes(geometry_model: pin.GeometryModel) -> list[BodyMesh]:
+    """The drawable meshes of a geometry model (visual or collision), in model order.
+
+    Geometry a mesh cannot be made of (e.g. an unreadable file) is skipped, not fatal: the
+    display is for people, collision checking does not depend on it.
+    """
+    out = []
+    for index, obj in enumerate(geometry_model.geometryObjects):
+        try:
+            mesh = _mesh(obj)
+        except Exception:  # noqa: BLE001 - a broken display mesh must not stop the app
+            mesh = None
+        if mesh is None:
+            continue
+        rgb = np.clip(np.asarray(obj.meshColor[:3], float), 0, 1)
+        if rgb.max() < 0.05:  # unset colour (black): a neutral grey reads better
+            rgb = np.array([0.55, 0.58, 0.62])
+        out.append(
+            BodyMesh(
+                name=obj.name,
+                index=index,
+                vertices=np.asarray(mesh.vertices, np.float32),
+                faces=np.asarray(mesh.faces, np.uint32),
+                color=tuple(int(c) for c in (255 * rgb).round()),
+            )
+        )
+    return out
+
+
+def placements(
+    model: pin.Model, geometry_model: pin.GeometryModel, q: np.ndarray, data=None, geometry_data=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """World poses of every geometry object at configurations ``q``.
+
+    Args:
+        q: configurations, shape (K, nq).
+
+    Returns:
+        positions (K, G, 3) [m] and wxyz (K, G, 4), G the number of geometry objects.
+    """
+    q = np.atleast_2d(np.asarray(q, float))
+    data = data if data is not None else model.createData()
+    geometry_data = geometry_data if geometry_data is not None else geometry_model.createData()
+    G = len(geometry_model.geometryObjects)
+    pos = np.zeros((len(q), G, 3))
+    rot = np.zeros((len(q), G, 3, 3))
+    for k, qk in enumerate(q):
+        pin.forwardKinematics(model, data, qk)
+        pin.updateGeometryPlacements(model, data, geometry_model, geometry_data)
+        for g, M in enumerate(geometry_data.oMg):
+            pos[k, g] = M.translation
+            rot[k, g] = M.rotation
+    return pos, matrix_to_wxyz(rot)
+
+
+def obstacle_mesh(o: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) and faces (F, 3) of an obstacle in its own frame (for capsules and cylinders)."""
+    if o.shape == "capsule":
+        m = trimesh.creation.capsule(height=o.length, radius=o.radius, count=[16, 16])
+    elif o.shape == "cylinder":
+        m = trimesh.creation.cylinder(radius=o.radius, height=o.length, sections=32)
+    elif o.shape == "box":
+        m = trimesh.creation.box(extents=o.size)
+    else:
+        m = trimesh.creation.icosphere(subdivisions=3, radius=o.radius)
+    return np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32)

@@ -1,0 +1,191 @@
+"""The Inbox: where GUI and drag callbacks leave what the user wants, for the loop to read.
+
+Callbacks run on viser's thread pool, concurrently with each other and with the loop. They never
+touch the strip; they replace whole values here under a lock held for microseconds (a dragged
+pose is one value: position and orientation together, never one then the other). The loop takes
+one consistent :class:`Controls` snapshot per update: latest value wins.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from estrip_core import Obstacle, SceneError, StripParams
+
+#: Obstacles must stay within this distance of the origin [m] (a pose beyond is a client bug).
+WORKSPACE_LIMIT = 50.0
+
+
+@dataclass(frozen=True)
+class BuildRequest:
+    """A request to replace what the loop runs (a scene preset, another robot, another task mode).
+
+    Attributes:
+        ident: increasing request number; only the newest request is ever adopted.
+        label: what is being built, for the status line.
+        build: builds the new setup (slow: robot load, strip construction); runs off the loop.
+        keep_world: True to keep the obstacles and gains the user has now (robot switch);
+            False to take the new scene's (preset load).
+    """
+
+    ident: int
+    label: str
+    build: Callable[[], Any]
+    keep_world: bool
+
+
+@dataclass(frozen=True)
+class Controls:
+    """Everything the user controls, one consistent value per loop update.
+
+    Attributes:
+        obstacles: the obstacles as placed (with their scripted motion unless dragged).
+        world_version: increases whenever ``obstacles`` changes (the loop rebuilds its world).
+        params: strip gains, validated.
+        animate: whether scripted obstacle motion plays.
+        reset: number of reset requests so far (the loop resets when it grows).
+        build: the newest pending build request, or None.
+    """
+
+    obstacles: tuple[Obstacle, ...]
+    world_version: int
+    params: StripParams
+    animate: bool
+    reset: int
+    build: BuildRequest | None
+
+
+def check_pose(position: Any, wxyz: Any) -> tuple[np.ndarray, np.ndarray]:
+    """A dragged pose as float arrays, or SceneError saying what is wrong with it.
+
+    Args:
+        position: (3,) [m], within ``WORKSPACE_LIMIT`` of the origin.
+        wxyz: (4,) quaternion, not zero (normalised here).
+    """
+    try:
+        p = np.asarray(position, dtype=float).reshape(3)
+        q = np.asarray(wxyz, dtype=float).reshape(4)
+    except (TypeError, ValueError):
+        raise SceneError("a pose needs a position (x, y, z) and a quaternion (w, x, y, z)") from None
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+        raise SceneError("pose is not finite (NaN or infinity)")
+    if np.linalg.norm(p) > WORKSPACE_LIMIT:
+        raise SceneError(f"position is more than {WORKSPACE_LIMIT:g} m from the origin")
+    n = np.linalg.norm(q)
+    if n < 1e-9:
+        raise SceneError("orientation quaternion is zero")
+    return p, q / n
+
+
+class Inbox:
+    """Thread-safe store of the user's latest wishes. Every method holds the lock briefly."""
+
+    def __init__(self, obstacles: tuple[Obstacle, ...], params: StripParams, animate: bool = True):
+        self._lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._c = Controls(
+            obstacles=tuple(obstacles), world_version=0, params=params, animate=animate, reset=0, build=None
+        )
+
+    def snapshot(self) -> Controls:
+        """The current controls (a frozen value; safe to keep)."""
+        with self._lock:
+            return self._c
+
+    def _update(self, **changes) -> Controls:
+        with self._lock:
+            if "obstacles" in changes:
+                changes["world_version"] = self._c.world_version + 1
+            self._c = replace(self._c, **changes)
+            return self._c
+
+    # -- gains -------------------------------------------------------------------------------
+    def set_param(self, name: str, value: float) -> StripParams:
+        """Replace one gain. Raises ParameterError (nothing changes) for a bad name or value."""
+        with self._lock:
+            params = self._c.params.replace(**{name: value})
+            self._c = replace(self._c, params=params)
+            return params
+
+    def set_params(self, params: StripParams) -> None:
+        self._update(params=params)
+
+    # -- obstacles ---------------------------------------------------------------------------
+    def move_obstacle(self, name: str, position: Any, wxyz: Any) -> Obstacle:
+        """Place obstacle ``name`` at a whole new pose; it stops following its script.
+
+        Raises:
+            SceneError: unknown name or bad pose (nothing changes).
+        """
+        p, q = check_pose(position, wxyz)
+        with self._lock:
+            obstacles = list(self._c.obstacles)
+            for i, o in enumerate(obstacles):
+                if o.name == name:
+                    obstacles[i] = replace(o.moved(p, q), motion=None)
+                    break
+            else:
+                raise SceneError(f"no obstacle named {name!r}")
+            self._c = replace(self._c, obstacles=tuple(obstacles), world_version=self._c.world_version + 1)
+            return obstacles[i]
+
+    def add_obstacle(self, obstacle: Obstacle) -> None:
+        """Add an obstacle; its name must be new. Raises SceneError otherwise."""
+        check_pose(obstacle.position, obstacle.wxyz)
+        with self._lock:
+            if any(o.name == obstacle.name for o in self._c.obstacles):
+                raise SceneError(f"an obstacle named {obstacle.name!r} exists already")
+            self._c = replace(
+                self._c, obstacles=(*self._c.obstacles, obstacle), world_version=self._c.world_version + 1
+            )
+
+    def remove_obstacle(self, name: str) -> None:
+        """Remove obstacle ``name``. Raises SceneError when there is none."""
+        with self._lock:
+            kept = tuple(o for o in self._c.obstacles if o.name != name)
+            if len(kept) == len(self._c.obstacles):
+                raise SceneError(f"no obstacle named {name!r}")
+            self._c = replace(self._c, obstacles=kept, world_version=self._c.world_version + 1)
+
+    def unique_name(self, stem: str) -> str:
+        """A fresh obstacle name ``stem_N``."""
+        with self._lock:
+            names = {o.name for o in self._c.obstacles}
+        for k in itertools.count(1):
+            if f"{stem}_{k}" not in names:
+                return f"{stem}_{k}"
+        raise AssertionError("unreachable")
+
+    # -- modes and commands --------------------------------------------------------------------
+    def set_animate(self, on: bool) -> None:
+        self._update(animate=bool(on))
+
+    def request_reset(self) -> None:
+        with self._lock:
+            self._c = replace(self._c, reset=self._c.reset + 1)
+
+    def request_build(self, label: str, build: Callable[[], Any], keep_world: bool) -> int:
+        """Ask the loop to build and adopt a new setup; a newer request supersedes this one."""
+        with self._lock:
+            ident = next(self._ids)
+            self._c = replace(self._c, build=BuildRequest(ident, label, build, keep_world))
+            return ident
+
+    def finish_build(self, ident: int, obstacles: tuple[Obstacle, ...] | None, params: StripParams | None) -> None:
+        """Called by the loop when request ``ident`` is done: clear it and, for a preset, take its world."""
+        with self._lock:
+            changes: dict[str, Any] = {}
+            if self._c.build is not None and self._c.build.ident == ident:
+                changes["build"] = None
+            if obstacles is not None:
+                changes["obstacles"] = tuple(obstacles)
+                changes["world_version"] = self._c.world_version + 1
+            if params is not None:
+                changes["params"] = params
+            self._c = replace(self._c, **changes)

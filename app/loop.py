@@ -1,0 +1,291 @@
+"""The StripLoop: the one thread that owns the elastic strip and steps it as fast as it can.
+
+Each iteration reads one :class:`~app.inbox.Controls` value, advances the scripted obstacles in
+wall-clock time, calls ``strip.step(world, params)`` and publishes a frozen
+:class:`LoopSnapshot`. Nothing here waits for the UI: a robot or scene switch is built on a
+worker thread while the old strip keeps running, and an exception inside a step is caught,
+reported in the snapshot, and followed by a reset of the strip.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from estrip_core import ElasticStrip, Obstacle, ObstacleSet, Robot, Scene, StripParams, StripState, load_robot
+
+from .inbox import BuildRequest, Controls, Inbox
+
+log = logging.getLogger("estrip.app")
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What the loop runs.
+
+    Attributes:
+        scene: the scene it came from (plan, n_configs, task; its obstacles and gains are the
+            starting point the user then edits).
+        robot: the loaded robot (shared, read-only).
+        strip: the strip; only the loop thread touches it.
+    """
+
+    scene: Scene
+    robot: Robot
+    strip: ElasticStrip
+
+
+def build_setup(scene: Scene) -> Setup:
+    """Load the scene's robot and build its strip (slow: call off the loop).
+
+    Raises:
+        EstripError: the robot does not load or the plan does not fit it.
+    """
+    robot = load_robot(scene.robot)
+    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params)
+    return Setup(scene=scene, robot=robot, strip=strip)
+
+
+def default_plan(robot: Robot) -> np.ndarray:
+    """A plan for a robot that has no scene: the base drives 3 m along x with the arm at its
+    nominal posture; a fixed arm sweeps its first joint by 2 rad. Shape (2, nq)."""
+    q0 = robot.q_nominal.copy()
+    q1 = q0.copy()
+    if robot.joint_names[:2] == ["base_x", "base_y"]:
+        q1[0] += 3.0
+    else:
+        lo, hi = robot.lower[0], robot.upper[0]
+        q0[0] = max(lo + 0.05, q0[0] - 1.0)
+        q1[0] = min(hi - 0.05, q1[0] + 1.0)
+    return np.stack([q0, q1])
+
+
+def scene_for_robot(name: str, scene: Scene, obstacles: tuple[Obstacle, ...], params: StripParams) -> Scene:
+    """``scene`` moved to robot ``name`` with the world as it is now (for the robot dropdown)."""
+    if name == scene.robot:
+        return replace(scene, obstacles=obstacles, params=params)
+    robot = load_robot(name)
+    return replace(
+        scene,
+        robot=name,
+        path=default_plan(robot),
+        n_configs=max(scene.n_configs, 16),
+        task={"mode": "free"},
+        obstacles=obstacles,
+        params=params,
+        name=f"{scene.name}-{name}",
+    )
+
+
+@dataclass(frozen=True)
+class LoopSnapshot:
+    """What the loop shows the world after an update (frozen; the publisher and tests read it).
+
+    Attributes:
+        seq: update counter since start.
+        generation: increases each time a new setup (robot, scene, task) is adopted.
+        robot: the robot being run.
+        scene: the scene being run.
+        state: the strip's latest state (None before the first update of a setup).
+        obstacles: the obstacles as the update saw them, scripted ones at time ``t``.
+        params: the gains used.
+        animate: whether scripted motion is playing.
+        t: scripted-motion time [s].
+        loop_hz: smoothed update rate [Hz].
+        error: the latest error message (a failed step, a failed build), or None.
+        error_seq: increases with each new error.
+        building: label of a setup being built, or None.
+        insertions, removals: configurations inserted and removed since the setup was adopted.
+    """
+
+    seq: int
+    generation: int
+    robot: Robot
+    scene: Scene
+    state: StripState | None
+    obstacles: tuple[Obstacle, ...]
+    params: StripParams
+    animate: bool
+    t: float
+    loop_hz: float
+    error: str | None
+    error_seq: int
+    building: str | None
+    insertions: int = 0
+    removals: int = 0
+
+
+def motion_period(obstacles: tuple[Obstacle, ...], duration: float) -> float:
+    """Scripted motion repeats with this period [s]: the scene's duration, or longer if a keyframe is later."""
+    last = max((float(o.motion[-1, 0]) for o in obstacles if o.motion is not None), default=0.0)
+    return max(duration, last + 0.5, 1.0)
+
+
+def obstacles_at(obstacles: tuple[Obstacle, ...], t: float) -> tuple[Obstacle, ...]:
+    """The obstacles with scripted ones placed where their script has them at ``t`` [s]."""
+    return tuple(o if o.motion is None else o.moved(o.position_at(t)) for o in obstacles)
+
+
+class StripLoop:
+    """The loop thread. ``start()``, then read :attr:`latest`; ``stop()`` joins it.
+
+    Args:
+        inbox: where the user's wishes arrive.
+        setup: what to run first.
+        max_rate_hz: optional cap on the update rate (None: as fast as it can).
+    """
+
+    def __init__(self, inbox: Inbox, setup: Setup, max_rate_hz: float | None = None):
+        if max_rate_hz is not None and not (math.isfinite(max_rate_hz) and max_rate_hz > 0):
+            raise ValueError(f"max_rate_hz must be a positive number, got {max_rate_hz!r}")
+        self.inbox = inbox
+        self._setup = setup
+        self._max_rate_hz = max_rate_hz
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="StripLoop", daemon=True)
+        self._builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="StripBuild")
+        self._pending: tuple[BuildRequest, Future] | None = None
+        self._generation = 0
+        self._seq = 0
+        self._t = 0.0
+        self._hz = 0.0
+        self._error: str | None = None
+        self._error_seq = 0
+        self._reset_seen = inbox.snapshot().reset
+        self._world_key: tuple[int, float | None] | None = None
+        self._world: ObstacleSet | None = None
+        self._world_obstacles: tuple[Obstacle, ...] = ()
+        self._state: StripState | None = None
+        self._insertions = self._removals = 0
+        self._latest = self._snapshot(inbox.snapshot(), None)
+        self.step_errors = 0
+
+    # -- public ----------------------------------------------------------------------------
+    @property
+    def latest(self) -> LoopSnapshot:
+        """The newest snapshot (a reference read: never blocks)."""
+        return self._latest
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop the thread and wait up to ``timeout`` s for it."""
+        self._stop.set()
+        self._thread.join(timeout)
+        self._builder.shutdown(wait=False, cancel_futures=True)
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    # -- the loop ---------------------------------------------------------------------------
+    def _run(self) -> None:
+        last = time.perf_counter()
+        while not self._stop.is_set():
+            c = self.inbox.snapshot()
+            self._handle_build(c)
+            now = time.perf_counter()
+            dt, last = now - last, now
+            if c.animate:
+                self._t += dt
+            self._step(c)
+            if dt > 0:
+                self._hz = 1.0 / dt if self._hz == 0 else 0.95 * self._hz + 0.05 / dt
+            self._latest = self._snapshot(c, self._state)
+            if self._max_rate_hz is not None:
+                spare = 1.0 / self._max_rate_hz - (time.perf_counter() - now)
+                if spare > 0:
+                    self._stop.wait(spare)
+            else:
+                time.sleep(0)  # hand the GIL to viser's and the publisher's threads
+
+    def _step(self, c: Controls) -> None:
+        world = self._world_for(c)
+        try:
+            self._state = self._setup.strip.step(world, c.params)
+            self._insertions += self._state.insertions
+            self._removals += self._state.removals
+        except Exception as exc:  # noqa: BLE001 - the loop must survive any step failure
+            self.step_errors += 1
+            log.exception("strip update failed; resetting the strip")
+            self._report(f"strip update failed ({type(exc).__name__}: {exc}); the strip was reset")
+            try:
+                self._setup.strip.reset()
+            except Exception:  # noqa: BLE001
+                log.exception("strip reset failed")
+            self._state = None
+            self._stop.wait(0.05)  # a persistent fault must not flood the log
+
+    def _world_for(self, c: Controls) -> ObstacleSet:
+        scripted = c.animate and any(o.motion is not None for o in c.obstacles)
+        period = motion_period(c.obstacles, self._setup.scene.duration)
+        t = math.fmod(self._t, period) if scripted else None
+        key = (c.world_version, t)
+        if key != self._world_key:
+            at = obstacles_at(c.obstacles, t if t is not None else math.fmod(self._t, period))
+            self._world_obstacles = at
+            self._world = ObstacleSet.from_obstacles(at)
+            self._world_key = key
+        assert self._world is not None
+        return self._world
+
+    def _handle_build(self, c: Controls) -> None:
+        if c.reset != self._reset_seen:
+            self._reset_seen = c.reset
+            self._setup.strip.reset()
+        request = c.build
+        if request is not None and (self._pending is None or self._pending[0].ident != request.ident):
+            self._pending = (request, self._builder.submit(request.build))
+        if self._pending is None or not self._pending[1].done():
+            return
+        request, future = self._pending
+        self._pending = None
+        try:
+            setup = future.result()
+        except Exception as exc:  # noqa: BLE001 - a failed load keeps the previous setup running
+            log.warning("could not load %s: %s", request.label, exc)
+            self._report(f"could not load {request.label}: {exc}; still running {self._setup.scene.robot}")
+            self.inbox.finish_build(request.ident, None, None)
+            return
+        self._setup = setup
+        self._generation += 1
+        self._state = None
+        self._insertions = self._removals = 0
+        self._t = 0.0
+        self._world_key = None
+        if request.keep_world:
+            self.inbox.finish_build(request.ident, None, None)
+        else:
+            self.inbox.finish_build(request.ident, setup.scene.obstacles, setup.scene.params)
+
+    def _report(self, message: str) -> None:
+        self._error = message
+        self._error_seq += 1
+
+    def _snapshot(self, c: Controls, state: StripState | None) -> LoopSnapshot:
+        self._seq += 1
+        pending = self._pending[0].label if self._pending is not None else (c.build.label if c.build else None)
+        return LoopSnapshot(
+            seq=self._seq,
+            generation=self._generation,
+            robot=self._setup.robot,
+            scene=self._setup.scene,
+            state=state,
+            obstacles=self._world_obstacles if self._world is not None else c.obstacles,
+            params=c.params,
+            animate=c.animate,
+            t=self._t,
+            loop_hz=self._hz,
+            error=self._error,
+            error_seq=self._error_seq,
+            building=pending,
+            insertions=self._insertions,
+            removals=self._removals,
+        )

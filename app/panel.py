@@ -1,0 +1,356 @@
+"""The GUI panel: gains, scene and robot choice, obstacles, display options and the status area.
+
+Widgets are created once per server and shared by every browser. Their callbacks run on
+viser's thread pool; they validate what a client sent, then replace whole values in the Inbox
+(or ask the loop for a new setup). A rejected value is put back and the sender told why.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+import viser
+
+from estrip_core import EstripError, Obstacle, ParameterError, StripParams, load_scene, robot_names
+from estrip_core.scene import SUPPORTED_TASK_MODES, shipped_scenes
+
+from .drawing import Display
+from .inbox import Inbox
+from .loop import LoopSnapshot, build_setup, scene_for_robot
+
+log = logging.getLogger("estrip.app")
+
+#: Gain sliders: parameter name -> (label, min, max, step). Only fields StripParams has are shown.
+GAIN_SLIDERS: dict[str, tuple[str, float, float, float]] = {
+    "k_c": ("k_c contraction", 0.0, 10.0, 0.05),
+    "k_r": ("k_r repulsion", 0.0, 10.0, 0.05),
+    "d0": ("d0 influence [m]", 0.05, 1.0, 0.01),
+    "k_posture": ("posture gain", 0.0, 10.0, 0.05),
+    "step": ("step size h", 0.5, 50.0, 0.5),
+}
+
+STATUS_COLORS = {
+    "valid": "#2b8a3e",
+    "invalid": "#c92a2a",
+    "replanning": "#e8590c",
+    "task_suspended": "#d9a400",
+}
+
+#: Seconds of history in the live plot.
+PLOT_SECONDS = 20.0
+
+
+def status_html(snap: LoopSnapshot) -> str:
+    """The coloured status badge a person reads at a glance."""
+    state = snap.state
+    status = "starting" if state is None else state.status
+    color = STATUS_COLORS.get(status, "#868e96")
+    extra = ""
+    if state is not None and state.held:
+        extra = " · holding last certified strip"
+    if snap.building:
+        extra += f" · loading {snap.building}…"
+    label = status.replace("_", " ").upper()
+    return (
+        f'<div style="padding:6px 10px;border-radius:6px;background:{color};color:white;'
+        f'font-weight:600;font-family:sans-serif" data-status="{status}">{label}'
+        f'<span style="font-weight:400">{extra}</span></div>'
+    )
+
+
+def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, removals: int) -> str:
+    """The numbers under the badge."""
+    state = snap.state
+    if state is None:
+        body = "waiting for the first update"
+    else:
+        c = state.min_clearance
+        clearance = "∞ (no obstacle)" if not math.isfinite(c) else f"{c * 100:.1f} cm"
+        body = (
+            f"**loop** {snap.loop_hz:,.0f} Hz · **display** {display_hz:.0f} Hz  \n"
+            f"**configurations** {state.n_configs} · **min clearance** {clearance}  \n"
+            f"**insertions / removals** {insertions} / {removals} · **update** {state.update_ms:.2f} ms"
+        )
+    if snap.error:
+        body += f"  \n⚠ {snap.error}"
+    return f"**{snap.scene.robot}** · {snap.scene.name}  \n{body}"
+
+
+class Panel:
+    """The GUI of one server.
+
+    Args:
+        server: the viser server.
+        inbox: where accepted values go.
+        latest: returns the loop's newest snapshot (for the scene and robot being run).
+        on_display: called with the new :class:`Display` when a display checkbox changes.
+    """
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        inbox: Inbox,
+        latest: Callable[[], LoopSnapshot],
+        on_display: Callable[[Display], None],
+        display: Display,
+    ):
+        self.server, self.inbox, self.latest = server, inbox, latest
+        self._on_display = on_display
+        self.display = display
+        self._lock = threading.Lock()
+        self._history: deque[tuple[float, float, float]] = deque(maxlen=400)
+        gui = server.gui
+        gui.configure_theme(control_width="medium")
+        snap = latest()
+
+        with gui.add_folder("Status"):
+            self.status = gui.add_html(status_html(snap))
+            self.metrics = gui.add_markdown(metrics_markdown(snap, 0.0, 0, 0))
+            self.plot = gui.add_uplot(
+                data=(np.zeros(2), np.zeros(2), np.zeros(2)),
+                series=(
+                    {"label": "t [s]"},
+                    {"label": "min clearance [m]", "stroke": "#2b8a3e", "width": 2, "scale": "m"},
+                    {"label": "loop [Hz]", "stroke": "#1c7ed6", "width": 2, "scale": "hz"},
+                ),
+                scales={"x": {"time": False}, "m": {"auto": True}, "hz": {"auto": True}},
+                axes=({}, {"scale": "m", "label": "m"}, {"scale": "hz", "side": 1, "label": "Hz"}),
+                aspect=2.0,
+            )
+
+        with gui.add_folder("Gains"):
+            self.sliders: dict[str, viser.GuiSliderHandle] = {}
+            for name, (label, lo, hi, step) in GAIN_SLIDERS.items():
+                if name not in StripParams.names():
+                    continue
+                value = float(np.clip(getattr(snap.params, name), lo, hi))
+                h = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=value)
+                h.on_update(self._param_callback(name, lo, hi))
+                self.sliders[name] = h
+            self._accepted: dict[str, float] = {n: float(h.value) for n, h in self.sliders.items()}
+
+        with gui.add_folder("Scene"):
+            presets = list(shipped_scenes())
+            initial_preset = snap.scene.name if snap.scene.name in presets else presets[0]
+            self.preset = gui.add_dropdown("preset", options=presets, initial_value=initial_preset)
+            self.preset.on_update(self._on_preset)
+            names = robot_names()
+            self.robot = gui.add_dropdown(
+                "robot", options=names, initial_value=snap.scene.robot if snap.scene.robot in names else names[0]
+            )
+            self.robot.on_update(self._on_robot)
+            mode = snap.scene.task.get("mode", "free")
+            self.task_mode = gui.add_dropdown(
+                "task mode",
+                options=list(SUPPORTED_TASK_MODES),
+                initial_value=mode if mode in SUPPORTED_TASK_MODES else SUPPORTED_TASK_MODES[0],
+            )
+            self.task_mode.on_update(self._on_task_mode)
+            self.animate = gui.add_checkbox("animate obstacles", initial_value=inbox.snapshot().animate)
+            self.animate.on_update(lambda e: self.inbox.set_animate(bool(e.target.value)))
+            self.reset = gui.add_button("reset strip", hint="Back to the planned path, sampled again.")
+            self.reset.on_click(lambda e: self.inbox.request_reset())
+            self.save = gui.add_button(
+                "save scene", hint="Download the scene as placed (estrip run and --scene take it)."
+            )
+            self.save.on_click(self._on_save)
+
+        with gui.add_folder("Obstacles"):
+            self.selected = gui.add_dropdown("selected", options=self._obstacle_options(), initial_value="(none)")
+            self.add_sphere = gui.add_button("add sphere")
+            self.add_sphere.on_click(lambda e: self._add("sphere", e.client))
+            self.add_box = gui.add_button("add box")
+            self.add_box.on_click(lambda e: self._add("box", e.client))
+            self.remove = gui.add_button("remove selected")
+            self.remove.on_click(self._on_remove)
+
+        with gui.add_folder("Display"):
+            self.show: dict[str, viser.GuiCheckboxHandle] = {}
+            for field in ("bubbles", "lines", "ghosts", "robot", "light_geometry"):
+                label = {"lines": "strip lines", "light_geometry": "light geometry (collision meshes)"}.get(
+                    field, field
+                )
+                h = gui.add_checkbox(label, initial_value=getattr(display, field))
+                h.on_update(self._display_callback(field))
+                self.show[field] = h
+
+    # -- helpers -----------------------------------------------------------------------------
+    @staticmethod
+    def tell(client: viser.ClientHandle | None, title: str, body: str, color: str = "red") -> None:
+        """Tell the client that sent something why it was not taken (no client: log only)."""
+        log.info("%s: %s", title, body)
+        if client is not None:
+            try:
+                client.add_notification(title, body, color=color, auto_close_seconds=6.0)
+            except Exception:  # noqa: BLE001 - the client may be gone already
+                log.debug("could not notify a client", exc_info=True)
+
+    def _obstacle_options(self) -> list[str]:
+        return ["(none)", *(o.name for o in self.inbox.snapshot().obstacles)]
+
+    def refresh_obstacles(self) -> None:
+        """Keep the selection dropdown's options in step with the obstacles."""
+        options = self._obstacle_options()
+        if list(self.selected.options) != options:
+            current = self.selected.value
+            self.selected.options = options
+            if current in options:
+                self.selected.value = current
+
+    # -- callbacks ---------------------------------------------------------------------------
+    def _param_callback(self, name: str, lo: float, hi: float):
+        def callback(event: viser.GuiEvent) -> None:
+            value = event.target.value
+            with self._lock:
+                previous = self._accepted[name]
+                try:
+                    v = float(value)
+                    if not math.isfinite(v) or v < lo or v > hi:
+                        raise ParameterError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
+                    self.inbox.set_param(name, v)
+                except (ParameterError, TypeError, ValueError) as exc:
+                    event.target.value = previous  # put the last good value back, for every browser
+                    self.tell(event.client, f"{name} not changed", str(exc))
+                    return
+                self._accepted[name] = v
+
+        return callback
+
+    def _display_callback(self, field: str):
+        def callback(event: viser.GuiEvent) -> None:
+            self.display = replace(self.display, **{field: bool(event.target.value)})
+            self._on_display(self.display)
+
+        return callback
+
+    def _on_preset(self, event: viser.GuiEvent) -> None:
+        name = event.target.value
+        presets = shipped_scenes()
+        if name not in presets:  # only the shipped files: never a path from a client
+            self.tell(event.client, "unknown preset", f"{name!r} is not a shipped scene")
+            return
+        if event.client is None and name == self.latest().scene.name:
+            return
+        try:
+            scene = load_scene(presets[name])
+        except EstripError as exc:
+            self.tell(event.client, f"cannot load {name}", str(exc))
+            return
+        self.inbox.request_build(f"scene {name}", lambda: build_setup(scene), keep_world=False)
+
+    def _on_robot(self, event: viser.GuiEvent) -> None:
+        name = event.target.value
+        snap = self.latest()
+        if name == snap.scene.robot:
+            return
+        if name not in robot_names():
+            self.tell(event.client, "unknown robot", f"{name!r} is not one of {', '.join(robot_names())}")
+            event.target.value = snap.scene.robot
+            return
+        c = self.inbox.snapshot()
+        scene = snap.scene
+        self.inbox.request_build(
+            f"robot {name}", lambda: build_setup(scene_for_robot(name, scene, c.obstacles, c.params)), keep_world=True
+        )
+
+    def _on_task_mode(self, event: viser.GuiEvent) -> None:
+        mode = event.target.value
+        snap = self.latest()
+        if mode == snap.scene.task.get("mode", "free"):
+            return
+        if mode not in SUPPORTED_TASK_MODES:
+            self.tell(event.client, "unknown task mode", f"{mode!r} is not one of {', '.join(SUPPORTED_TASK_MODES)}")
+            return
+        c = self.inbox.snapshot()
+        scene = replace(snap.scene, task={**snap.scene.task, "mode": mode}, obstacles=c.obstacles, params=c.params)
+        self.inbox.request_build(f"task mode {mode}", lambda: build_setup(scene), keep_world=True)
+
+    def current_scene(self):
+        """The scene as the user has it now: robot and plan being run, obstacles as placed, gains."""
+        snap, c = self.latest(), self.inbox.snapshot()
+        scripted = c.animate
+        obstacles = tuple(o if (scripted and o.motion is not None) else replace(o, motion=None) for o in c.obstacles)
+        return replace(snap.scene, obstacles=obstacles, params=c.params)
+
+    def _on_save(self, event: viser.GuiEvent) -> None:
+        scene = self.current_scene()
+        text = json.dumps(scene.to_dict(), indent=1)
+        if event.client is not None:
+            event.client.send_file_download(f"{scene.name}.json", text.encode(), save_immediately=True)
+
+    def _add(self, shape: str, client: viser.ClientHandle | None) -> None:
+        snap = self.latest()
+        name = self.inbox.unique_name(shape)
+        # Near the middle of the strip, above it, so that dragging it down bends the strip.
+        state = snap.state
+        centre = np.zeros(3) if state is None else np.asarray(state.joint_positions).reshape(-1, 3).mean(axis=0)
+        position = centre + np.array([0.0, 0.9, 0.3])
+        if shape == "sphere":
+            o = Obstacle(name=name, shape="sphere", radius=0.15, position=position)
+        else:
+            o = Obstacle(name=name, shape="box", size=np.array([0.3, 0.3, 0.3]), position=position)
+        try:
+            self.inbox.add_obstacle(o)
+        except EstripError as exc:
+            self.tell(client, f"cannot add {shape}", str(exc))
+            return
+        self.refresh_obstacles()
+        self.selected.value = name
+
+    def _on_remove(self, event: viser.GuiEvent) -> None:
+        name = self.selected.value
+        if name == "(none)":
+            self.tell(event.client, "nothing selected", "click an obstacle or pick it in 'selected'", color="yellow")
+            return
+        try:
+            self.inbox.remove_obstacle(name)
+        except EstripError as exc:
+            self.tell(event.client, "cannot remove", str(exc))
+        self.refresh_obstacles()
+        self.selected.value = "(none)"
+
+    def select(self, name: str) -> None:
+        """A click on an obstacle selects it."""
+        self.refresh_obstacles()
+        if name in self.selected.options:
+            self.selected.value = name
+
+    # -- from the publisher ------------------------------------------------------------------
+    def sync_to(self, snap: LoopSnapshot) -> None:
+        """After a new setup: show its robot, task mode and gains (programmatic, no client)."""
+        if self.robot.value != snap.scene.robot:
+            self.robot.value = snap.scene.robot
+        mode = snap.scene.task.get("mode", "free")
+        if mode in SUPPORTED_TASK_MODES and self.task_mode.value != mode:
+            self.task_mode.value = mode
+        with self._lock:
+            for name, h in self.sliders.items():
+                lo, hi = GAIN_SLIDERS[name][1:3]
+                v = float(np.clip(getattr(snap.params, name), lo, hi))
+                self._accepted[name] = v
+                if h.value != v:
+                    h.value = v
+        self.refresh_obstacles()
+
+    def show_status(self, snap: LoopSnapshot, display_hz: float, insertions: int, removals: int, now: float) -> None:
+        """Update the status area (inside the publisher's ``server.atomic()``)."""
+        self.status.content = status_html(snap)
+        self.metrics.content = metrics_markdown(snap, display_hz, insertions, removals)
+        if snap.state is not None:
+            c = snap.state.min_clearance
+            self._history.append((now, min(c, 1.0) if math.isfinite(c) else 1.0, snap.loop_hz))
+
+    def show_plot(self, now: float) -> None:
+        """Redraw the live plot of the last ``PLOT_SECONDS``."""
+        h = [x for x in self._history if x[0] >= now - PLOT_SECONDS]
+        if len(h) < 2:
+            return
+        a = np.array(h)
+        self.plot.data = (a[:, 0] - now, a[:, 1], a[:, 2])

@@ -1,0 +1,139 @@
+"""The application object: one viser server, one Inbox, one StripLoop, one Publisher.
+
+Tests use it in-process on port 0::
+
+    app = EstripApp(AppConfig(port=0))
+    app.start()
+    ...  # connect to app.url
+    app.stop()
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import viser
+
+from estrip_core import Scene, load_scene
+from estrip_core.scene import shipped_scenes
+
+from .drawing import Display, SceneView
+from .inbox import Inbox
+from .loop import StripLoop, build_setup, scene_for_robot
+from .panel import Panel
+from .publisher import Publisher
+
+log = logging.getLogger("estrip.app")
+
+#: The scene ``estrip-app`` opens without ``--scene``.
+DEFAULT_SCENE = "crossing"
+
+
+@dataclass(frozen=True)
+class AppConfig:
+    """How the app is served.
+
+    Attributes:
+        host: interface to bind; loopback by default (viser has no authentication).
+        port: TCP port; 0 picks a free one (tests).
+        robot: robot to run (None: the scene's).
+        scene: scene file (None: the default shipped scene).
+        light_geometry: show collision meshes instead of visual meshes (slow machines).
+        max_rate_hz: optional cap on the strip update rate [Hz] (None: as fast as it can).
+        display_hz: browser update rate [Hz].
+        animate: play the scene's scripted obstacle motion from the start.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    robot: str | None = None
+    scene: str | Path | None = None
+    light_geometry: bool = False
+    max_rate_hz: float | None = None
+    display_hz: float = 30.0
+    animate: bool = True
+
+
+def initial_scene(config: AppConfig) -> Scene:
+    """The scene to open, with ``config.robot`` applied. Raises EstripError for a bad file or robot."""
+    scene = load_scene(config.scene if config.scene is not None else shipped_scenes()[DEFAULT_SCENE])
+    if config.robot is not None and config.robot != scene.robot:
+        scene = scene_for_robot(config.robot, scene, scene.obstacles, scene.params)
+    return scene
+
+
+class EstripApp:
+    """The running app. ``start()`` returns once the server listens; it never waits for a browser."""
+
+    def __init__(self, config: AppConfig | None = None):
+        self.config = config or AppConfig()
+        self.server: viser.ViserServer | None = None
+        self.loop: StripLoop | None = None
+        self.publisher: Publisher | None = None
+        self.panel: Panel | None = None
+        self.view: SceneView | None = None
+        self.inbox: Inbox | None = None
+
+    @property
+    def port(self) -> int:
+        assert self.server is not None, "not started"
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.config.host if self.config.host not in ("0.0.0.0", "::") else "127.0.0.1"
+        return f"http://{host}:{self.port}"
+
+    def start(self) -> EstripApp:
+        """Load the scene (raises EstripError for a bad one, before anything listens), then serve."""
+        scene = initial_scene(self.config)
+        setup = build_setup(scene)
+        self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
+        self.loop = StripLoop(self.inbox, setup, max_rate_hz=self.config.max_rate_hz)
+        self.server = viser.ViserServer(host=self.config.host, port=self.config.port, label="Elastic Strips")
+        self.server.scene.set_up_direction("+z")
+        self._camera()
+        self.view = SceneView(self.server)
+        display = Display(light_geometry=self.config.light_geometry)
+        self.publisher = None
+        self.panel = Panel(self.server, self.inbox, lambda: self.loop.latest, self._display_changed, display)
+        self.publisher = Publisher(self.server, self.loop, self.view, self.panel, rate_hz=self.config.display_hz)
+        self.loop.start()
+        self.publisher.start()
+        log.info("serving %s on %s", scene.name, self.url)
+        return self
+
+    def _display_changed(self, display: Display) -> None:
+        if self.publisher is not None:
+            self.publisher.display_changed(display)
+
+    def _camera(self) -> None:
+        server = self.server
+        assert server is not None
+
+        @server.on_client_connect
+        def _(client: viser.ClientHandle) -> None:
+            client.camera.position = (0.2, -3.4, 2.4)
+            client.camera.look_at = (1.5, 0.3, 0.5)
+
+    def wait_ready(self, timeout: float = 10.0) -> bool:
+        """Block until the loop has produced a state and the publisher drawn it (tests, main)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.publisher is not None and self.publisher.last_published is not None:
+                if self.publisher.last_published.state is not None:
+                    return True
+            time.sleep(0.01)
+        return False
+
+    def stop(self) -> None:
+        """Stop the publisher, the loop and the server (well within 2 s)."""
+        if self.publisher is not None:
+            self.publisher.stop()
+        if self.loop is not None:
+            self.loop.stop()
+        if self.server is not None:
+            self.server.stop()
