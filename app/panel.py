@@ -104,7 +104,7 @@ class Panel:
         self.server, self.inbox, self.latest = server, inbox, latest
         self._on_display = on_display
         self.display = display
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # sync_to assigns values whose callbacks take it too
         self._history: deque[tuple[float, float, float]] = deque(maxlen=400)
         gui = server.gui
         gui.configure_theme(control_width="medium")
@@ -215,11 +215,13 @@ class Panel:
                     if not math.isfinite(v) or v < lo or v > hi:
                         raise ParameterError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
                     self.inbox.set_param(name, v)
-                except (ParameterError, TypeError, ValueError) as exc:
-                    event.target.value = previous  # put the last good value back, for every browser
-                    self.tell(event.client, f"{name} not changed", str(exc))
+                    self._accepted[name] = v
                     return
-                self._accepted[name] = v
+                except (ParameterError, TypeError, ValueError) as exc:
+                    error = str(exc)
+            # Outside the lock: assigning the value runs this callback again (with a good value).
+            event.target.value = previous  # put the last good value back, for every browser
+            self.tell(event.client, f"{name} not changed", error)
 
         return callback
 

@@ -107,7 +107,7 @@ class ViserClient:
                 self.nodes[m["name"]]["updated"] = now
             elif t == "RemoveSceneNodeMessage":
                 self.nodes.pop(m["name"], None)
-            elif "uuid" in m and "props" in m:
+            elif "uuid" in m and "props" in m and t != "NotificationShowMessage":
                 self.gui[m["uuid"]] = {**m, "props": dict(m["props"])}
             elif t == "GuiUpdateMessage" and m["uuid"] in self.gui:
                 g = self.gui[m["uuid"]]
@@ -144,8 +144,14 @@ class ViserClient:
         raise KeyError(label)
 
     def notifications(self) -> list[dict[str, Any]]:
+        """Notifications shown so far, as their props (``title``, ``body``, ...)."""
         with self._lock:
-            return [m for _, m in self.messages if m.get("type") == "NotificationShowMessage"]
+            return [m["props"] for _, m in self.messages if m.get("type") == "NotificationShowMessage"]
+
+    def html(self) -> str:
+        """The content of every HTML component, joined (the app's status badge is one)."""
+        with self._lock:
+            return "\n".join(g["props"].get("content", "") for g in self.gui.values() if g["type"] == "GuiHtmlMessage")
 
     # -- sending ----------------------------------------------------------------------------
     def send(self, message: dict[str, Any]) -> None:
