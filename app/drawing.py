@@ -230,7 +230,7 @@ class SceneView:
         scene = self.server.scene
         size = o.radius if o.shape != "box" else float(np.max(o.size)) / 2
         ctl = scene.add_transform_controls(
-            f"/obstacles/{o.name}", scale=max(0.35, 1.6 * size), position=o.position, wxyz=o.wxyz
+            f"/obstacles/{o.name}", scale=max(0.5, 2.5 * size), position=o.position, wxyz=o.wxyz
         )
         vertices, faces = obstacle_mesh(o)
         mesh = scene.add_mesh_simple(f"/obstacles/{o.name}/shape", vertices, faces, color=OBSTACLE_COLOR)

@@ -187,7 +187,8 @@ class StripLoop:
 
     # -- the loop ---------------------------------------------------------------------------
     def _run(self) -> None:
-        last = time.perf_counter()
+        last = window_start = time.perf_counter()
+        window_seq = self._seq
         while not self._stop.is_set():
             c = self.inbox.snapshot()
             self._handle_build(c)
@@ -196,8 +197,10 @@ class StripLoop:
             if c.animate:
                 self._t += dt
             self._step(c)
-            if dt > 0:
-                self._hz = 1.0 / dt if self._hz == 0 else 0.95 * self._hz + 0.05 / dt
+            if now - window_start >= 0.25:  # rate over a quarter second, smoothed over about a second
+                rate = (self._seq - window_seq) / (now - window_start)
+                self._hz = rate if self._hz == 0 else 0.7 * self._hz + 0.3 * rate
+                window_start, window_seq = now, self._seq
             self._latest = self._snapshot(c, self._state)
             if self._max_rate_hz is not None:
                 spare = 1.0 / self._max_rate_hz - (time.perf_counter() - now)

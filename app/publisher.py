@@ -62,7 +62,8 @@ class Publisher:
         generation = -1
         error_seq = 0
         world_version = None
-        last = time.perf_counter()
+        window_start = time.perf_counter()
+        window_frames = 0
         last_plot = 0.0
         while not self._stop.is_set():
             t0 = time.perf_counter()
@@ -99,8 +100,9 @@ class Publisher:
                 self.errors += 1
                 log.exception("publishing a frame failed")
             now = time.perf_counter()
-            dt, last = now - last, now
-            self.display_hz = 1 / dt if self.display_hz == 0 else 0.9 * self.display_hz + 0.1 / dt
+            if now - window_start >= 0.5:  # frames actually sent per second, over half a second
+                self.display_hz = (self.frames - window_frames) / (now - window_start)
+                window_start, window_frames = now, self.frames
             self._stop.wait(max(0.0, self.period - (now - t0)))
 
     def _on_drag(self, name: str, position, wxyz, client) -> None:

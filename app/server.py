@@ -116,8 +116,8 @@ class EstripApp:
 
         @server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
-            client.camera.position = (0.2, -3.4, 2.4)
-            client.camera.look_at = (1.5, 0.3, 0.5)
+            client.camera.position = (-1.4, -3.0, 2.6)
+            client.camera.look_at = (1.7, 0.5, 0.3)
 
     def wait_ready(self, timeout: float = 10.0) -> bool:
         """Block until the loop has produced a state and the publisher drawn it (tests, main)."""

@@ -1,0 +1,128 @@
+"""``estrip-app`` as a user runs it: a real process, real signals, real HTTP."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from app.server import AppConfig, EstripApp
+from estrip_core import load_scene, run_scene
+
+from .viser_ws import ViserClient
+
+
+def start_cli(*args: str) -> tuple[subprocess.Popen, str]:
+    """Start ``estrip-app`` and return it with the URL it printed."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.main", "--port", "0", "--light", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    deadline = time.monotonic() + 60
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        m = re.search(r"open (http://\S+) in a browser", line)
+        if m:
+            return proc, m.group(1)
+        if time.monotonic() > deadline:
+            break
+    proc.kill()
+    raise AssertionError("estrip-app never printed its address")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_cli_serves_and_stops_cleanly_on_signal(sig):
+    proc, url = start_cli()
+    try:
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200
+            assert b"<html" in r.read(2000).lower()
+        with ViserClient(url) as c:  # the scene is there without any browser having been waited for
+            c.wait_for(lambda c: c.node("/strip/lines") and c.node("/robot/0"), 15)
+        t = time.monotonic()
+        proc.send_signal(sig)
+        code = proc.wait(timeout=5)
+        took = time.monotonic() - t
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 0
+    assert took < 2.0, f"stopping took {took:.2f} s"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--scene", "no/such/scene.json"], "cannot read scene"),
+        (["--robot", "no_such_robot"], "unknown robot"),
+    ],
+)
+def test_cli_bad_input_is_one_line_and_exit_2(args, message, tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "app.main", "--port", "0", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0].lower(), r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_cli_malformed_scene_file(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"robot": "mobile_ur5", "path": [[0] * 9], "bogus": 1}))
+    r = subprocess.run(
+        [sys.executable, "-m", "app.main", "--port", "0", "--scene", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "bogus" in r.stderr
+
+
+def test_saved_scene_replays_headless_and_opens_in_the_app(make_app, tmp_path):
+    app = make_app()
+    app.inbox.move_obstacle("ball", (1.5, 0.35, 0.8), (1.0, 0.0, 0.0, 0.0))
+    app.inbox.set_param("k_r", 2.0)
+    path = tmp_path / "found.json"
+    path.write_text(json.dumps(app.panel.current_scene().to_dict()))
+    scene = load_scene(path)
+    assert scene.params.k_r == 2.0
+    from dataclasses import replace
+
+    result = run_scene(replace(scene, duration=0.2))  # `estrip run` takes the file
+    assert result["summary"]["steps"] == 10
+    again = make_app(scene=str(path))
+    ball = next(o for o in again.inbox.snapshot().obstacles if o.name == "ball")
+    assert list(ball.position) == [1.5, 0.35, 0.8]
+
+
+def test_start_and_stop_in_process_are_quick():
+    t = time.monotonic()
+    app = EstripApp(AppConfig(port=0, light_geometry=True)).start()
+    assert app.port > 0
+    app.stop()
+    assert not app.loop.running
+    assert time.monotonic() - t < 15
+
+
+def test_importing_estrip_core_does_not_import_viser():
+    code = "import sys, estrip_core; from estrip_core import run_scene; print('viser' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=os.environ)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"

@@ -1,0 +1,177 @@
+"""The app in a real browser: Debian's Chromium driven by Playwright (software WebGL).
+
+Locally these skip, saying why, when Chromium or Playwright is missing; ``.ci/run`` installs
+both and sets ``ESTRIP_REQUIRE_BROWSER=1``, which turns the skip into a failure.
+Assertions are on what the page shows (pixels) and on what reaches the server.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.server import AppConfig, EstripApp
+from estrip_core.obstacles import wxyz_to_matrix
+
+CHROMIUM = os.environ.get("ESTRIP_CHROMIUM", "/usr/bin/chromium")
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+VIEWPORT = {"width": 960, "height": 640}
+SHOTS = Path(os.environ.get("ESTRIP_SHOTS", "/tmp/estrip-shots"))
+
+
+def _browser_or_skip():
+    why = None
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        why = "playwright is not installed (pip install playwright)"
+    if why is None and not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
+        why = f"Chromium not found at {CHROMIUM} (apt-get install -y chromium)"
+    if why is not None:
+        if os.environ.get("ESTRIP_REQUIRE_BROWSER") == "1":
+            pytest.fail(f"browser tests are required here but {why}")
+        pytest.skip(why)
+    return sync_playwright
+
+
+@pytest.fixture(scope="module")
+def browser():
+    sync_playwright = _browser_or_skip()
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def app():
+    a = EstripApp(AppConfig(port=0, light_geometry=True, animate=False)).start()
+    assert a.wait_ready(20)
+    yield a
+    a.stop()
+
+
+@pytest.fixture
+def page(browser, app):
+    pg = browser.new_page(viewport=VIEWPORT)
+    pg.goto(app.url)
+    _wait(lambda: len(app.server.get_clients()) == 1, 30)
+    client = next(iter(app.server.get_clients().values()))
+    _wait(lambda: client.camera.image_width == VIEWPORT["width"], 30)
+    time.sleep(3.0)  # let software WebGL draw a few frames
+    yield pg
+    pg.close()
+
+
+def _wait(predicate, timeout: float):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"condition not met within {timeout} s")
+
+
+def _shot(page, name: str, timeout: float = 40.0) -> np.ndarray:
+    """A screenshot once the page has settled (software WebGL fades in and draws slowly):
+    two consecutive shots a second apart that differ in under 0.5 % of the 3D view's pixels."""
+    from PIL import Image
+
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    path = SHOTS / f"{name}.png"
+    previous = None
+    deadline = time.monotonic() + timeout
+    while True:
+        page.screenshot(path=str(path))
+        img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+        if previous is not None and _changed(img, previous).mean() < 0.005 or time.monotonic() > deadline:
+            return img
+        previous = img
+        time.sleep(1.0)
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pixels of the 3D view (left of the GUI panel) that differ clearly between two shots."""
+    view = slice(0, 600)
+    return np.abs(a[:, view] - b[:, view]).sum(axis=2) > 60
+
+
+def _redraw(app, page, field: str, value: bool) -> None:
+    frames = app.publisher.frames
+    app.panel.show[field].value = value
+    _wait(lambda: app.publisher.frames > frames + 2, 10)
+
+
+def test_page_shows_robot_and_strip(app, page):
+    full = _shot(page, "full")
+    _redraw(app, page, "robot", False)
+    no_robot = _shot(page, "no_robot")
+    _redraw(app, page, "robot", True)
+    _redraw(app, page, "lines", False)
+    _redraw(app, page, "bubbles", False)
+    _redraw(app, page, "ghosts", False)
+    no_strip = _shot(page, "no_strip")
+    robot_pixels = int(_changed(full, no_robot).sum())
+    strip_pixels = int(_changed(full, no_strip).sum())
+    assert robot_pixels > 1500, f"hiding the robot changed only {robot_pixels} pixels"
+    assert strip_pixels > 3000, f"hiding the strip changed only {strip_pixels} pixels"
+    # The strip is drawn green (connected hulls) and the obstacle orange.
+    view = full[:, :600]
+    green = (view[:, :, 1] > view[:, :, 0] + 30) & (view[:, :, 1] > view[:, :, 2] + 20)
+    orange = (view[:, :, 0] > 200) & (view[:, :, 1] > 100) & (view[:, :, 1] < 190) & (view[:, :, 2] < 90)
+    assert green.sum() > 1000 and orange.sum() > 100
+    assert "VALID" in page.inner_text("body")
+
+
+def test_slider_moved_in_the_page_reaches_the_server(app, page):
+    uuid = app.panel.sliders["k_r"]._impl.uuid
+    track = page.locator(f'[id="{uuid}"]')
+    box = track.bounding_box()
+    assert box is not None
+    page.mouse.click(box["x"] + 0.5 * box["width"], box["y"] + box["height"] / 2)  # k_r range 0..10
+    _wait(lambda: abs(app.loop.latest.params.k_r - 5.0) < 0.6, 10)
+    assert app.loop.latest.params.k_r != 1.0
+
+
+def _project(camera, p: np.ndarray) -> tuple[float, float]:
+    """Pixel of world point ``p`` [m] in the browser's view (viser cameras: OpenCV, +z forward)."""
+    R = wxyz_to_matrix(np.asarray(camera.wxyz, float))
+    pc = R.T @ (np.asarray(p, float) - np.asarray(camera.position, float))
+    f = (camera.image_height / 2) / np.tan(camera.fov / 2)
+    return camera.image_width / 2 + f * pc[0] / pc[2], camera.image_height / 2 + f * pc[1] / pc[2]
+
+
+def test_gizmo_dragged_with_the_mouse_deforms_the_strip(app, page):
+    camera = next(iter(app.server.get_clients().values())).camera
+    ball = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
+    scale = app.view.obstacles["ball"][1].scale
+    plan_y = app.loop.latest.state.joint_positions[:, :, 1].min()
+    # Grab the gizmo's y arrow and pull the ball 1.15 m towards the planned path.
+    grab = ball.position + [0.0, 0.7 * scale, 0.0]
+    x0, y0 = _project(camera, grab)
+    x1, y1 = _project(camera, grab - [0.0, 1.15, 0.0])
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for k in range(1, 21):
+        page.mouse.move(x0 + (x1 - x0) * k / 20, y0 + (y1 - y0) * k / 20)
+        time.sleep(0.03)
+    page.mouse.up()
+    _wait(lambda: next(o for o in app.inbox.snapshot().obstacles if o.name == "ball").position[1] < 0.8, 10)
+    moved = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
+    np.testing.assert_allclose(moved.position[[0, 2]], ball.position[[0, 2]], atol=1e-6)  # along y only
+    _wait(lambda: app.loop.latest.state.joint_positions[:, :, 1].min() < plan_y - 0.03, 10)
+    assert app.loop.latest.state.valid
+    _shot(page, "dragged")
