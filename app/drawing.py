@@ -78,7 +78,7 @@ def bubble_instances(state: StripState, cap: float) -> tuple[np.ndarray, np.ndar
     ok[:-1] &= ~bad
     ok[1:] &= ~bad
     colors = np.where(ok[np.asarray(b.config, int)][:, None], GREEN, RED).astype(np.uint8)
-    opacity = np.where(np.asarray(b.radius, float) < cap, 1.0, 0.25).astype(np.float32)
+    opacity = np.where(np.asarray(b.radius, float) < cap, 1.0, 0.2).astype(np.float32)
     return np.asarray(b.centre, np.float32), radius.astype(np.float32), colors, opacity
 
 
@@ -99,7 +99,7 @@ class SceneView:
         sphere = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
         self._sphere = (np.asarray(sphere.vertices, np.float32), np.asarray(sphere.faces, np.uint32))
         self.lines = scene.add_line_segments(
-            "/strip/lines", np.zeros((1, 2, 3), np.float32), (40, 170, 70), thickness=0.012
+            "/strip/lines", np.zeros((1, 2, 3), np.float32), (40, 170, 70), thickness=0.018
         )
         self.bubbles = scene.add_batched_meshes_simple(
             "/strip/bubbles",
@@ -262,13 +262,18 @@ class SceneView:
         centres, radii, bubble_colors, bubble_opacity = bubble_instances(state, cap=d0)
         self.bubbles.visible = display.bubbles and len(centres) > 0
         if display.bubbles and len(centres) > 0:
-            if len(centres) != self._n_bubbles:  # a new instance count: every per-instance array at once
-                self.bubbles.batched_wxyzs = np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (len(centres), 1))
-                self._n_bubbles = len(centres)
-            self.bubbles.batched_positions = centres
-            self.bubbles.batched_scales = radii
-            self.bubbles.batched_colors = bubble_colors
-            self.bubbles.batched_opacities = bubble_opacity
+            # A fixed instance capacity (the next power of two), unused instances scaled to zero:
+            # insertions and removals then do not resize the browser's instance buffers.
+            n = len(centres)
+            capacity = max(self._n_bubbles, 1 << (n - 1).bit_length())
+            pad = capacity - n
+            if capacity != self._n_bubbles:  # a new instance count: every per-instance array at once
+                self.bubbles.batched_wxyzs = np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (capacity, 1))
+                self._n_bubbles = capacity
+            self.bubbles.batched_positions = np.concatenate([centres, np.zeros((pad, 3), np.float32)])
+            self.bubbles.batched_scales = np.concatenate([radii, np.zeros(pad, np.float32)])
+            self.bubbles.batched_colors = np.concatenate([bubble_colors, np.zeros((pad, 3), np.uint8)])
+            self.bubbles.batched_opacities = np.concatenate([bubble_opacity, np.zeros(pad, np.float32)])
 
 
 def _same_shape(a: Obstacle, b: Obstacle) -> bool:
