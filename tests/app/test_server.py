@@ -28,8 +28,8 @@ def test_initial_scene_holds_robot_strip_bubbles_obstacles(app, client):
     client.wait_for(lambda c: len(strip_points(c)) == (state.n_configs - 1) * J)
     assert np.ptp(strip_points(client)[:, :, 0]) > 2.5  # the strip spans the 3 m drive
 
-    def n_bubbles(c):
-        return len(np.asarray(c.node("/strip/bubbles")["props"]["batched_positions"]).reshape(-1, 3))
+    def n_bubbles(c):  # instances beyond the strip's bubbles are padding, scaled to zero
+        return int(np.count_nonzero(np.asarray(c.node("/strip/bubbles")["props"]["batched_scales"])))
 
     client.wait_for(lambda c: n_bubbles(c) == len(state.bubbles.radius) > 10)
     assert client.node("/strip/bubbles")["type"] == "BatchedMeshesMessage"
