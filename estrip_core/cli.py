@@ -1,4 +1,4 @@
-"""The ``estrip`` command: ``estrip robots``, ``estrip run SCENE [--out RESULT]``."""
+"""The ``estrip`` command: ``estrip robots``, ``estrip run SCENE [--out RESULT]``, ``estrip bench``."""
 
 from __future__ import annotations
 
@@ -56,6 +56,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import Case, format_table, run_bench, standard_cases
+
+    cases = standard_cases()
+    if args.case:
+        cases = [c for c in cases if c.name in args.case]
+        unknown = set(args.case) - {c.name for c in cases}
+        if unknown:
+            names = ", ".join(c.name for c in standard_cases())
+            raise EstripError(f"unknown case(s) {', '.join(sorted(unknown))}; the cases are {names}")
+    if args.quick:
+        cases = [Case("mobile_ur5", 16, 4)]
+    progress = None if args.json else (lambda name: print(f"  {name} ...", file=sys.stderr, flush=True))
+    doc = run_bench(cases, updates=args.updates, progress=progress)
+    print(json.dumps(doc, indent=1) if args.json else format_table(doc))
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="estrip", description="Elastic strips (Brock & Khatib) on Pinocchio robots.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -64,6 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scene", help="scene file (JSON)")
     run.add_argument("--out", help="write the result file (JSON) here")
     run.set_defaults(func=_cmd_run)
+    bench = sub.add_parser("bench", help="time the certified strip update against the Pinocchio floor")
+    bench.add_argument("--json", action="store_true", help="print the results as JSON")
+    bench.add_argument("--updates", type=_positive_int, default=300, help="timed updates per case (default 300)")
+    bench.add_argument("--case", action="append", help="run only this case (repeatable)")
+    bench.add_argument("--quick", action="store_true", help="only the smallest case (smoke test)")
+    bench.set_defaults(func=_cmd_bench)
     return parser
 
 

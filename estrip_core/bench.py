@@ -1,0 +1,199 @@
+"""``estrip bench``: time the full certified strip update against the Pinocchio floor.
+
+Each case builds a strip of ``n_configs`` configurations and ``n_obstacles`` obstacles (mixed
+spheres and boxes) that move every update, so nothing can be cached away, warms up, then times
+``ElasticStrip.step`` (forces, mapping, deformation, bubbles, connectivity of every pair,
+insertion and removal, self-collision). The *floor* of a case is the unavoidable work done by
+Pinocchio's own C++ batch calls for the same strip: ``computeJointJacobians`` for every
+configuration plus ``computeDistances`` over all spine-capsule x obstacle pairs.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from .obstacles import Obstacle, ObstacleSet, wxyz_to_matrix
+from .params import StripParams
+from .robot import Robot, load_robot
+from .strip import ElasticStrip
+
+#: The paper's rate (9-DOF strip on an SGI Indigo2), for reference [Hz].
+PAPER_RATE_HZ = (10.0, 15.0)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One benchmark case."""
+
+    robot: str
+    n_configs: int
+    n_obstacles: int
+    mode: str = "free"
+
+    @property
+    def name(self) -> str:
+        return f"{self.robot}-{self.n_configs}x{self.n_obstacles}" + ("" if self.mode == "free" else f"-{self.mode}")
+
+
+def standard_cases() -> list[Case]:
+    """The issue's table: mobile_ur5 16/32/64 x 4/8/16 free, and panda 32 x 8."""
+    cases = [Case("mobile_ur5", n, m) for n in (16, 32, 64) for m in (4, 8, 16)]
+    cases.append(Case("panda", 32, 8))
+    return cases
+
+
+def _plan(robot: Robot) -> np.ndarray:
+    q0 = robot.q_nominal.copy()
+    q1 = q0.copy()
+    if robot.joint_names[:2] == ["base_x", "base_y"]:
+        q1[0] += 3.0
+    else:
+        q0[0] = max(robot.lower[0] + 0.05, q0[0] - 0.8)
+        q1[0] = min(robot.upper[0] - 0.05, q1[0] + 0.8)
+    return np.stack([q0, q1])
+
+
+def _obstacles(robot: Robot, plan: np.ndarray, n: int, rng: np.random.Generator) -> list[Obstacle]:
+    """``n`` spheres and boxes beside the planned sweep, within the influence distance of it."""
+    mobile = robot.joint_names[:2] == ["base_x", "base_y"]
+    out = []
+    for k in range(n):
+        side = 1.0 if k % 2 == 0 else -1.0
+        if mobile:
+            x, y, z = rng.uniform(0.2, 3.0), side * rng.uniform(0.85, 1.05), rng.uniform(0.3, 1.1)
+        else:
+            a = rng.uniform(-1.0, 1.0) + (0.0 if side > 0 else math.pi)
+            r = rng.uniform(0.85, 1.05)
+            x, y, z = r * math.cos(a), r * math.sin(a), rng.uniform(0.2, 0.9)
+        pos = np.array([x, y, z])
+        if k % 2 == 0:
+            out.append(Obstacle(name=f"s{k}", shape="sphere", radius=rng.uniform(0.08, 0.15), position=pos))
+        else:
+            out.append(Obstacle(name=f"b{k}", shape="box", size=rng.uniform(0.1, 0.25, 3), position=pos))
+    return out
+
+
+def _worlds(obstacles: list[Obstacle], count: int, rng: np.random.Generator) -> list[ObstacleSet]:
+    """``count`` worlds in which every obstacle oscillates by a few centimetres."""
+    phase = rng.uniform(0, 2 * np.pi, len(obstacles))
+    worlds = []
+    for k in range(count):
+        t = 2 * np.pi * k / 200.0
+        moved = [
+            o.moved(o.position + 0.05 * np.array([np.sin(t + p), np.cos(t + p), 0.0]))
+            for o, p in zip(obstacles, phase, strict=True)
+        ]
+        worlds.append(ObstacleSet.from_obstacles(moved))
+    return worlds
+
+
+def _floor_ms(robot: Robot, Q: np.ndarray, obstacles: list[Obstacle], repeats: int = 20) -> float:
+    """Pinocchio's own batch work for this strip [ms]: Jacobians of every configuration plus
+    ``computeDistances`` over all spine capsules x obstacles."""
+    model = robot.model
+    sp = robot.spines
+    gm = pin.GeometryModel()
+    spine_ids = []
+    for s in range(len(sp.radius)):
+        a, b = sp.a[s], sp.b[s]
+        length = float(np.linalg.norm(b - a))
+        z = (b - a) / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])
+        R = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), z).matrix()
+        placement = pin.SE3(R, (a + b) / 2)
+        geom = coal.Capsule(float(sp.radius[s]), max(length, 1e-6))
+        spine_ids.append(gm.addGeometryObject(pin.GeometryObject(f"spine{s}", int(sp.joint[s]), placement, geom)))
+    obstacle_ids = []
+    for o in obstacles:
+        geom = coal.Sphere(o.radius) if o.shape == "sphere" else coal.Box(*o.size)
+        placement = pin.SE3(wxyz_to_matrix(o.wxyz), o.position)
+        obstacle_ids.append(gm.addGeometryObject(pin.GeometryObject(o.name, 0, placement, geom)))
+    for s in spine_ids:
+        for o in obstacle_ids:
+            gm.addCollisionPair(pin.CollisionPair(s, o))
+    datas = [model.createData() for _ in Q]
+    gdatas = [gm.createData() for _ in Q]
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for q, d, gd in zip(Q, datas, gdatas, strict=True):
+            pin.computeJointJacobians(model, d, q)
+            pin.computeDistances(model, d, gm, gd, q)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) -> dict:
+    """Time one case; returns the JSON row of ``estrip bench --json``."""
+    rng = np.random.default_rng(seed)
+    robot = load_robot(case.robot)
+    plan = _plan(robot)
+    params = StripParams(min_configs=case.n_configs, max_configs=2 * case.n_configs)
+    strip = ElasticStrip(robot, plan, case.n_configs, params)
+    obstacles = _obstacles(robot, plan, case.n_obstacles, rng)
+    worlds = _worlds(obstacles, warmup + updates, rng)
+    for w in worlds[:warmup]:
+        strip.step(w)
+    ms = np.empty(updates)
+    valid = 0
+    sizes = np.empty(updates)
+    for k, w in enumerate(worlds[warmup:]):
+        t0 = time.perf_counter()
+        state = strip.step(w)
+        ms[k] = 1e3 * (time.perf_counter() - t0)
+        valid += state.valid
+        sizes[k] = state.n_configs
+    floor = _floor_ms(robot, strip.configurations, obstacles)
+    median = float(np.median(ms))
+    return {
+        "name": case.name,
+        "robot": case.robot,
+        "mode": case.mode,
+        "n_configs": case.n_configs,
+        "n_obstacles": case.n_obstacles,
+        "mean_configs": round(float(sizes.mean()), 1),
+        "valid_fraction": round(valid / updates, 3),
+        "updates_per_s": round(1e3 / median, 1),
+        "update_ms_median": round(median, 4),
+        "update_ms_p99": round(float(np.percentile(ms, 99)), 4),
+        "floor_ms": round(floor, 4),
+        "ratio_to_floor": round(median / floor, 2),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+
+
+def run_bench(
+    cases: list[Case] | None = None, updates: int = 300, progress: Callable[[str], None] | None = None
+) -> dict:
+    """Run the cases; the document ``estrip bench --json`` prints."""
+    rows = []
+    for case in cases or standard_cases():
+        if progress is not None:
+            progress(case.name)
+        rows.append(run_case(case, updates=updates))
+    return {"cases": rows, "paper_rate_hz": list(PAPER_RATE_HZ)}
+
+
+def format_table(doc: dict) -> str:
+    """The human-readable table."""
+    head = (
+        f"{'case':<26} {'configs':>7} {'obst':>4} {'updates/s':>9} {'median ms':>9} {'p99 ms':>7} "
+        f"{'floor ms':>8} {'ratio':>5} {'valid':>5} {'RSS MB':>6}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in doc["cases"]:
+        lines.append(
+            f"{r['name']:<26} {r['mean_configs']:>7.1f} {r['n_obstacles']:>4d} {r['updates_per_s']:>9.0f} "
+            f"{r['update_ms_median']:>9.3f} {r['update_ms_p99']:>7.3f} {r['floor_ms']:>8.3f} "
+            f"{r['ratio_to_floor']:>5.1f} {r['valid_fraction']:>5.2f} {r['peak_rss_mb']:>6.0f}"
+        )
+    lo, hi = doc["paper_rate_hz"]
+    lines.append(f"(the paper's 9-DOF strip: {lo:g}-{hi:g} updates/s on an SGI Indigo2)")
+    return "\n".join(lines)

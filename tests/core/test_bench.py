@@ -1,0 +1,42 @@
+"""``estrip bench`` smoke test: the smallest case runs and the JSON has the documented fields."""
+
+from __future__ import annotations
+
+import json
+
+from estrip_core.cli import main
+
+FIELDS = {
+    "name": str,
+    "robot": str,
+    "mode": str,
+    "n_configs": int,
+    "n_obstacles": int,
+    "updates_per_s": float,
+    "update_ms_median": float,
+    "update_ms_p99": float,
+    "floor_ms": float,
+    "ratio_to_floor": float,
+    "peak_rss_mb": float,
+}
+
+
+def test_bench_quick_json(capsys):
+    assert main(["bench", "--quick", "--json", "--updates", "20"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["paper_rate_hz"] == [10.0, 15.0]
+    (row,) = doc["cases"]
+    for key, kind in FIELDS.items():
+        assert isinstance(row[key], kind), (key, row[key])
+    assert row["robot"] == "mobile_ur5" and row["mode"] == "free"
+    assert row["n_configs"] == 16 and row["n_obstacles"] == 4
+    assert row["floor_ms"] > 0 and row["update_ms_median"] > 0
+    assert abs(row["ratio_to_floor"] - row["update_ms_median"] / row["floor_ms"]) < 0.01 * row["ratio_to_floor"] + 0.01
+    assert abs(row["updates_per_s"] - 1e3 / row["update_ms_median"]) < 1.0
+    assert row["update_ms_p99"] >= row["update_ms_median"]
+    assert 0 < row["peak_rss_mb"] < 4000
+
+
+def test_bench_unknown_case_is_a_clear_error(capsys):
+    assert main(["bench", "--case", "nosuch"]) == 2
+    assert "unknown case" in capsys.readouterr().err
