@@ -105,7 +105,7 @@ def row_jacobians(
         joint: the joint each point is attached to, shape (R,).
         support: ``support[j, k] = 1`` when velocity k moves joint j, shape (njoints, nv).
     """
-    G = np.einsum("nak,nra->nrk", J, point_wrench(points, directions))
+    G = point_wrench(points, directions) @ J  # (n, r, 6) @ (n, 6, nv): one batched BLAS product
     return G * support[joint][None]
 
 
