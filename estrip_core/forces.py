@@ -83,6 +83,16 @@ def joint_limit_stiffness(Q: np.ndarray, lower: np.ndarray, upper: np.ndarray, k
     return np.einsum("nk,kl->nkl", np.where(active, k_l, 0.0), np.eye(Q.shape[1]))
 
 
+def posture_torque(Q: np.ndarray, Q_desired: np.ndarray, k_p: float) -> np.ndarray:
+    """Torque of the posture potential ``V = k_p/2 |q_des - q|^2`` (§2.7), shape (n, nq).
+
+    Args:
+        Q, Q_desired: configurations and desired postures, shape (n, nq).
+        k_p: gain [N m/rad or N/m].
+    """
+    return k_p * (Q_desired - Q)
+
+
 def point_wrench(points: np.ndarray, forces: np.ndarray) -> np.ndarray:
     """The wrench (F, p x F) at the world origin of forces applied at points, shape (..., 6)."""
     return np.concatenate([forces, np.cross(points, forces)], axis=-1)

@@ -42,9 +42,35 @@ class StripParams:
     """Updates an inserted configuration is kept at least, against insert/remove flicker."""
     removal_margin: float = 0.01
     """Extra clearance [m] a removal must leave, so insertion and removal do not alternate."""
+    k_posture: float = 0.05
+    """Gain of the posture potential toward the desired posture (§2.7), inertia-weighted
+    (a joint acceleration per unit posture error) [1/s^2]; in the task modes it acts in the
+    null space, in free mode directly. 0 switches it off."""
+    k_task: float = 1.0
+    """Fraction of the task-frame error the task servo closes per update, in [0, 1] (§3)."""
+    task_suspend: float = 0.08
+    """The task is suspended at a configuration when the bodies rigidly attached to the task
+    frame come closer than this to an obstacle at their planned pose [m]."""
+    task_resume: float = 0.12
+    """... and resumed once that planned clearance exceeds this (hysteresis, >= task_suspend) [m]."""
+    task_yield: float = 0.005
+    """... and likewise when a configuration's own clearance falls below this although its task
+    holds: the null-space motion cannot keep it clear [m]."""
+    task_ramp: float = 0.05
+    """Increase of the task servo's weight per update on resumption, in (0, 1] (smooth)."""
+    task_tolerance: float = 0.001
+    """Task-frame position error [m] above which the task is reported suspended (blocked)."""
+    replan_after: int = 10
+    """Consecutive uncertified updates before the global planner is started; 0 disables it."""
+    replan_budget: float = 30.0
+    """Planner time [s] before a replanning attempt gives up."""
+    replan_slice: float = 0.004
+    """Planner time per strip update [s]: planning runs in slices, the updates go on."""
+    replan_margin: float = 0.04
+    """Clearance [m] the planned path's spines keep from obstacles."""
 
     def __post_init__(self) -> None:
-        positive = {"d0", "d0_self", "step", "max_step"}
+        positive = {"d0", "d0_self", "step", "max_step", "task_ramp", "replan_budget", "replan_slice"}
         for f in fields(self):
             v = getattr(self, f.name)
             if f.type == "int" or f.type is int:
@@ -59,6 +85,12 @@ class StripParams:
             if v < 0 or (f.name in positive and v == 0):
                 raise ParameterError(f"{f.name} must be {'> 0' if f.name in positive else '>= 0'}, got {v}")
             object.__setattr__(self, f.name, float(v))
+        for name in ("k_task", "task_ramp"):
+            if getattr(self, name) > 1.0:
+                raise ParameterError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("task_suspend", "task_yield"):
+            if self.task_resume < getattr(self, name):
+                raise ParameterError(f"task_resume ({self.task_resume}) must be >= {name} ({getattr(self, name)})")
         if self.min_configs > self.max_configs:
             raise ParameterError(f"min_configs ({self.min_configs}) must not exceed max_configs ({self.max_configs})")
 

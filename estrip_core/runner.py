@@ -19,6 +19,12 @@ def _num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+def _task_max(steps: list[dict[str, Any]]) -> float | None:
+    """The largest task error over the valid, unsuspended steps, or None without a task."""
+    errs = [s["task_error"] for s in steps if s["task_error"] is not None and s["status"] == "valid"]
+    return max(errs) if errs else None
+
+
 def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Run ``scene`` and return the result document (DESIGN.md "Result file").
 
@@ -27,7 +33,7 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
         progress: called as ``progress(done_steps, total_steps)`` after each step.
     """
     robot = load_robot(scene.robot)
-    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params)
+    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
     n_steps = max(1, int(round(scene.duration / scene.dt)))
     steps: list[dict[str, Any]] = []
     update_ms: list[float] = []
@@ -43,13 +49,18 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
             insertions += state.insertions
             removals += state.removals
         min_clearance = min(min_clearance, state.min_clearance)
+        configurations = state.configurations
+        if scene.execute_speed > 0:
+            # The robot moves along the strip just certified in this world (held when invalid).
+            strip.advance(scene.execute_speed * scene.dt)
+            configurations = strip.configurations
         steps.append(
             {
                 "t": round(t, 9),
                 "status": state.status,
                 "valid": state.valid,
-                "configurations": state.configurations.tolist(),
-                "robot_q": state.configurations[0].tolist(),
+                "configurations": configurations.tolist(),
+                "robot_q": configurations[0].tolist(),
                 "obstacles": [
                     {"name": o.name, "position": world.centre[i].tolist(), "wxyz": o.wxyz.tolist()}
                     for i, o in enumerate(scene.obstacles)
@@ -57,12 +68,15 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
                 "min_clearance": _num(state.min_clearance),
                 "n_configs": state.n_configs,
                 "update_ms": round(state.update_ms, 4),
-                "task_error": None,
+                "task_error": None if state.task_error is None else round(state.task_error, 7),
+                "task_error_rot": None if state.task_error_rot is None else round(state.task_error_rot, 7),
+                "planner": state.planner,
             }
         )
         if progress is not None:
             progress(k + 1, n_steps)
     median = float(np.median(update_ms))
+    reached = bool(np.allclose(strip.robot_q, scene.path[-1], atol=1e-6))
     return {
         "robot": scene.robot,
         "joint_names": robot.joint_names,
@@ -78,6 +92,9 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
             "min_clearance": _num(min_clearance),
             "insertions": insertions,
             "removals": removals,
-            "replans": 0,
+            "replans": strip.replans,
+            "task_error_max": _task_max(steps),
+            "task_suspended_steps": sum(s["status"] == "task_suspended" for s in steps),
+            "reached_goal": reached if scene.execute_speed > 0 else None,
         },
     }

@@ -15,10 +15,7 @@ from .obstacles import SHAPES, Obstacle
 from .params import StripParams
 from .robot import DEFAULT_ROBOT, Robot, load_robot
 from .strip import check_path
-
-TASK_MODES = ("free", "end_effector", "base")
-#: Task modes the strip implements today; the others are accepted by the format but refused.
-SUPPORTED_TASK_MODES = ("free",)
+from .task import TASK_MODES, Task
 
 _TOP_KEYS = {
     "robot",
@@ -73,6 +70,13 @@ class Scene:
     updates_per_step: int = 5
     name: str = "scene"
     description: str = ""
+
+    def build_task(self, robot: Robot) -> Task:
+        """The scene's task for ``robot`` (``task.mode``, ``task.frame``, ``task.posture``)."""
+        posture = self.task.get("posture", "plan")
+        return Task.build(
+            robot, self.task.get("mode", "free"), self.task.get("frame"), None if posture == "plan" else posture
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The scene as a JSON-ready dict in the file format (round-trips through ``parse_scene``)."""
@@ -203,12 +207,18 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
 
     n_configs = _integer("n_configs", data.get("n_configs", 24), 2)
     task = _object("task", data.get("task", {"mode": "free"}))
-    _unknown("in task: ", task, {"mode", "frame"})
+    _unknown("in task: ", task, {"mode", "frame", "posture"})
     mode = task.get("mode", "free")
     if mode not in TASK_MODES:
         raise SceneError(f"task.mode must be one of {', '.join(TASK_MODES)}, got {mode!r}")
-    if mode not in SUPPORTED_TASK_MODES:
-        raise SceneError(f"task.mode {mode!r} is not implemented yet (supported: {', '.join(SUPPORTED_TASK_MODES)})")
+    if "frame" in task and not isinstance(task["frame"], str):
+        raise SceneError(f"task.frame must be a string, got {type(task['frame']).__name__}")
+    posture = task.get("posture", "plan")
+    if isinstance(posture, list):
+        posture = _vector("task.posture", posture, robot.nq)
+    elif posture not in ("plan", "nominal"):
+        raise SceneError(f"task.posture must be 'plan', 'nominal' or a list of {robot.nq} numbers, got {posture!r}")
+    Task.build(robot, mode, task.get("frame"), None if isinstance(posture, str) and posture == "plan" else posture)
     gains = _object("gains", data.get("gains", {}))
     _unknown("in gains: ", gains, set(StripParams.names()))
     for k, v in gains.items():
@@ -224,8 +234,6 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
     execute = _object("execute", data.get("execute", {}))
     _unknown("in execute: ", execute, {"speed"})
     speed = _number("execute.speed", execute.get("speed", 0.0), nonneg=True)
-    if speed > 0:
-        raise SceneError("execute.speed > 0 (execution along the strip) is not implemented yet")
     raw_obs = data.get("obstacles", [])
     if not isinstance(raw_obs, list):
         raise SceneError("obstacles must be a list")
@@ -242,7 +250,11 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
         robot=robot_name,
         path=path_arr,
         n_configs=n_configs,
-        task={"mode": mode, **({"frame": task["frame"]} if "frame" in task else {})},
+        task={
+            "mode": mode,
+            **({"frame": task["frame"]} if "frame" in task else {}),
+            **({"posture": task["posture"]} if "posture" in task else {}),
+        },
         params=params,
         execute_speed=speed,
         obstacles=obstacles,

@@ -8,22 +8,24 @@ frozen :class:`StripState` with read-only arrays, is the only thing that should 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
 
 from . import forces
+from . import task as tasks
 from .distance import segment_distances
 from .errors import SceneError
 from .hulls import MAX_LEVEL, Bubbles, ProtectiveHulls, rotation_bound
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, support_matrix
 from .obstacles import ObstacleSet
 from .params import StripParams
-from .robot import Robot
+from .robot import BASE_JOINT_NAMES, Robot
 from .selfcollision import SelfCollision, SelfDistances
+from .task import Task
 
-VALID, INVALID = "valid", "invalid"
+VALID, INVALID, REPLANNING, TASK_SUSPENDED = "valid", "invalid", "replanning", "task_suspended"
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -52,6 +54,16 @@ class StripState:
         held: True when the update's deformation could not be certified and the previous,
             still certified strip was kept instead.
         update_ms: wall time of the update [ms].
+        task_error: end_effector mode: the largest position error of the task frame against its
+            planned pose over the strip [m]; base mode: the largest base position error [m];
+            None in free mode.
+        task_error_rot: the largest orientation error of the task frame (base: heading) [rad], or None.
+        task_suspended: per configuration, whether its task is suspended (it yields to an
+            obstacle on the task path, or the task is blocked), shape (n,).
+        robot_q: the robot's configuration (the strip's first one), shape (nq,).
+        replans: re-initialisations of the strip from a global plan so far.
+        planner: ``"idle"``, ``"planning"``, ``"failed"`` (no plan within the budget; the robot
+            holds) or ``"replanned"`` (this update re-initialised the strip).
     """
 
     configurations: np.ndarray
@@ -68,6 +80,12 @@ class StripState:
     removals: int
     held: bool
     update_ms: float
+    task_error: float | None = None
+    task_error_rot: float | None = None
+    task_suspended: np.ndarray = field(default_factory=lambda: _frozen(np.zeros(0, dtype=bool)))
+    robot_q: np.ndarray | None = None
+    replans: int = 0
+    planner: str = "idle"
 
     @property
     def n_configs(self) -> int:
@@ -136,6 +154,18 @@ def _finite_world(world: ObstacleSet) -> bool:
     return all(bool(np.all(np.isfinite(a))) for a in arrays)
 
 
+@dataclass(frozen=True)
+class _Reference:
+    """The planned path at the strip's parameters (internal)."""
+
+    spacing: np.ndarray  # (n-1, J) d_j^i of the unmodified trajectory [m]
+    q: np.ndarray  # (n, nq) planned configurations
+    frame_pos: np.ndarray  # (n, 3) planned task-frame positions [m]
+    frame_rot: np.ndarray  # (n, 3, 3) planned task-frame rotations
+    task_a: np.ndarray  # (n, T, 3) planned spine ends of the task bodies [m]
+    task_b: np.ndarray
+
+
 @dataclass
 class _Certificate:
     """Hulls and connectivity of one strip against one world (internal)."""
@@ -185,20 +215,25 @@ class ElasticStrip:
         params: gains and limits; by default ``StripParams(min_configs=n_configs)``.
     """
 
-    def __init__(self, robot: Robot, path: np.ndarray, n_configs: int = 24, params: StripParams | None = None):
+    def __init__(
+        self,
+        robot: Robot,
+        path: np.ndarray,
+        n_configs: int = 24,
+        params: StripParams | None = None,
+        task: Task | str | None = None,
+    ):
         path = check_path(robot, path)
         if n_configs < 2:
             raise SceneError(f"n_configs must be >= 2, got {n_configs}")
         self.robot = robot
-        self.path = path
         self.params = params if params is not None else StripParams(min_configs=n_configs)
+        self.task = task if isinstance(task, Task) else Task.build(robot, task or "free")
         self.n_initial = int(n_configs)
-        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        self._knots = cum / cum[-1] if cum[-1] > 0 else np.linspace(0.0, 1.0, len(path))
         model = robot.model
         self._kin = BatchKinematics(robot, capacity=max(2 * n_configs, 16))
         self._plan_kin = BatchKinematics(robot, capacity=max(2 * n_configs, 16))
+        self._aux_kin = BatchKinematics(robot, capacity=16)  # midpoints moved onto the task
         self._support = support_matrix(model)
         sp = robot.spines
         self._spine_joint = sp.joint
@@ -209,6 +244,29 @@ class ElasticStrip:
         self._motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self._lower, self._upper = robot.lower, robot.upper
         self._self = SelfCollision(robot)
+        # Spines rigidly attached to the task frame (or the base body): the null space cannot
+        # move them, so an obstacle near their planned pose suspends the task.
+        self._task_spines = (
+            np.flatnonzero(sp.joint == self.task.joint) if self.task.mode != "free" else np.zeros(0, int)
+        )
+        self._arm = np.ones(robot.nq, dtype=bool)  # joints a posture vector applies to
+        for b in BASE_JOINT_NAMES:
+            if model.existJointName(b):
+                self._arm[model.joints[model.getJointId(b)].idx_q] = False
+        if self.task.mode == "base":
+            S = np.zeros((self.task.dim, model.nv))
+            S[np.arange(self.task.dim), self.task.base_dofs] = 1.0
+            self._base_S = S
+        self._original_path = path
+        self._set_path(path)
+        self.reset()
+
+    def _set_path(self, path: np.ndarray) -> None:
+        """Adopt ``path`` (K, nq) as the planned path: knots, link-link repulsion thresholds."""
+        self.path = path
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self._knots = cum / cum[-1] if cum[-1] > 0 else np.linspace(0.0, 1.0, len(path))
         plan = self.plan_at(np.linspace(0.0, 1.0, 64))
         A_plan, B_plan = self._spine_ends(self._plan_kin.compute(plan, jacobians=False))
         # Link-link repulsion acts on pairs whose capsules are apart along the whole plan, and
@@ -216,9 +274,8 @@ class ElasticStrip:
         plan_clear = self._self.capsule_distances(A_plan, B_plan)[0].min(axis=0) if self._self.count else np.zeros(0)
         self._repel = plan_clear > 0.0
         self._self_d0_cap = np.where(self._repel, plan_clear, 0.0)
-        self._plan_cache: tuple[bytes, np.ndarray] | None = None
-        self._eval: _Evaluation | None = None
-        self.reset()
+        self._plan_cache = None
+        self._eval = None
 
     # -- the planned path -------------------------------------------------------------------
     def plan_at(self, u: np.ndarray) -> np.ndarray:
@@ -226,20 +283,93 @@ class ElasticStrip:
         u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
         return np.stack([np.interp(u, self._knots, self.path[:, k]) for k in range(self.path.shape[1])], axis=1)
 
-    def _plan_spacing(self, u: np.ndarray) -> np.ndarray:
-        """d_j^i of the unmodified trajectory for the current configurations (§2.5), (n-1, J)."""
+    def _reference(self, u: np.ndarray) -> _Reference:
+        """The planned path at the strip's parameters ``u``: spacing, posture and task poses."""
         key = u.tobytes()
         if self._plan_cache is None or self._plan_cache[0] != key:
-            kin = self._plan_kin.compute(self.plan_at(u), jacobians=False)
-            self._plan_cache = (key, forces.plan_spacing(self._control_points(kin)))
+            self._plan_cache = (key, self._compute_reference(u, self._plan_kin))
         return self._plan_cache[1]
+
+    def _compute_reference(self, u: np.ndarray, batch: BatchKinematics) -> _Reference:
+        q = self.plan_at(u)
+        kin = batch.compute(q, jacobians=False)
+        pos, rot = tasks.frame_poses(kin.joint_pos, kin.joint_rot, self.task)
+        A, B = self._spine_ends(kin)
+        ts = self._task_spines
+        spacing = forces.plan_spacing(self._control_points(kin))
+        return _Reference(spacing, q, pos, rot, A[:, ts], B[:, ts])
+
+    def _plan_spacing(self, u: np.ndarray) -> np.ndarray:
+        """d_j^i of the unmodified trajectory for the current configurations (§2.5), (n-1, J)."""
+        return self._reference(u).spacing
 
     def reset(self) -> None:
         """Back to the planned path, sampled with the initial number of configurations."""
-        self._u = np.linspace(0.0, 1.0, self.n_initial)
-        self._born = np.full(self.n_initial, -(10**9))  # update count at each configuration's insertion
+        if self.path is not self._original_path:
+            self._set_path(self._original_path)
+        self._init_strip(self.n_initial)
+        self.replans = 0
+        self._planner = None
+        self._planner_status = "idle"
+        self._invalid_updates = 0
+
+    def _init_strip(self, n: int) -> None:
+        self._u = np.linspace(0.0, 1.0, n)
+        self._born = np.full(n, -(10**9))  # update count at each configuration's insertion
         self._updates = 0
         self._Q = self.plan_at(self._u)
+        self._eval = None
+        self._valid = False  # whether the current strip was certified by the last update
+        self._task_u = self._u.copy()  # where the servo weights below were last set
+        self._task_w = np.ones(n)  # task servo weight per configuration, in [0, 1]
+        self._task_off = np.zeros(n, dtype=bool)  # suspended (hysteresis state)
+
+    # -- execution ---------------------------------------------------------------------------
+    @property
+    def robot_q(self) -> np.ndarray:
+        """The robot's configuration: the strip's first one, shape (nq,) (a copy)."""
+        return self._Q[0].copy()
+
+    @property
+    def at_goal(self) -> bool:
+        """True when the robot has reached the end of the strip."""
+        return len(self._Q) <= 2 and bool(np.allclose(self._Q[0], self._Q[-1], atol=1e-12))
+
+    def advance(self, distance: float) -> np.ndarray:
+        """Move the robot along the strip by up to ``distance`` of joint-space path length.
+
+        The robot moves only when the last :meth:`step` certified the strip (it holds
+        otherwise), along the strip's straight segments, and never past the next configuration
+        in one call: every motion it makes lies inside one certified segment. Configurations it
+        has passed are dropped; the first configuration is then the robot's. It stops at the goal.
+
+        Args:
+            distance: path length to travel, the Euclidean norm over q [m and rad together].
+
+        Returns:
+            The robot's configuration afterwards, shape (nq,).
+        """
+        if not self._valid or distance <= 0 or len(self._Q) < 2:
+            return self.robot_q
+        Q, u = self._Q, self._u
+        seg = np.linalg.norm(Q[1] - Q[0])
+        if seg <= distance:  # reach the next configuration and drop the one left behind
+            keep = np.arange(1, len(Q))
+            if len(keep) < 2:  # the goal: the strip is [goal, goal]
+                keep = np.array([1, 1])
+            self._drop(keep)
+        else:
+            s = distance / seg
+            self._Q = Q.copy()
+            self._u = u.copy()
+            self._Q[0] = Q[0] + s * (Q[1] - Q[0])
+            self._u[0] = u[0] + s * (u[1] - u[0])
+            self._eval = None
+        return self.robot_q
+
+    def _drop(self, keep: np.ndarray) -> None:
+        """Keep only the configurations ``keep`` (increasing indices)."""
+        self._Q, self._u, self._born = self._Q[keep], self._u[keep], self._born[keep]
         self._eval = None
 
     def spine_ends(self) -> tuple[np.ndarray, np.ndarray]:
@@ -323,9 +453,12 @@ class ElasticStrip:
             if len(bad) == 0:
                 break
             # The joint-space midpoint lies on the straight motion between its neighbours, so
-            # inserting it refines the certificate without changing the trajectory.
-            Q = np.insert(Q, bad + 1, 0.5 * (Q[bad] + Q[bad + 1]), axis=0)
-            u = np.insert(u, bad + 1, 0.5 * (u[bad] + u[bad + 1]))
+            # inserting it refines the certificate without changing the trajectory. With a task,
+            # it is moved onto the task (one servo step); the next round certifies it afresh.
+            u_mid = 0.5 * (u[bad] + u[bad + 1])
+            mid = self._onto_task(0.5 * (Q[bad] + Q[bad + 1]), u_mid)
+            Q = np.insert(Q, bad + 1, mid, axis=0)
+            u = np.insert(u, bad + 1, u_mid)
             inserted += len(bad)
         self_d.freeze()  # the next kinematics call overwrites what refinement reads
         return _Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d)
@@ -451,9 +584,114 @@ class ElasticStrip:
         torque += forces.joint_limit_torque(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
         K = np.einsum("nrk,nr,nrl->nkl", G, w, G)
         K += forces.joint_limit_stiffness(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
+        ref = self._reference(u)
+        if p.k_posture > 0:  # the posture potential of §2.7, V = k/2 |q_des - q|^2
+            torque += forces.posture_torque(Q, self._desired_posture(ref), p.k_posture)
+            K += p.k_posture * np.eye(Q.shape[1])[None]
         dQ = forces.joint_displacement(kin.M, K, torque, p.step, p.max_step)
+        if self.task.mode != "free":
+            dQ = self._task_consistent(ev, u, ref, dQ, p)
         dQ[0] = dQ[-1] = 0.0  # start and goal are held
         return dQ
+
+    def _onto_task(self, Q: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Configurations ``Q`` (k, nq) moved onto their planned task by one servo step (§3)."""
+        if self.task.mode == "free" or len(Q) == 0:
+            return Q
+        kin = self._aux_kin.compute(Q, jacobians=True, inertia=True)
+        ref = self._compute_reference(u, self._aux_kin)
+        Jt, e = self._task_jacobian_error(kin, Q, ref)
+        Jbar, _ = tasks.dynamically_consistent_inverse(Jt, kin.M)
+        return np.clip(Q + np.einsum("nkm,nm->nk", Jbar, e), self._lower, self._upper)
+
+    def _desired_posture(self, ref: _Reference) -> np.ndarray:
+        """The posture of §2.7 for each configuration, (n, nq): the planned configuration, with
+        the arm joints replaced by the task's posture when it gives one."""
+        if self.task.posture is None:
+            return ref.q
+        q = ref.q.copy()
+        q[:, self._arm] = self.task.posture[self._arm]
+        return q
+
+    def _task_jacobian_error(self, kin: KinematicsBatch, Q: np.ndarray, ref: _Reference):
+        """Task Jacobian (n, m, nv) and task error (n, m) against the planned task (§3)."""
+        if self.task.mode == "base":
+            d = self.task.base_dofs
+            return np.broadcast_to(self._base_S, (len(Q), *self._base_S.shape)), ref.q[:, d] - Q[:, d]
+        pos, rot = tasks.frame_poses(kin.joint_pos, kin.joint_rot, self.task)
+        Jt = tasks.frame_jacobian(kin.J, self._support, self.task.joint, pos)
+        return Jt, tasks.pose_error(pos, rot, ref.frame_pos, ref.frame_rot)
+
+    def _task_consistent(
+        self, ev: _Evaluation, u: np.ndarray, ref: _Reference, dQ: np.ndarray, p: StripParams
+    ) -> np.ndarray:
+        """Map the displacement into the task's null space and add the task servo (Eqs. (6)-(7)).
+
+        ``dq = N dq_0 + Jbar k_task e`` with ``N = I - Jbar J`` and the dynamically consistent
+        ``Jbar``; e is the error to the planned task pose. Where the task is suspended the
+        configuration moves freely (``dq_0``); on resumption the servo's weight ramps back up.
+        """
+        Jt, e = self._task_jacobian_error(ev.kin, ev.Q, ref)
+        Jbar, _ = tasks.dynamically_consistent_inverse(Jt, ev.kin.M)
+        N = tasks.null_space_projector(Jt, Jbar)
+        actual = None if ev.clearance is None else ev.clearance.min(axis=(1, 2))
+        w = self._update_suspension(u, ref, ev.world, p, actual)
+        dq_task = np.einsum("nkl,nl->nk", N, dQ) + np.einsum("nkm,nm->nk", Jbar, p.k_task * e)
+        dq = w[:, None] * dq_task + (1.0 - w[:, None]) * dQ
+        peak = np.abs(dq).max(axis=-1, keepdims=True)
+        return dq * np.minimum(1.0, p.max_step / np.maximum(peak, 1e-300))
+
+    def _update_suspension(
+        self, u: np.ndarray, ref: _Reference, world: ObstacleSet, p: StripParams, actual: np.ndarray | None
+    ) -> np.ndarray:
+        """Suspension with hysteresis and the servo weights of the configurations at ``u``, (n,).
+
+        Criterion: the bodies rigidly attached to the task frame (the tool's link; the base body
+        in base mode) take the same pose in every task-consistent configuration, so null-space
+        motion cannot move them. When, at their *planned* pose, they come closer than
+        ``task_suspend`` to an obstacle, the task is infeasible there: it is suspended and the
+        configuration avoids freely. It resumes once that planned clearance exceeds
+        ``task_resume`` (hysteresis), the servo weight ramping up by ``task_ramp`` per update.
+        The same holds when the null-space motion cannot keep the other bodies clear: a
+        configuration whose clearance ``actual`` (n,) [m] falls below ``task_yield`` suspends its
+        task until its clearance exceeds ``task_resume``.
+        """
+        was_off = np.interp(u, self._task_u, self._task_off.astype(float)) > 0.5
+        w = np.interp(u, self._task_u, self._task_w)
+        clear = self._planned_task_clearance(ref, world, p)
+        off = (clear < p.task_suspend) | (was_off & (clear < p.task_resume))
+        if actual is not None:  # the null space did not keep the other bodies clear
+            off |= (actual < p.task_yield) | (was_off & (actual < p.task_resume))
+        w = np.where(off, 0.0, np.minimum(1.0, w + p.task_ramp))
+        self._task_u, self._task_w, self._task_off = u.copy(), w, off
+        return w
+
+    def _planned_task_clearance(self, ref: _Reference, world: ObstacleSet, p: StripParams) -> np.ndarray:
+        """Clearance of the task bodies at their planned pose, (n,) [m] (+inf beyond ``task_resume``)."""
+        n = len(ref.q)
+        ts = self._task_spines
+        if world.count == 0 or len(ts) == 0:
+            return np.full(n, np.inf)
+        cutoff = p.task_resume + float(self._radius[ts].max())
+        seg = segment_distances(ref.task_a.reshape(-1, 3), ref.task_b.reshape(-1, 3), world, cutoff=cutoff)
+        clear = seg.distance.reshape(n, len(ts), world.count) - self._radius[ts][None, :, None]
+        return clear.min(axis=(1, 2))
+
+    def _task_report(self, ev: _Evaluation, u: np.ndarray, p: StripParams):
+        """(position error [m], orientation error [rad], suspended (n,)) of the strip ``ev``."""
+        n = len(ev.Q)
+        if self.task.mode == "free":
+            return None, None, np.zeros(n, dtype=bool)
+        ref = self._reference(u)
+        _, e = self._task_jacobian_error(ev.kin, ev.Q, ref)
+        if self.task.mode == "base":
+            e_pos = np.linalg.norm(e[:, :2], axis=1)
+            e_rot = np.abs(e[:, 2])
+        else:
+            e_pos = np.linalg.norm(e[:, :3], axis=1)
+            e_rot = np.linalg.norm(e[:, 3:], axis=1)
+        off = np.interp(u, self._task_u, self._task_off.astype(float)) > 0.5
+        return float(e_pos.max()), float(e_rot.max()), off | (e_pos > p.task_tolerance)
 
     # -- one update -------------------------------------------------------------------------
     def step(self, world: ObstacleSet, params: StripParams | None = None) -> StripState:
@@ -498,12 +736,17 @@ class ElasticStrip:
         self._eval = self._evaluate(self._Q, world, p)
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
+        self._valid = valid
+        task_error, task_error_rot, suspended = self._task_report(self._eval, self._u, p)
+        status = VALID if valid else INVALID
+        if valid and suspended.any():
+            status = TASK_SUSPENDED
         return StripState(
             configurations=_frozen(self._Q),
             path_parameter=_frozen(self._u),
             connected=_frozen(cert.connected),
             valid=valid,
-            status=VALID if valid else INVALID,
+            status=status,
             min_clearance=self._eval.min_clearance,
             joint_positions=_frozen(self._eval.kin.joint_pos[:, 1:]),
             spine_a=_frozen(cert.A),
@@ -513,4 +756,10 @@ class ElasticStrip:
             removals=removals,
             held=held,
             update_ms=(time.perf_counter() - t0) * 1e3,
+            task_error=task_error,
+            task_error_rot=task_error_rot,
+            task_suspended=_frozen(suspended),
+            robot_q=_frozen(self._Q[0]),
+            replans=self.replans,
+            planner=self._planner_status,
         )

@@ -153,11 +153,42 @@ def test_progress_bar_on_a_terminal(tmp_path):
     assert b"5/5 steps" in b"".join(chunks)
 
 
-def test_unimplemented_modes_are_refused_clearly():
-    with pytest.raises(SceneError, match="end_effector"):
-        parse_scene(_with(task={"mode": "end_effector"}))
-    with pytest.raises(SceneError, match="execute"):
-        parse_scene(_with(execute={"speed": 0.5}))
+def test_task_modes_and_execution_are_accepted():
+    scene = parse_scene(_with(task={"mode": "end_effector", "frame": "tool0"}, execute={"speed": 0.5}))
+    assert scene.task["mode"] == "end_effector" and scene.execute_speed == 0.5
+    assert parse_scene(_with(task={"mode": "base", "posture": "nominal"})).task["posture"] == "nominal"
+
+
+@pytest.mark.parametrize(
+    ("task", "key"),
+    [
+        ({"mode": "walk"}, "task.mode"),
+        ({"mode": "end_effector", "frame": "no_such_frame"}, "task.frame"),
+        ({"mode": "end_effector", "frame": 3}, "task.frame"),
+        ({"mode": "free", "frame": "tool0"}, "task.frame"),
+        ({"mode": "end_effector", "posture": [0.0] * 8}, "task.posture"),
+        ({"mode": "end_effector", "posture": [float("nan")] * 9}, "task.posture"),
+        ({"mode": "end_effector", "posture": "slouch"}, "task.posture"),
+        ({"mode": "end_effector", "weight": 1}, "weight"),
+    ],
+)
+def test_bad_task_names_the_key(task, key):
+    with pytest.raises(SceneError, match=key.replace(".", r"\.")):
+        parse_scene(_with(task=task))
+
+
+def test_base_mode_needs_a_mobile_robot():
+    arm = {**GOOD, "robot": "ur5", "path": [[0, -1.2, 1.5, -0.3, 1.57, 0], [1, -1.2, 1.5, -0.3, 1.57, 0]]}
+    with pytest.raises(SceneError, match="base"):
+        parse_scene({**arm, "task": {"mode": "base"}})
+
+
+def test_bad_task_exits_2_with_one_line(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(_with(task={"mode": "end_effector", "frame": "nope"})))
+    out = _estrip("run", str(bad))
+    assert out.returncode == 2
+    assert len(out.stderr.strip().splitlines()) == 1 and "task.frame" in out.stderr
 
 
 def test_importing_the_library_does_not_import_viser():

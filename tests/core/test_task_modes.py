@@ -1,0 +1,89 @@
+"""Task-consistent modification, real runs: end_effector and base tasks, suspension (§2.7, §3)."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from estrip_core import ElasticStrip, ObstacleSet, load_robot, load_scene
+from estrip_core.scene import shipped_scenes
+
+from .judge import Judge, joint_points
+
+
+def run(scene_name: str, every: int = 1):
+    """Step a shipped scene as ``estrip run`` does; keep (t, state) of every ``every``-th step."""
+    scene = load_scene(shipped_scenes()[scene_name])
+    robot = load_robot(scene.robot)
+    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
+    out = []
+    for k in range(int(round(scene.duration / scene.dt))):
+        t = (k + 1) * scene.dt
+        world = ObstacleSet.from_obstacles(scene.obstacles, t)
+        for _ in range(scene.updates_per_step):
+            state = strip.step(world)
+        out.append((t, state))
+    return scene, robot, strip, out
+
+
+def planned(scene, u):
+    """The planned configurations at path parameters u, computed here (piecewise linear in arc length)."""
+    path = scene.path
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    s /= s[-1]
+    return np.stack([np.interp(u, s, path[:, k]) for k in range(path.shape[1])], axis=1)
+
+
+def frame_errors(robot, frame, Q, Q_plan):
+    """Position [m] and orientation [rad] error of ``frame`` between Q and Q_plan, each (n,)."""
+    model, data = robot.model, robot.model.createData()
+    fid = model.getFrameId(frame)
+    ep, er = [], []
+    for q, qp in zip(Q, Q_plan, strict=True):
+        pin.framesForwardKinematics(model, data, qp)
+        ref = data.oMf[fid].copy()
+        pin.framesForwardKinematics(model, data, q)
+        M = data.oMf[fid]
+        ep.append(np.linalg.norm(M.translation - ref.translation))
+        er.append(np.linalg.norm(pin.log3(M.rotation @ ref.rotation.T)))
+    return np.array(ep), np.array(er)
+
+
+def deviation(robot, joint, Q, dense_plan):
+    """Largest distance of joint frame ``joint`` (index into joint_points) from its planned sweep [m]."""
+    plan_pts = joint_points(robot, dense_plan)[:, joint]
+    pts = joint_points(robot, Q)[:, joint]
+    return float(np.max(np.min(np.linalg.norm(plan_pts[None] - pts[:, None], axis=2), axis=1)))
+
+
+def assert_limits_and_collisions(scene, robot, states, every=10, samples=3):
+    for k, (t, s) in enumerate(states):
+        Q = s.configurations
+        assert np.all(Q >= robot.lower - 1e-12) and np.all(Q <= robot.upper + 1e-12), f"t={t}: joint limit exceeded"
+        if k % every == 0 and s.valid:
+            judge = Judge(robot, list(scene.obstacles), t)  # obstacles and the robot's own pairs
+            assert not judge.strip_collides(Q, samples=samples), f"t={t}: a valid strip collides"
+
+
+@pytest.fixture(scope="module")
+def ee_run():
+    return run("ee_elbow")
+
+
+def test_end_effector_keeps_the_tool_on_its_plan_while_the_elbow_gives_way(ee_run):
+    scene, robot, _, states = ee_run
+    frame = scene.task["frame"]
+    assert all(s.valid and s.status == "valid" for _, s in states), "the strip must stay valid"
+    worst_p = worst_r = 0.0
+    for _, s in states[::2]:
+        ep, er = frame_errors(robot, frame, s.configurations, planned(scene, s.path_parameter))
+        worst_p, worst_r = max(worst_p, ep.max()), max(worst_r, er.max())
+        assert s.task_error is not None and s.task_error <= 1e-3
+    assert worst_p <= 1e-3, f"tool position error {worst_p:.2e} m"
+    assert worst_r <= 1e-2, f"tool orientation error {worst_r:.2e} rad"
+    dense = planned(scene, np.linspace(0, 1, 201))
+    elbow = robot.joint_names.index("elbow_joint")
+    moved = max(deviation(robot, elbow, s.configurations, dense) for _, s in states[60:200:10])
+    assert moved > 0.05, f"the elbow must move away from its planned sweep (moved {moved:.3f} m)"
+    judge = Judge(robot, list(scene.obstacles), 2.0)
+    assert judge.strip_collides(dense[::8], samples=2), "the ball must sit on the planned sweep"
+    assert_limits_and_collisions(scene, robot, states)
