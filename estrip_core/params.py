@@ -48,10 +48,10 @@ class StripParams:
     null space, in free mode directly. 0 switches it off."""
     k_task: float = 1.0
     """Fraction of the task-frame error the task servo closes per update, in [0, 1] (§3)."""
-    task_suspend: float = 0.08
+    task_suspend: float = 0.12
     """The task is suspended at a configuration when the bodies rigidly attached to the task
     frame come closer than this to an obstacle at their planned pose [m]."""
-    task_resume: float = 0.12
+    task_resume: float = 0.17
     """... and resumed once that planned clearance exceeds this (hysteresis, >= task_suspend) [m]."""
     task_yield: float = 0.005
     """... and likewise when a configuration's own clearance falls below this although its task

@@ -114,6 +114,12 @@ def check_path(robot: Robot, path) -> np.ndarray:
     return path
 
 
+#: Fraction of an uncertifiable deformation step tried before the previous strip is kept.
+BACKTRACK = 0.1
+
+#: Largest task-frame error [m] of an inserted midpoint that is corrected onto the task.
+MIDPOINT_CORRECTION = 0.01
+
 #: Distance of a rotation witness from its joint's axis [m].
 WITNESS_OFFSET = 0.1
 
@@ -595,14 +601,23 @@ class ElasticStrip:
         return dQ
 
     def _onto_task(self, Q: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Configurations ``Q`` (k, nq) moved onto their planned task by one servo step (§3)."""
+        """Configurations ``Q`` (k, nq) moved onto their planned task by one servo step (§3).
+
+        Only the chord error of a midpoint between task-consistent neighbours is corrected
+        (position error below ``MIDPOINT_CORRECTION``), weighted by the servo weight there:
+        not at all where the task is suspended or still returning.
+        """
         if self.task.mode == "free" or len(Q) == 0:
+            return Q
+        w = np.interp(u, self._task_u, self._task_w)
+        if not w.any():
             return Q
         kin = self._aux_kin.compute(Q, jacobians=True, inertia=True)
         ref = self._compute_reference(u, self._aux_kin)
         Jt, e = self._task_jacobian_error(kin, Q, ref)
+        w = np.where(np.linalg.norm(e[:, :3], axis=1) < MIDPOINT_CORRECTION, w, 0.0)
         Jbar, _ = tasks.dynamically_consistent_inverse(Jt, kin.M)
-        return np.clip(Q + np.einsum("nkm,nm->nk", Jbar, e), self._lower, self._upper)
+        return np.clip(Q + w[:, None] * np.einsum("nkm,nm->nk", Jbar, e), self._lower, self._upper)
 
     def _desired_posture(self, ref: _Reference) -> np.ndarray:
         """The posture of §2.7 for each configuration, (n, nq): the planned configuration, with
@@ -716,6 +731,10 @@ class ElasticStrip:
 
         cert = self._certify(Q_new, u, world, p)
         held = False
+        if not cert.valid:  # a shorter step of the same deformation may still be certified
+            shorter = self._certify(np.clip(Q + BACKTRACK * dQ, self._lower, self._upper), u, world, p)
+            if shorter.valid:
+                cert = shorter
         if not cert.valid:
             previous = self._certify(Q, u, world, p)
             if previous.valid:

@@ -87,3 +87,41 @@ def test_end_effector_keeps_the_tool_on_its_plan_while_the_elbow_gives_way(ee_ru
     judge = Judge(robot, list(scene.obstacles), 2.0)
     assert judge.strip_collides(dense[::8], samples=2), "the ball must sit on the planned sweep"
     assert_limits_and_collisions(scene, robot, states)
+
+
+def test_base_task_keeps_the_base_on_its_plan_while_the_arm_avoids():
+    scene, robot, _, states = run("base_transport")
+    assert all(s.valid for _, s in states), "the strip must stay valid"
+    base = [robot.joint_names.index(n) for n in ("base_x", "base_y", "base_theta")]
+    worst = 0.0
+    for _, s in states:
+        plan = planned(scene, s.path_parameter)
+        err = s.configurations[:, base] - plan[:, base]
+        worst = max(worst, float(np.abs(err).max()))
+    assert worst <= 1e-3, f"the base left its planned path by {worst:.2e}"
+    dense = planned(scene, np.linspace(0, 1, 201))
+    wrist = robot.joint_names.index("wrist_1_joint")
+    moved = max(deviation(robot, wrist, s.configurations, dense) for _, s in states[50:200:10])
+    assert moved > 0.05, f"the arm must avoid (wrist moved {moved:.3f} m)"
+    assert Judge(robot, list(scene.obstacles), 2.0).strip_collides(dense[::8], samples=2), "the plan must collide"
+    assert_limits_and_collisions(scene, robot, states)
+
+
+def test_task_suspends_on_the_task_path_and_resumes_after():
+    scene, robot, _, states = run("task_suspension")
+    statuses = [s.status for _, s in states]
+    assert "task_suspended" in statuses, "the task must be suspended while the ball is on the task path"
+    assert all(s.valid for _, s in states), "suspended or not, the strip stays certified"
+    on_path = [s for t, s in states if 1.5 <= t <= 2.5]  # the ball sits on the tool's line
+    assert all(s.status == "task_suspended" for s in on_path)
+    assert max(s.task_error for s in on_path) > 0.05, "the tool must yield to the ball"
+    after = [s for t, s in states if t >= 4.5]
+    assert all(s.status == "valid" for s in after), "the task must resume once the ball has gone"
+    frame = robot.tool_frame
+    for s in after[::5]:
+        ep, er = frame_errors(robot, frame, s.configurations, planned(scene, s.path_parameter))
+        assert ep.max() <= 1e-3 and er.max() <= 1e-2, f"task error after resumption {ep.max():.2e} m"
+    # Smooth resumption: the tool error decreases without jumps between steps.
+    errors = np.array([s.task_error for t, s in states if 3.0 <= t <= 4.5])
+    assert np.all(np.diff(errors) <= 0.05)
+    assert_limits_and_collisions(scene, robot, states)
