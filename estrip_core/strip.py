@@ -722,6 +722,7 @@ class ElasticStrip:
         p = params if params is not None else self.params
         Q, u = self._Q, self._u
         if not _finite_world(world):
+            self._valid = False
             return self._uncertified_state(world, t0)
         ev = self._eval
         if ev is None or ev.Q is not Q or ev.d0 < p.d0 or not ev.world.same_as(world):
