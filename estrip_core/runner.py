@@ -93,6 +93,8 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
             "insertions": insertions,
             "removals": removals,
             "replans": strip.replans,
+            "replan_failures": strip.replan_failures,
+            "replanning": strip.plan_log,
             "task_error_max": _task_max(steps),
             "task_suspended_steps": sum(s["status"] == "task_suspended" for s in steps),
             "reached_goal": reached if scene.execute_speed > 0 else None,

@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import forces
+from . import planner as planning
 from . import task as tasks
 from .distance import segment_distances
 from .errors import SceneError
@@ -119,6 +120,12 @@ BACKTRACK = 0.1
 
 #: Largest task-frame error [m] of an inserted midpoint that is corrected onto the task.
 MIDPOINT_CORRECTION = 0.01
+
+#: Joint-space spacing of the configurations of a strip re-initialised from a global plan.
+REPLAN_SPACING = 0.1
+
+#: After a failed replanning attempt, the next starts after this many times ``replan_after``.
+REPLAN_BACKOFF = 10
 
 #: Distance of a rotation witness from its joint's axis [m].
 WITNESS_OFFSET = 0.1
@@ -314,8 +321,11 @@ class ElasticStrip:
         if self.path is not self._original_path:
             self._set_path(self._original_path)
         self._init_strip(self.n_initial)
-        self.replans = 0
-        self._planner = None
+        self.replans = 0  # strips re-initialised from a global plan
+        self.replan_failures = 0  # planning attempts that found nothing within their budget
+        self.last_plan: planning.RRTConnect | None = None  # the last finished planner
+        self.plan_log: list[dict] = []  # one summary per finished planning attempt (timings)
+        self._planner: planning.RRTConnect | None = None
         self._planner_status = "idle"
         self._invalid_updates = 0
 
@@ -708,6 +718,55 @@ class ElasticStrip:
         off = np.interp(u, self._task_u, self._task_off.astype(float)) > 0.5
         return float(e_pos.max()), float(e_rot.max()), off | (e_pos > p.task_tolerance)
 
+    # -- replanning (paper §1) ---------------------------------------------------------------
+    def _advance_planner(self, p: StripParams) -> None:
+        """Give the running planner its time slice; adopt its path when it has one."""
+        if self._planner is None:
+            if self._planner_status == "replanned":
+                self._planner_status = "idle"
+            return
+        status = self._planner.advance(p.replan_slice)
+        if status != planning.PLANNING:
+            self.plan_log.append(self._planner.summary())
+        if status == planning.FOUND:
+            self.last_plan = self._planner
+            self._adopt_plan(self._planner.path, p)
+            self.replans += 1
+            self._planner, self._planner_status = None, "replanned"
+        elif status == planning.FAILED:
+            self.last_plan = self._planner
+            self.replan_failures += 1
+            self._planner, self._planner_status = None, "failed"
+            self._invalid_updates = -REPLAN_BACKOFF * max(p.replan_after, 1)  # retry later
+
+    def _watch_validity(self, valid: bool, world: ObstacleSet, p: StripParams) -> None:
+        """Start the planner after ``replan_after`` uncertified updates; cancel it on recovery."""
+        if valid:
+            self._invalid_updates = 0
+            if self._planner is not None or self._planner_status == "failed":
+                self._planner, self._planner_status = None, "idle"
+            return
+        self._invalid_updates += 1
+        if p.replan_after > 0 and self._planner is None and self._invalid_updates >= p.replan_after:
+            self._planner = planning.RRTConnect(
+                self.robot,
+                world,
+                self._Q[0],
+                self._Q[-1],
+                margin=p.replan_margin,
+                budget=p.replan_budget,
+                seed=self.replans + self.replan_failures,
+                self_collision=self._self,
+            )
+            self._planner_status = "planning"
+
+    def _adopt_plan(self, path: np.ndarray, p: StripParams) -> None:
+        """Re-initialise the strip from a global plan (K, nq), sampled finely enough to certify."""
+        length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+        n = int(np.clip(np.ceil(length / REPLAN_SPACING), self.n_initial, max(self.n_initial, p.max_configs // 2)))
+        self._set_path(np.asarray(path, dtype=float))
+        self._init_strip(n)
+
     # -- one update -------------------------------------------------------------------------
     def step(self, world: ObstacleSet, params: StripParams | None = None) -> StripState:
         """One strip update against ``world``: forces, deformation, certification (§2.6).
@@ -724,6 +783,8 @@ class ElasticStrip:
         if not _finite_world(world):
             self._valid = False
             return self._uncertified_state(world, t0)
+        self._advance_planner(p)
+        Q, u = self._Q, self._u
         ev = self._eval
         if ev is None or ev.Q is not Q or ev.d0 < p.d0 or not ev.world.same_as(world):
             ev = self._evaluate(Q, world, p)
@@ -757,8 +818,9 @@ class ElasticStrip:
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
         self._valid = valid
+        self._watch_validity(valid, world, p)
         task_error, task_error_rot, suspended = self._task_report(self._eval, self._u, p)
-        status = VALID if valid else INVALID
+        status = VALID if valid else (REPLANNING if self._planner is not None else INVALID)
         if valid and suspended.any():
             status = TASK_SUSPENDED
         return StripState(

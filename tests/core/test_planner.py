@@ -1,0 +1,83 @@
+"""The global planner (RRT-Connect) and replanning in the blocked corridor, judged with coal."""
+
+import numpy as np
+import pytest
+
+from estrip_core import Obstacle, ObstacleSet, load_scene, run_scene
+from estrip_core.planner import FAILED, FOUND, PLANNING, RRTConnect
+from estrip_core.scene import shipped_scenes
+
+from .judge import Judge
+from .test_execution import assert_executed_motion_is_free
+
+WALL = Obstacle(name="wall", shape="box", size=np.array([0.3, 2.0, 1.5]), position=np.array([1.5, 0.0, 0.75]))
+
+
+def _plan(robot, world, start, goal, **kw):
+    planner = RRTConnect(robot, world, start, goal, **kw)
+    slices = 0
+    while planner.advance(0.02) == PLANNING:
+        slices += 1
+    return planner, slices
+
+
+def test_rrt_connect_plans_around_a_wall_in_slices(mobile_ur5):
+    q0 = mobile_ur5.q_nominal
+    goal = q0 + np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    planner, slices = _plan(mobile_ur5, ObstacleSet.from_obstacles([WALL]), q0, goal, seed=1)
+    assert planner.status == FOUND and slices > 1, "planning runs in several slices"
+    path = planner.path
+    np.testing.assert_array_equal(path[0], q0)
+    np.testing.assert_array_equal(path[-1], goal)
+    assert np.all(path >= mobile_ur5.lower) and np.all(path <= mobile_ur5.upper)
+    judge = Judge(mobile_ur5, [WALL])
+    assert judge.strip_collides(np.stack([q0, goal]), samples=20), "the straight path must be blocked"
+    for a, b in zip(path[:-1], path[1:], strict=True):  # dense check of the real geometry
+        n = int(np.ceil(np.linalg.norm(b - a) / 0.01))
+        assert not judge.segment_collides(a, b, samples=n)
+    s = planner.summary()
+    assert s["status"] == "found" and s["time_to_path_s"] <= s["planning_s"] and s["nodes"] >= 2
+
+
+def test_planner_reports_failure(mobile_ur5):
+    q0 = mobile_ur5.q_nominal
+    goal = q0 + np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    on_goal = Obstacle(name="b", shape="sphere", radius=0.5, position=np.array([3.3, 0.0, 0.6]))
+    planner, _ = _plan(mobile_ur5, ObstacleSet.from_obstacles([on_goal]), q0, goal)
+    assert planner.status == FAILED and "goal" in planner.reason
+    # A goal walled in on every side within the sampled region: the budget runs out.
+    box = [
+        Obstacle(name=f"w{i}", shape="box", size=np.array(s), position=np.array(p))
+        for i, (s, p) in enumerate(
+            [
+                ([0.2, 3.0, 2], [2.2, 0, 1]),
+                ([0.2, 3.0, 2], [4.2, 0, 1]),
+                ([2.2, 0.2, 2], [3.2, 1.4, 1]),
+                ([2.2, 0.2, 2], [3.2, -1.4, 1]),
+            ]
+        )
+    ]
+    planner, _ = _plan(mobile_ur5, ObstacleSet.from_obstacles(box), q0, goal, budget=0.3)
+    assert planner.status == FAILED and "no path" in planner.reason
+
+
+@pytest.fixture(scope="module")
+def corridor_run():
+    scene = load_scene(shipped_scenes()["blocked_corridor"])
+    return scene, run_scene(scene)
+
+
+def test_blocked_corridor_replans_and_reaches_the_goal_collision_free(mobile_ur5, corridor_run):
+    scene, result = corridor_run
+    summary, steps = result["summary"], result["steps"]
+    assert summary["replans"] >= 1
+    statuses = [s["status"] for s in steps]
+    first_bad = statuses.index("invalid")
+    assert "replanning" in statuses[first_bad:], "after the strip is blocked, the planner runs"
+    k = statuses.index("replanning")
+    assert all(s == "replanning" for s in statuses[k : k + 5]) and "valid" in statuses[k:]
+    assert summary["reached_goal"] is True
+    np.testing.assert_allclose(steps[-1]["robot_q"], scene.path[-1], atol=1e-9)
+    assert_executed_motion_is_free(scene, mobile_ur5, result, samples=6)
+    log = summary["replanning"]
+    assert log and log[-1]["status"] == "found" and log[-1]["planning_s"] > 0
