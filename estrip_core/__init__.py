@@ -24,5 +24,6 @@ from .scene import load_scene as load_scene
 from .scene import parse_scene as parse_scene
 from .strip import ElasticStrip as ElasticStrip
 from .strip import StripState as StripState
+from .task import Task as Task
 
 __version__ = "0.1.0"

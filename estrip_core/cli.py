@@ -52,6 +52,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"{scene.name}: {s['steps']} steps, {s['updates']} updates, {s['update_ms_median']:.3f} ms/update median "
         f"({s['updates_per_s']} updates/s), valid {100 * s['valid_fraction']:.1f} %, min clearance {clearance}, "
         f"insertions {s['insertions']}, removals {s['removals']}"
+        + (f", task error {1e3 * s['task_error_max']:.3f} mm" if s.get("task_error_max") is not None else "")
+        + (f", task suspended {s['task_suspended_steps']} steps" if s.get("task_suspended_steps") else "")
+        + (f", replans {s['replans']}" if s["replans"] or s.get("replan_failures") else "")
+        + (f", replanning failed {s['replan_failures']}x" if s.get("replan_failures") else "")
+        + (f", goal {'reached' if s['reached_goal'] else 'not reached'}" if s.get("reached_goal") is not None else "")
     )
     return 0
 

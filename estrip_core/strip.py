@@ -539,6 +539,10 @@ class ElasticStrip:
             removals=0,
             held=True,
             update_ms=(time.perf_counter() - t0) * 1e3,
+            task_suspended=_frozen(np.zeros(n, dtype=bool)),
+            robot_q=_frozen(self._Q[0]),
+            replans=self.replans,
+            planner=self._planner_status,
         )
 
     def certify(self, world: ObstacleSet) -> np.ndarray:

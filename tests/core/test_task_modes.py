@@ -87,6 +87,9 @@ def test_end_effector_keeps_the_tool_on_its_plan_while_the_elbow_gives_way(ee_ru
     judge = Judge(robot, list(scene.obstacles), 2.0)
     assert judge.strip_collides(dense[::8], samples=2), "the ball must sit on the planned sweep"
     assert_limits_and_collisions(scene, robot, states)
+    # After the ball has gone, the posture potential brings the strip back onto the plan.
+    final = max(deviation(robot, j, states[-1][1].configurations, dense) for j in range(robot.nq))
+    assert final < 0.02, f"the strip must return to its plan (still {final:.3f} m off)"
 
 
 def test_base_task_keeps_the_base_on_its_plan_while_the_arm_avoids():
