@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from estrip_core import Obstacle, ObstacleSet, load_scene, run_scene
+from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_scene, run_scene
 from estrip_core.planner import FAILED, FOUND, PLANNING, RRTConnect
 from estrip_core.scene import shipped_scenes
 
@@ -81,3 +81,18 @@ def test_blocked_corridor_replans_and_reaches_the_goal_collision_free(mobile_ur5
     assert_executed_motion_is_free(scene, mobile_ur5, result, samples=6)
     log = summary["replanning"]
     assert log and log[-1]["status"] == "found" and log[-1]["planning_s"] > 0
+
+
+def test_strip_says_when_replanning_fails_and_keeps_holding(mobile_ur5):
+    q0 = mobile_ur5.q_nominal
+    goal = q0 + np.array([2.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    params = StripParams(min_configs=6, replan_after=2, replan_slice=0.01)
+    strip = ElasticStrip(mobile_ur5, np.stack([q0, goal]), 6, params)
+    on_goal = Obstacle(name="b", shape="sphere", radius=0.4, position=np.array([2.3, 0.0, 0.6]))
+    world = ObstacleSet.from_obstacles([on_goal])
+    states = [strip.step(world) for _ in range(6)]
+    assert [s.status for s in states[:2]] == ["invalid", "replanning"]
+    assert any(s.planner == "failed" and s.status == "invalid" for s in states)
+    assert strip.replan_failures == 1 and strip.replans == 0
+    assert "goal" in strip.plan_log[0]["reason"]
+    np.testing.assert_array_equal(strip.advance(0.1), q0)  # the robot holds
