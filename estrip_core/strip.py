@@ -354,10 +354,11 @@ class ElasticStrip:
     def advance(self, distance: float) -> np.ndarray:
         """Move the robot along the strip by up to ``distance`` of joint-space path length.
 
-        The robot moves only when the last :meth:`step` certified the strip (it holds
-        otherwise), along the strip's straight segments, and never past the next configuration
-        in one call: every motion it makes lies inside one certified segment. Configurations it
-        has passed are dropped; the first configuration is then the robot's. It stops at the goal.
+        The robot moves only when the last :meth:`step` certified the strip in the current world
+        (it holds otherwise; each certificate allows one call), along the strip's straight
+        segments, and never past the next configuration in one call: every motion it makes lies
+        inside one certified segment. Configurations it has passed are dropped; the first
+        configuration is then the robot's. It stops at the goal.
 
         Args:
             distance: path length to travel, the Euclidean norm over q [m and rad together].
@@ -367,6 +368,7 @@ class ElasticStrip:
         """
         if not self._valid or distance <= 0 or len(self._Q) < 2:
             return self.robot_q
+        self._valid = False  # the next move needs the next certificate
         Q, u = self._Q, self._u
         seg = np.linalg.norm(Q[1] - Q[0])
         if seg <= distance:  # reach the next configuration and drop the one left behind
