@@ -21,6 +21,15 @@ from estrip_core.obstacles import wxyz_to_matrix
         {"max_configs": 2.5},
         {"removal_delay": True},
         {"min_configs": 50, "max_configs": 10},
+        {"k_posture": math.nan},
+        {"k_posture": -0.1},
+        {"k_task": 1.5},
+        {"task_ramp": 0.0},
+        {"task_suspend": 0.3, "task_resume": 0.2},
+        {"task_yield": 0.5},
+        {"replan_after": -1},
+        {"replan_slice": 0.0},
+        {"replan_budget": math.inf},
     ],
 )
 def test_bad_parameters_are_rejected_with_the_field_name(change):
