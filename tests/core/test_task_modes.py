@@ -128,3 +128,25 @@ def test_task_suspends_on_the_task_path_and_resumes_after():
     errors = np.array([s.task_error for t, s in states if 3.0 <= t <= 4.5])
     assert np.all(np.diff(errors) <= 0.05)
     assert_limits_and_collisions(scene, robot, states)
+
+
+def test_panda_end_effector_task_with_joints_held_inside_their_limits(panda):
+    """The first 2 s of ee_panda: the hand keeps its pose in the 1-D null space while the ball
+    comes down. The second finger is planned exactly on its lower limit and both fingers' whole
+    range lies inside the joint-limit margin, so forces push at a limit all along: the clamp
+    holds them on it, never beyond."""
+    scene = load_scene(shipped_scenes()["ee_panda"])
+    strip = ElasticStrip(panda, scene.path, scene.n_configs, scene.params, task=scene.build_task(panda))
+    at_limit = False
+    for k in range(100):
+        world = ObstacleSet.from_obstacles(scene.obstacles, (k + 1) * scene.dt)
+        for _ in range(scene.updates_per_step):
+            s = strip.step(world)
+        Q = s.configurations
+        assert np.all(Q >= panda.lower) and np.all(Q <= panda.upper)
+        at_limit |= bool(np.any((Q == panda.lower) | (Q == panda.upper)))
+        assert s.status == "valid" and s.task_error <= 1e-3 and s.task_error_rot <= 1e-2
+    assert at_limit, "a joint must sit on its limit"
+    ep, er = frame_errors(panda, scene.task["frame"], s.configurations, planned(scene, s.path_parameter))
+    assert ep.max() <= 1e-3 and er.max() <= 1e-2
+    assert_limits_and_collisions(scene, panda, [(2.0, s)])
