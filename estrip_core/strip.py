@@ -44,7 +44,9 @@ class StripState:
         path_parameter: where each configuration sits on the planned path, in [0, 1], shape (n,).
         connected: whether the hulls of configurations i and i+1 are connected, shape (n-1,).
         valid: True only when every consecutive pair is connected: the whole motion is certified.
-        status: ``"valid"`` or ``"invalid"``.
+        status: ``"valid"``; ``"task_suspended"`` (valid, but the task of some configuration
+            is suspended or not met within ``task_tolerance``); ``"invalid"`` (not certified:
+            the robot holds); ``"replanning"`` (not certified, the global planner is running).
         min_clearance: smallest distance between a spine capsule and an obstacle [m]
             (+inf without obstacles). Exact when below the influence distance d0; beyond it,
             a lower bound (farther pairs are not resolved, as no force acts there).
@@ -778,10 +780,12 @@ class ElasticStrip:
         """One strip update against ``world``: forces, deformation, certification (§2.6).
 
         Start and goal are held. The deformed strip is adopted when its hulls are connected
-        (after inserting configurations where needed); otherwise the previous strip is kept
-        if it is still certified in this world, and if neither is, the deformed strip is
-        adopted and reported ``invalid``. Never raises for a bad world: an uncertifiable strip
-        is a status, not an exception.
+        (after inserting configurations where needed); otherwise a tenth of the step is tried,
+        then the previous strip is kept if it is still certified in this world, and if none is,
+        the deformed strip is adopted and reported ``invalid``. After ``replan_after``
+        uncertified updates the global planner starts and gets ``replan_slice`` of time in each
+        later update until its path re-initialises the strip. Never raises for a bad world: an
+        uncertifiable strip is a status, not an exception.
         """
         t0 = time.perf_counter()
         p = params if params is not None else self.params
