@@ -29,6 +29,9 @@ from .selfcollision import SelfCollision
 
 PLANNING, FOUND, FAILED = "planning", "found", "failed"
 
+#: Finest edge sampling [m of spine motion], used when the margin is (nearly) zero.
+MIN_RESOLUTION = 0.005
+
 
 def coal_geometry(world: ObstacleSet, i: int) -> coal.CollisionGeometry:
     """The coal shape of obstacle ``i`` of ``world``."""
@@ -103,7 +106,7 @@ class ConfigurationChecker:
     def edge_samples(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
         """Configurations along the straight edge qa -> qb, dense enough for ``margin``, (k, nq)."""
         L = float(self._motion.arc_length((qb - qa)[None]).max())
-        k = max(2, int(np.ceil(L / (0.5 * self.margin))) + 1)
+        k = max(2, int(np.ceil(L / max(0.5 * self.margin, MIN_RESOLUTION))) + 1)
         s = np.linspace(0.0, 1.0, k)[:, None]
         return qa + s * (qb - qa)
 

@@ -96,3 +96,23 @@ def test_strip_says_when_replanning_fails_and_keeps_holding(mobile_ur5):
     assert strip.replan_failures == 1 and strip.replans == 0
     assert "goal" in strip.plan_log[0]["reason"]
     np.testing.assert_array_equal(strip.advance(0.1), q0)  # the robot holds
+
+
+def test_planner_shrinks_its_margin_next_to_an_obstacle(mobile_ur5):
+    q0 = mobile_ur5.q_nominal
+    goal = q0 + np.array([1.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    ball = Obstacle(name="b", shape="sphere", radius=0.2, position=np.array([0.154, 0.016, 1.06]))  # over the elbow
+    for world, touching in (
+        (ObstacleSet.from_obstacles([ball]), False),
+        (ObstacleSet.from_obstacles([ball.moved(ball.position - [0, 0, 0.05])]), True),
+    ):
+        planner, _ = _plan(mobile_ur5, world, q0, goal, budget=0.5)
+        clear = planner.checker.clearance(q0[None])[0]
+        assert planner.checker.margin <= max(clear, 0.0) / 2 + 1e-12
+        if touching:  # the robot's own spines already overlap the ball: nothing to plan from
+            assert clear < 0 and planner.status == FAILED and "start" in planner.reason
+        else:
+            assert 0 < clear < 0.04 and planner.status == FOUND
+            judge = Judge(mobile_ur5, [ball])
+            edges = zip(planner.path[:-1], planner.path[1:], strict=True)
+            assert not any(judge.segment_collides(a, b, 30) for a, b in edges)
