@@ -126,8 +126,8 @@ class RRTConnect:
         robot: the robot.
         world: the obstacles to plan around (a snapshot).
         start, goal: configurations, shape (nq,).
-        margin: spine clearance kept from obstacles [m] (reduced to half the start's clearance
-            when the robot already stands closer than that).
+        margin: spine clearance kept from obstacles [m] (reduced to half the start's or the
+            goal's clearance when either is closer than that to an obstacle).
         budget: planning time before giving up [s].
         step: largest joint-space step of a tree extension (Euclidean over q).
         base_pad: the base samples x, y within this distance [m] of start and goal's box.
@@ -154,8 +154,8 @@ class RRTConnect:
     ):
         self.start, self.goal = np.asarray(start, float).copy(), np.asarray(goal, float).copy()
         self.checker = ConfigurationChecker(robot, world, margin, self_collision)
-        start_clear = float(self.checker.clearance(self.start[None])[0])
-        self.checker.margin = min(float(margin), 0.5 * max(start_clear, 0.0))
+        ends_clear = self.checker.clearance(np.stack([self.start, self.goal]))
+        self.checker.margin = min(float(margin), 0.5 * max(float(ends_clear.min()), 0.0))
         self.budget, self.step, self.shortcuts = float(budget), float(step), int(shortcuts)
         self.rng = np.random.default_rng(seed)
         lo, hi = np.minimum(self.start, self.goal), np.maximum(self.start, self.goal)
