@@ -51,6 +51,8 @@ class Controls:
         animate: whether scripted obstacle motion plays.
         reset: number of reset requests so far (the loop resets when it grows).
         build: the newest pending build request, or None.
+        executing: whether the robot moves along the strip (play / pause).
+        replan: number of replanning requests so far.
     """
 
     obstacles: tuple[Obstacle, ...]
@@ -59,6 +61,8 @@ class Controls:
     animate: bool
     reset: int
     build: BuildRequest | None
+    executing: bool = False
+    replan: int = 0
 
 
 def check_pose(position: Any, wxyz: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -166,6 +170,13 @@ class Inbox:
     def set_animate(self, on: bool) -> None:
         self._update(animate=bool(on))
 
+    def set_executing(self, on: bool) -> None:
+        self._update(executing=bool(on))
+
+    def request_replan(self) -> None:
+        with self._lock:
+            self._c = replace(self._c, replan=self._c.replan + 1)
+
     def request_reset(self) -> None:
         with self._lock:
             self._c = replace(self._c, reset=self._c.reset + 1)
@@ -183,7 +194,8 @@ class Inbox:
             changes: dict[str, Any] = {}
             if self._c.build is not None and self._c.build.ident == ident:
                 changes["build"] = None
-            if obstacles is not None:
+            if obstacles is not None:  # a preset: its world, and the robot at rest at its start
+                changes["executing"] = False
                 changes["obstacles"] = tuple(obstacles)
                 changes["world_version"] = self._c.world_version + 1
             if params is not None:

@@ -48,7 +48,7 @@ def build_setup(scene: Scene) -> Setup:
         EstripError: the robot does not load or the plan does not fit it.
     """
     robot = load_robot(scene.robot)
-    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params)
+    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
     return Setup(scene=scene, robot=robot, strip=strip)
 
 
@@ -102,6 +102,9 @@ class LoopSnapshot:
         error_seq: increases with each new error.
         building: label of a setup being built, or None.
         insertions, removals: configurations inserted and removed since the setup was adopted.
+        executing: whether the robot is moving along the strip.
+        at_goal: whether the robot has reached the goal.
+        speed: execution speed [joint-space path length per second].
     """
 
     seq: int
@@ -119,6 +122,18 @@ class LoopSnapshot:
     building: str | None
     insertions: int = 0
     removals: int = 0
+    executing: bool = False
+    at_goal: bool = False
+    speed: float = 0.0
+
+
+#: Execution speed when the scene gives none [joint-space path length per second].
+DEFAULT_SPEED = 0.4
+
+
+def execution_speed(scene: Scene) -> float:
+    """The scene's ``execute.speed``, or :data:`DEFAULT_SPEED` for a scene deformed in place."""
+    return scene.execute_speed if scene.execute_speed > 0 else DEFAULT_SPEED
 
 
 def motion_period(obstacles: tuple[Obstacle, ...], duration: float) -> float:
@@ -158,6 +173,7 @@ class StripLoop:
         self._error: str | None = None
         self._error_seq = 0
         self._reset_seen = inbox.snapshot().reset
+        self._replan_seen = inbox.snapshot().replan
         self._world_key: tuple[int, float | None] | None = None
         self._world: ObstacleSet | None = None
         self._world_obstacles: tuple[Obstacle, ...] = ()
@@ -197,6 +213,9 @@ class StripLoop:
             if c.animate:
                 self._t += dt
             self._step(c)
+            if c.executing and self._state is not None and self._state.valid:
+                # Along the strip just certified in this world (advance holds otherwise).
+                self._setup.strip.advance(execution_speed(self._setup.scene) * dt)
             if now - window_start >= 0.25:  # rate over a quarter second, smoothed over about a second
                 rate = (self._seq - window_seq) / (now - window_start)
                 self._hz = rate if self._hz == 0 else 0.7 * self._hz + 0.3 * rate
@@ -226,6 +245,13 @@ class StripLoop:
             self._state = None
             self._stop.wait(0.05)  # a persistent fault must not flood the log
 
+    def _replan(self, c: Controls) -> None:
+        if c.replan == self._replan_seen:
+            return
+        self._replan_seen = c.replan
+        if not self._setup.strip.replan(self._world_for(c), c.params):
+            self._report("a replanning is running already")
+
     def _world_for(self, c: Controls) -> ObstacleSet:
         scripted = c.animate and any(o.motion is not None for o in c.obstacles)
         period = motion_period(c.obstacles, self._setup.scene.duration)
@@ -243,6 +269,7 @@ class StripLoop:
         if c.reset != self._reset_seen:
             self._reset_seen = c.reset
             self._setup.strip.reset()
+        self._replan(c)
         request = c.build
         if request is not None and (self._pending is None or self._pending[0].ident != request.ident):
             self._pending = (request, self._builder.submit(request.build))
@@ -291,4 +318,7 @@ class StripLoop:
             building=pending,
             insertions=self._insertions,
             removals=self._removals,
+            executing=c.executing,
+            at_goal=self._setup.strip.at_goal,
+            speed=execution_speed(self._setup.scene),
         )

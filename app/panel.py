@@ -19,7 +19,8 @@ import numpy as np
 import viser
 
 from estrip_core import EstripError, Obstacle, ParameterError, StripParams, load_scene, robot_names
-from estrip_core.scene import SUPPORTED_TASK_MODES, shipped_scenes
+from estrip_core.scene import shipped_scenes
+from estrip_core.task import TASK_MODES
 
 from .drawing import Display
 from .inbox import Inbox
@@ -32,7 +33,7 @@ GAIN_SLIDERS: dict[str, tuple[str, float, float, float]] = {
     "k_c": ("k_c contraction", 0.0, 10.0, 0.05),
     "k_r": ("k_r repulsion", 0.0, 10.0, 0.05),
     "d0": ("d0 influence [m]", 0.05, 1.0, 0.01),
-    "k_posture": ("posture gain", 0.0, 10.0, 0.05),
+    "k_posture": ("posture gain", 0.0, 1.0, 0.01),
     "step": ("step size h", 0.5, 50.0, 0.5),
 }
 
@@ -57,6 +58,12 @@ def status_html(snap: LoopSnapshot) -> str:
         extra = " · holding last certified strip"
     if snap.building:
         extra += f" · loading {snap.building}…"
+    if state is not None and state.planner == "planning":
+        extra += " · planning a new path"
+    if snap.at_goal:
+        extra += " · at the goal"
+    elif snap.executing:
+        extra += " · executing"
     label = status.replace("_", " ").upper()
     return (
         f'<div style="padding:6px 10px;border-radius:6px;background:{color};color:white;'
@@ -78,6 +85,15 @@ def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, rem
             f"**configurations** {state.n_configs} · **min clearance** {clearance}  \n"
             f"**insertions / removals** {insertions} / {removals} · **update** {state.update_ms:.2f} ms"
         )
+        if state.task_error is not None:
+            mode = snap.scene.task.get("mode", "free")
+            body += f"  \n**task** {mode}: error {state.task_error * 1e3:.2f} mm"
+            if state.task_error_rot is not None:
+                body += f", {state.task_error_rot * 1e3:.2f} mrad"
+            if state.status == "task_suspended":
+                body += f" (suspended on {int(np.count_nonzero(state.task_suspended))} configurations)"
+        if state.replans or state.planner not in ("idle", "planning"):
+            body += f"  \n**replans** {state.replans} · planner {state.planner}"
     if snap.error:
         body += f"  \n⚠ {snap.error}"
     return f"**{snap.scene.robot}** · {snap.scene.name}  \n{body}"
@@ -149,14 +165,20 @@ class Panel:
             mode = snap.scene.task.get("mode", "free")
             self.task_mode = gui.add_dropdown(
                 "task mode",
-                options=list(SUPPORTED_TASK_MODES),
-                initial_value=mode if mode in SUPPORTED_TASK_MODES else SUPPORTED_TASK_MODES[0],
+                options=list(TASK_MODES),
+                initial_value=mode if mode in TASK_MODES else TASK_MODES[0],
             )
             self.task_mode.on_update(self._on_task_mode)
             self.animate = gui.add_checkbox("animate obstacles", initial_value=inbox.snapshot().animate)
             self.animate.on_update(lambda e: self.inbox.set_animate(bool(e.target.value)))
+            self.play = gui.add_button("play execution", hint="Move the robot along the strip (pause to stop).")
+            self.play.on_click(self._on_play)
             self.reset = gui.add_button("reset strip", hint="Back to the planned path, sampled again.")
             self.reset.on_click(lambda e: self.inbox.request_reset())
+            self.replan = gui.add_button(
+                "replan", hint="Plan a new path to the goal around the obstacles now (RRT-Connect)."
+            )
+            self.replan.on_click(lambda e: self.inbox.request_replan())
             self.save = gui.add_button(
                 "save scene", hint="Download the scene as placed (estrip run and --scene take it)."
             )
@@ -267,12 +289,22 @@ class Panel:
         snap = self.latest()
         if mode == snap.scene.task.get("mode", "free"):
             return
-        if mode not in SUPPORTED_TASK_MODES:
-            self.tell(event.client, "unknown task mode", f"{mode!r} is not one of {', '.join(SUPPORTED_TASK_MODES)}")
+        if mode not in TASK_MODES:
+            self.tell(event.client, "unknown task mode", f"{mode!r} is not one of {', '.join(TASK_MODES)}")
+            event.target.value = snap.scene.task.get("mode", "free")
             return
         c = self.inbox.snapshot()
         scene = replace(snap.scene, task={**snap.scene.task, "mode": mode}, obstacles=c.obstacles, params=c.params)
         self.inbox.request_build(f"task mode {mode}", lambda: build_setup(scene), keep_world=True)
+
+    def _on_play(self, event: viser.GuiEvent) -> None:
+        self.inbox.set_executing(not self.inbox.snapshot().executing)
+
+    def show_execution(self, snap: LoopSnapshot) -> None:
+        """The play button says what a click will do."""
+        label = "pause execution" if snap.executing and not snap.at_goal else "play execution"
+        if self.play.label != label:
+            self.play.label = label
 
     def current_scene(self):
         """The scene as the user has it now: robot and plan being run, obstacles as placed, gains."""
@@ -330,7 +362,7 @@ class Panel:
         if self.robot.value != snap.scene.robot:
             self.robot.value = snap.scene.robot
         mode = snap.scene.task.get("mode", "free")
-        if mode in SUPPORTED_TASK_MODES and self.task_mode.value != mode:
+        if mode in TASK_MODES and self.task_mode.value != mode:
             self.task_mode.value = mode
         with self._lock:
             for name, h in self.sliders.items():

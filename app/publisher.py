@@ -88,6 +88,7 @@ class Publisher:
                         )
                         self.view.update(snap.state, display, snap.params.d0)
                         self.panel.show_status(snap, self.display_hz, snap.insertions, snap.removals, t0)
+                        self.panel.show_execution(snap)
                     self.last_published = snap
                     self.frames += 1
                 if t0 - last_plot > PLOT_PERIOD:
@@ -95,6 +96,7 @@ class Publisher:
                     self.panel.show_plot(t0)
                 if snap.error_seq != error_seq:
                     error_seq = snap.error_seq
+                    self.panel.sync_to(snap)  # a failed switch: the dropdowns show what still runs
                     self._notify_all("elastic strip", snap.error or "")
             except Exception:  # noqa: BLE001 - the display must keep going whatever a frame hit
                 self.errors += 1

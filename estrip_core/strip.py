@@ -329,6 +329,7 @@ class ElasticStrip:
         self.plan_log: list[dict] = []  # one summary per finished planning attempt (timings)
         self._planner: planning.RRTConnect | None = None
         self._planner_status = "idle"
+        self._planner_requested = False  # started by replan(), not by the fallback
         self._invalid_updates = 0
 
     def _init_strip(self, n: int) -> None:
@@ -736,6 +737,7 @@ class ElasticStrip:
         status = self._planner.advance(p.replan_slice)
         if status != planning.PLANNING:
             self.plan_log.append(self._planner.summary())
+            self._planner_requested = False
         if status == planning.FOUND:
             self.last_plan = self._planner
             self._adopt_plan(self._planner.path, p)
@@ -748,25 +750,43 @@ class ElasticStrip:
             self._invalid_updates = -REPLAN_BACKOFF * max(p.replan_after, 1)  # retry later
 
     def _watch_validity(self, valid: bool, world: ObstacleSet, p: StripParams) -> None:
-        """Start the planner after ``replan_after`` uncertified updates; cancel it on recovery."""
+        """Start the planner after ``replan_after`` uncertified updates; cancel it on recovery
+        (unless the user asked for it with :meth:`replan`)."""
         if valid:
             self._invalid_updates = 0
-            if self._planner is not None or self._planner_status == "failed":
+            if not self._planner_requested and (self._planner is not None or self._planner_status == "failed"):
                 self._planner, self._planner_status = None, "idle"
             return
         self._invalid_updates += 1
         if p.replan_after > 0 and self._planner is None and self._invalid_updates >= p.replan_after:
-            self._planner = planning.RRTConnect(
-                self.robot,
-                world,
-                self._Q[0],
-                self._Q[-1],
-                margin=p.replan_margin,
-                budget=p.replan_budget,
-                seed=self.replans + self.replan_failures,
-                self_collision=self._self,
-            )
-            self._planner_status = "planning"
+            self._start_planner(world, p)
+
+    def _start_planner(self, world: ObstacleSet, p: StripParams, requested: bool = False) -> None:
+        self._planner = planning.RRTConnect(
+            self.robot,
+            world,
+            self._Q[0],
+            self._Q[-1],
+            margin=p.replan_margin,
+            budget=p.replan_budget,
+            seed=self.replans + self.replan_failures,
+            self_collision=self._self,
+        )
+        self._planner_status = "planning"
+        self._planner_requested = requested
+
+    def replan(self, world: ObstacleSet, params: StripParams | None = None) -> bool:
+        """Start the global planner now, from the robot's configuration to the goal around ``world``.
+
+        For a user's "replan": the strip keeps updating while the planner works in slices inside
+        :meth:`step`, and is re-initialised from its path when one is found (``replans`` counts
+        it). Unlike the automatic fallback, a requested plan is not cancelled when the strip is
+        certified meanwhile. Returns False (and changes nothing) when a planner is already running.
+        """
+        if self._planner is not None:
+            return False
+        self._start_planner(world, params if params is not None else self.params, requested=True)
+        return True
 
     def _adopt_plan(self, path: np.ndarray, p: StripParams) -> None:
         """Re-initialise the strip from a global plan (K, nq), sampled finely enough to certify."""

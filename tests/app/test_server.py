@@ -186,6 +186,7 @@ def test_robot_switch_and_a_failing_robot_load(app, client, monkeypatch):
     client.set_gui("robot", "panda")
     wait_until(lambda: app.loop.latest.error and "panda" in app.loop.latest.error, timeout=10)
     assert app.loop.latest.robot.name == "ur5"  # the previous robot keeps running
+    wait_until(lambda: app.panel.robot.value == "ur5")  # and the dropdown says so again
     client.wait_for(lambda c: c.gui_by_label("robot")["value"] == "ur5", 5)
     seq = app.loop.latest.seq
     wait_until(lambda: app.loop.latest.seq > seq + 20)
@@ -234,3 +235,37 @@ def test_save_scene_downloads_a_file_estrip_run_accepts(app, client):
     np.testing.assert_allclose(ball.position, ON_PATH)
     assert ball.motion is None  # placed by hand: replayed where it was put
     assert math.isclose(scene.path[-1][0], 3.0)
+
+
+def test_task_mode_from_the_dropdown(app, client):
+    client.set_gui("task mode", "end_effector")
+    wait_until(
+        lambda: app.loop.latest.scene.task["mode"] == "end_effector" and app.loop.latest.state is not None, timeout=30
+    )
+    state = wait_until(lambda: (s := app.loop.latest.state) is not None and s.task_error is not None and s)
+    assert state.task_error < 1e-3
+    assert "posture gain" in {g["props"].get("label") for g in client.gui.values()}
+    client.set_gui("posture gain", 0.2)
+    wait_until(lambda: app.loop.latest.params.k_posture == 0.2)
+
+
+def test_play_moves_the_robot_along_the_strip_and_pause_stops_it(app, client):
+    start = app.loop.latest.state.configurations[0].copy()
+    client.set_gui("play execution", True)
+    wait_until(lambda: app.loop.latest.executing)
+    wait_until(lambda: app.loop.latest.state.configurations[0][0] > start[0] + 0.2, timeout=10)
+    client.wait_for(lambda c: c.gui_by_label_or_none("pause execution") is not None, 5)
+    client.set_gui("pause execution", True)
+    wait_until(lambda: not app.loop.latest.executing)
+    time.sleep(0.1)
+    x = app.loop.latest.state.configurations[0][0]
+    time.sleep(0.5)
+    assert app.loop.latest.state.configurations[0][0] == x  # paused: the robot holds
+    assert app.loop.latest.state.valid
+
+
+def test_replan_button_replans(app, client):
+    client.set_gui("replan", True)
+    wait_until(lambda: app.loop.latest.state is not None and app.loop.latest.state.replans >= 1, timeout=60)
+    state = app.loop.latest.state
+    np.testing.assert_allclose(state.configurations[-1], app.loop.latest.scene.path[-1])

@@ -136,12 +136,19 @@ class ViserClient:
             n = self.nodes.get(name)
             return None if n is None else {**n, "props": dict(n["props"])}
 
-    def gui_by_label(self, label: str) -> dict[str, Any]:
+    def gui_by_label_or_none(self, label: str) -> dict[str, Any] | None:
+        """The GUI component whose label is ``label`` now (labels can change), or None."""
         with self._lock:
             for g in self.gui.values():
                 if g["props"].get("label") == label:
                     return g
-        raise KeyError(label)
+        return None
+
+    def gui_by_label(self, label: str) -> dict[str, Any]:
+        g = self.gui_by_label_or_none(label)
+        if g is None:
+            raise KeyError(label)
+        return g
 
     def notifications(self) -> list[dict[str, Any]]:
         """Notifications shown so far, as their props (``title``, ``body``, ...)."""

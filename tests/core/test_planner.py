@@ -116,3 +116,22 @@ def test_planner_shrinks_its_margin_next_to_an_obstacle(mobile_ur5):
             judge = Judge(mobile_ur5, [ball])
             edges = zip(planner.path[:-1], planner.path[1:], strict=True)
             assert not any(judge.segment_collides(a, b, 30) for a, b in edges)
+
+
+def test_a_requested_replan_runs_on_a_valid_strip_and_reinitialises_it(mobile_ur5):
+    """The app's "replan" button: a plan asked for while the strip is certified is not cancelled."""
+    q0 = mobile_ur5.q_nominal.copy()
+    q1 = q0.copy()
+    q1[0] += 2.0
+    strip = ElasticStrip(mobile_ur5, np.stack([q0, q1]), 16)
+    world = ObstacleSet.from_obstacles(
+        [Obstacle(name="ball", shape="sphere", radius=0.2, position=np.array([1.0, 1.5, 0.8]))]
+    )
+    assert strip.step(world).valid
+    assert strip.replan(world)
+    assert not strip.replan(world)  # one planner at a time
+    states = [strip.step(world) for _ in range(400)]
+    assert any(s.planner == "planning" and s.valid for s in states)
+    assert strip.replans == 1 and states[-1].valid
+    np.testing.assert_allclose(states[-1].configurations[0], q0)
+    np.testing.assert_allclose(states[-1].configurations[-1], q1)
