@@ -364,15 +364,15 @@ class Panel:
         mode = snap.scene.task.get("mode", "free")
         if mode in TASK_MODES and self.task_mode.value != mode:
             self.task_mode.value = mode
-        # The gains now in the Inbox, not the snapshot's: a slider moved since the snapshot was
-        # taken must not be put back (a preset's gains are in the Inbox before its snapshot).
-        params = self.inbox.snapshot().params
+        # Only gains that changed by something other than their slider (a preset) are shown;
+        # under the lock that slider callbacks hold, so a value just moved is never put back.
         with self._lock:
+            params = self.inbox.snapshot().params
             for name, h in self.sliders.items():
                 lo, hi = GAIN_SLIDERS[name][1:3]
                 v = float(np.clip(getattr(params, name), lo, hi))
-                self._accepted[name] = v
-                if h.value != v:
+                if v != self._accepted[name]:
+                    self._accepted[name] = v
                     h.value = v
         self.refresh_obstacles()
 
