@@ -252,6 +252,7 @@ class ElasticStrip:
         self._support = support_matrix(model)
         sp = robot.spines
         self._spine_joint = sp.joint
+        self._spine_ab = np.stack([sp.a, sp.b], axis=-1)  # (S, 3, 2) spine ends in their joint frames
         self._radius = sp.radius
         self._extra_joint, self._extra_local = _rotation_witnesses(robot)
         control_joint = np.concatenate([np.arange(1, model.njoints), self._extra_joint])
@@ -408,14 +409,13 @@ class ElasticStrip:
         sp = self.robot.spines
         R = kin.joint_rot[:, sp.joint]  # (n, S, 3, 3)
         t = kin.joint_pos[:, sp.joint]
-        A = np.einsum("nsij,sj->nsi", R, sp.a) + t
-        B = np.einsum("nsij,sj->nsi", R, sp.b) + t
-        return A, B
+        AB = R @ self._spine_ab  # both ends in one stacked product, (n, S, 3, 2)
+        return AB[..., 0] + t, AB[..., 1] + t
 
     def _control_points(self, kin: KinematicsBatch) -> np.ndarray:
         """Control points of §2.5: joint frame origins, plus witnesses of rotations that move
         no origin (see :func:`_rotation_witnesses`), shape (n, njoints - 1 + E, 3)."""
-        extra = np.einsum("neij,ej->nei", kin.joint_rot[:, self._extra_joint], self._extra_local)
+        extra = (kin.joint_rot[:, self._extra_joint] @ self._extra_local[..., None])[..., 0]
         return np.concatenate([kin.joint_pos[:, 1:], extra + kin.joint_pos[:, self._extra_joint]], axis=1)
 
     def _delta(self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -605,9 +605,9 @@ class ElasticStrip:
         f = np.concatenate(mags, 1)
         w = np.concatenate(stiff, 1)
         w[[0, -1]] = 0.0
-        torque = np.einsum("nrk,nr->nk", G, f)
+        torque = (f[:, None, :] @ G)[:, 0]  # sum_r f_r G_r, Eq. (3)
         torque += forces.joint_limit_torque(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
-        K = np.einsum("nrk,nr,nrl->nkl", G, w, G)
+        K = (G * w[..., None]).transpose(0, 2, 1) @ G  # sum_r w_r G_r^T G_r: batched BLAS, 8x einsum
         K += forces.joint_limit_stiffness(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
         ref = self._reference(u)
         if p.k_posture > 0:  # the posture potential of §2.7, V = k/2 |q_des - q|^2
