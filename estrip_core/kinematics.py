@@ -33,6 +33,15 @@ class KinematicsBatch:
     J: np.ndarray | None
     M: np.ndarray | None
 
+    def take(self, idx: np.ndarray) -> KinematicsBatch:
+        """The configurations ``idx`` only."""
+        return KinematicsBatch(
+            self.joint_pos[idx],
+            self.joint_rot[idx],
+            None if self.J is None else self.J[idx],
+            None if self.M is None else self.M[idx],
+        )
+
 
 def support_matrix(model: pin.Model) -> np.ndarray:
     """``S[j, k]`` is 1 when velocity index k moves joint j's frame, shape (njoints, nv)."""
@@ -169,6 +178,16 @@ class BatchKinematics:
         """The ``Data`` holding configuration i of the last :meth:`compute` (read-only use)."""
         return self._datas[i]
 
+    def inertia(self, Q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia A(q) of the configurations ``Q`` (n, nq), shape (n, nv, nv)."""
+        n = len(Q)
+        self._grow(n)
+        model, datas = self.model, self._datas
+        for i in range(n):
+            pin.crba(model, datas[i], Q[i])
+        M = np.triu(np.array(self._M_views[:n]).reshape(n, model.nv, model.nv))
+        return M + np.triu(M, 1).transpose(0, 2, 1)  # crba fills the upper triangle only
+
     def compute(self, Q: np.ndarray, jacobians: bool = True, inertia: bool = False) -> KinematicsBatch:
         """Kinematics of the configurations ``Q`` (n, nq)."""
         n = len(Q)
@@ -181,12 +200,7 @@ class BatchKinematics:
         else:
             for i in range(n):
                 pin.forwardKinematics(model, datas[i], Q[i])
-        M = None
-        if inertia:
-            for i in range(n):
-                pin.crba(model, datas[i], Q[i])
-            M = np.triu(np.array(self._M_views[:n]).reshape(n, model.nv, model.nv))
-            M = M + np.triu(M, 1).transpose(0, 2, 1)  # crba fills the upper triangle only
+        M = self.inertia(Q) if inertia else None
         return KinematicsBatch(
             joint_pos=np.array(self._pos_views[:n]),
             joint_rot=np.array(self._rot_views[:n]),

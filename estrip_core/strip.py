@@ -426,10 +426,31 @@ class ElasticStrip:
         chord_b = np.linalg.norm(B[j] - B[i], axis=-1)
         return np.maximum(rotation_bound(L[:, :S], chord_a), rotation_bound(L[:, S:], chord_b))
 
-    def _evaluate(self, Q: np.ndarray, world: ObstacleSet, p: StripParams) -> _Evaluation:
-        kin = self._kin.compute(Q, jacobians=True, inertia=True)
+    def _evaluate(
+        self,
+        Q: np.ndarray,
+        world: ObstacleSet,
+        p: StripParams,
+        kin: KinematicsBatch | None = None,
+        reuse: _Evaluation | None = None,
+    ) -> _Evaluation:
+        """Kinematics, inertia, obstacle and self distances of strip Q in ``world``.
+
+        ``kin``: Q's kinematics with Jacobians, already computed (by the certificate); ``reuse``:
+        an evaluation of the same Q in another world, whose Q-only terms are kept. Either saves
+        a kinematics pass per update.
+        """
+        if reuse is not None:
+            kin = reuse.kin
+        elif kin is None or kin.J is None:
+            kin = self._kin.compute(Q, jacobians=True, inertia=True)
+        elif kin.M is None:
+            kin = KinematicsBatch(kin.joint_pos, kin.joint_rot, kin.J, self._kin.inertia(Q))
         A, B = self._spine_ends(kin)
-        self_d, self_pa, self_pb = self._self.capsule_distances(A, B)
+        if reuse is not None:
+            self_d, self_pa, self_pb = reuse.self_d, reuse.self_pa, reuse.self_pb
+        else:
+            self_d, self_pa, self_pb = self._self.capsule_distances(A, B)
         if world.count == 0:
             return _Evaluation(Q, world, p.d0, kin, None, None, None, self_d, self_pa, self_pb)
         n, S = A.shape[:2]
@@ -455,7 +476,7 @@ class ElasticStrip:
         """Hulls and connectivity of strip Q, inserting midpoints where hulls are disconnected."""
         inserted = 0
         for round_ in range(p.insert_rounds + 1):
-            kin = self._kin.compute(Q, jacobians=False)
+            kin = self._kin.compute(Q, jacobians=True)  # Jacobians too: the evaluation reuses them
             A, B = self._spine_ends(kin)
             hulls = ProtectiveHulls(A, B, self._radius, world, MAX_LEVEL)
             i = np.arange(len(Q) - 1)
@@ -515,6 +536,7 @@ class ElasticStrip:
         keep[chosen] = False
         idx = np.flatnonzero(keep)
         cert.Q, cert.u, cert.A, cert.B = cert.Q[idx], cert.u[idx], cert.A[idx], cert.B[idx]
+        cert.kin = cert.kin.take(idx)
         cert.self_distance = cert.self_distance.take(idx)
         # A new pair (k-1, k+1) was certified above; every other pair keeps its answer.
         adjacent = np.diff(idx) == 1
@@ -816,8 +838,10 @@ class ElasticStrip:
         self._advance_planner(p)
         Q, u = self._Q, self._u
         ev = self._eval
-        if ev is None or ev.Q is not Q or ev.d0 < p.d0 or not ev.world.same_as(world):
+        if ev is None or ev.Q is not Q:
             ev = self._evaluate(Q, world, p)
+        elif ev.d0 < p.d0 or not ev.world.same_as(world):  # the same strip in a new world
+            ev = self._evaluate(Q, world, p, reuse=ev)
         dQ = self._displacement(ev, u, p)
         Q_new = np.clip(Q + dQ, self._lower, self._upper)
 
@@ -844,7 +868,7 @@ class ElasticStrip:
         self._born = born[kept]
 
         self._Q, self._u = cert.Q, cert.u
-        self._eval = self._evaluate(self._Q, world, p)
+        self._eval = self._evaluate(self._Q, world, p, kin=cert.kin)
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
         self._valid = valid
