@@ -837,11 +837,14 @@ class ElasticStrip:
             return self._uncertified_state(world, t0)
         self._advance_planner(p)
         Q, u = self._Q, self._u
+        # The forces come from the evaluation that ended the previous update: in a world that
+        # moved since, they are one update old (a millisecond), which changes nothing that
+        # matters, while the certificate below is always computed in the current world.
         ev = self._eval
         if ev is None or ev.Q is not Q:
             ev = self._evaluate(Q, world, p)
-        elif ev.d0 < p.d0 or not ev.world.same_as(world):  # the same strip in a new world
-            ev = self._evaluate(Q, world, p, reuse=ev)
+        elif ev.d0 < p.d0 or ev.world.count != world.count or ev.world.names != world.names:
+            ev = self._evaluate(Q, world, p, reuse=ev)  # new gains or obstacles: forces afresh
         dQ = self._displacement(ev, u, p)
         Q_new = np.clip(Q + dQ, self._lower, self._upper)
 
