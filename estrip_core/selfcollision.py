@@ -155,8 +155,11 @@ class SelfCollision:
         only where it needs to. ``kin`` must hold the kinematics of ``Q`` (its last
         ``compute``) until :meth:`SelfDistances.freeze` is called.
         """
-        d = self.capsule_distances(A, B)[0] if self.count else np.zeros((len(Q), 0))
-        return SelfDistances(self, Q, kin, d)
+        n = len(Q)
+        capsule = (
+            self.capsule_distances(A, B) if self.count else (np.zeros((n, 0)), np.zeros((n, 0, 3)), np.zeros((n, 0, 3)))
+        )
+        return SelfDistances(self, Q, kin, capsule[0].copy(), capsule)
 
     def relative_motion(self, dQ: np.ndarray) -> np.ndarray:
         """Bound on how far the two bodies of each pair move relative to each other, (P', P) [m]."""
@@ -193,10 +196,19 @@ class SelfDistances:
     convex hulls (also a lower bound, and a much tighter one) where a certificate fails.
     """
 
-    def __init__(self, owner: SelfCollision, Q: np.ndarray, kin: BatchKinematics | None, d: np.ndarray):
+    def __init__(
+        self,
+        owner: SelfCollision,
+        Q: np.ndarray,
+        kin: BatchKinematics | None,
+        d: np.ndarray,
+        capsule: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ):
         self._owner, self.Q, self._kin = owner, Q, kin
         self.d = d
         self.exact = np.zeros(d.shape, dtype=bool)
+        #: The unrefined capsule terms (d (n, P), pa, pb (n, P, 3)), for link-link repulsion.
+        self.capsule = capsule
 
     def freeze(self) -> None:
         """Stop refining: the kinematics this was built from may now be overwritten."""
@@ -204,7 +216,8 @@ class SelfDistances:
 
     def take(self, idx: np.ndarray) -> SelfDistances:
         """The rows of configurations ``idx``, frozen."""
-        out = SelfDistances(self._owner, self.Q[idx], None, self.d[idx])
+        capsule = None if self.capsule is None else tuple(x[idx] for x in self.capsule)
+        out = SelfDistances(self._owner, self.Q[idx], None, self.d[idx], capsule)
         out.exact = self.exact[idx]
         return out
 

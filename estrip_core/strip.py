@@ -433,12 +433,13 @@ class ElasticStrip:
         p: StripParams,
         kin: KinematicsBatch | None = None,
         reuse: _Evaluation | None = None,
+        self_terms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> _Evaluation:
         """Kinematics, inertia, obstacle and self distances of strip Q in ``world``.
 
         ``kin``: Q's kinematics with Jacobians, already computed (by the certificate); ``reuse``:
         an evaluation of the same Q in another world, whose Q-only terms are kept. Either saves
-        a kinematics pass per update.
+        a kinematics pass per update. ``self_terms``: Q's capsule self-distances, likewise.
         """
         if reuse is not None:
             kin = reuse.kin
@@ -449,6 +450,8 @@ class ElasticStrip:
         A, B = self._spine_ends(kin)
         if reuse is not None:
             self_d, self_pa, self_pb = reuse.self_d, reuse.self_pa, reuse.self_pb
+        elif self_terms is not None:
+            self_d, self_pa, self_pb = self_terms
         else:
             self_d, self_pa, self_pb = self._self.capsule_distances(A, B)
         if world.count == 0:
@@ -871,7 +874,7 @@ class ElasticStrip:
         self._born = born[kept]
 
         self._Q, self._u = cert.Q, cert.u
-        self._eval = self._evaluate(self._Q, world, p, kin=cert.kin)
+        self._eval = self._evaluate(self._Q, world, p, kin=cert.kin, self_terms=cert.self_distance.capsule)
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
         self._valid = valid
