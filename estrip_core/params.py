@@ -60,6 +60,9 @@ class StripParams:
     """Increase of the task servo's weight per update on resumption, in (0, 1] (smooth)."""
     task_tolerance: float = 0.001
     """Task-frame position error [m] above which the task is reported suspended (blocked)."""
+    task_tolerance_rot: float = 0.01
+    """Task-frame orientation error [rad] (base mode: heading) above which the task is reported
+    suspended (blocked)."""
     replan_after: int = 10
     """Consecutive uncertified updates before the global planner is started; 0 disables it."""
     replan_budget: float = 30.0

@@ -45,8 +45,9 @@ class StripState:
         connected: whether the hulls of configurations i and i+1 are connected, shape (n-1,).
         valid: True only when every consecutive pair is connected: the whole motion is certified.
         status: ``"valid"``; ``"task_suspended"`` (valid, but the task of some configuration
-            is suspended or not met within ``task_tolerance``); ``"invalid"`` (not certified:
-            the robot holds); ``"replanning"`` (not certified, the global planner is running).
+            is suspended or not met within ``task_tolerance`` / ``task_tolerance_rot``);
+            ``"invalid"`` (not certified: the robot holds); ``"replanning"`` (not certified, the
+            global planner is running).
         min_clearance: smallest distance between a spine capsule and an obstacle [m]
             (+inf without obstacles). Exact when below the influence distance d0; beyond it,
             a lower bound (farther pairs are not resolved, as no force acts there).
@@ -725,7 +726,8 @@ class ElasticStrip:
             e_pos = np.linalg.norm(e[:, :3], axis=1)
             e_rot = np.linalg.norm(e[:, 3:], axis=1)
         off = np.interp(u, self._task_u, self._task_off.astype(float)) > 0.5
-        return float(e_pos.max()), float(e_rot.max()), off | (e_pos > p.task_tolerance)
+        blocked = (e_pos > p.task_tolerance) | (e_rot > p.task_tolerance_rot)
+        return float(e_pos.max()), float(e_rot.max()), off | blocked
 
     # -- replanning (paper §1) ---------------------------------------------------------------
     def _advance_planner(self, p: StripParams) -> None:

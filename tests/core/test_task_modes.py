@@ -1,11 +1,13 @@
 """Task-consistent modification, real runs: end_effector and base tasks, suspension (§2.7, §3)."""
 
+import json
+
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from estrip_core import ElasticStrip, ObstacleSet, load_robot, load_scene
-from estrip_core.scene import shipped_scenes
+from estrip_core.scene import parse_scene, shipped_scenes
 
 from .judge import Judge, joint_points
 
@@ -150,3 +152,55 @@ def test_panda_end_effector_task_with_joints_held_inside_their_limits(panda):
     ep, er = frame_errors(panda, scene.task["frame"], s.configurations, planned(scene, s.path_parameter))
     assert ep.max() <= 1e-3 and er.max() <= 1e-2
     assert_limits_and_collisions(scene, panda, [(2.0, s)])
+
+
+def test_task_suspended_while_a_joint_limit_blocks_it_and_resumed_after(panda):
+    """ee_panda with the hand's roll joint (panda_joint7) planned 0.047 rad above its lower limit
+    and the ball's visit shortened. The elbow's null-space swing away from the ball needs joint 7
+    to turn about 0.5 rad further down (ee_panda, planned at 0.785, stays valid doing so): here
+    it stops on its limit, the hand turns off its planned orientation and the status says
+    task_suspended (0.32 rad at worst, the position still within 0.05 mm). The hand's planned pose
+    stays far from the ball (the obstacle criterion never fires), so this is the joint limit, not
+    an obstacle on the task path. Once the ball has gone the task returns to its plan."""
+    data = json.loads(shipped_scenes()["ee_panda"].read_text())
+    for q in data["path"]:
+        q[6] = -2.85
+    data["obstacles"][0]["motion"] = [
+        [0.0, -0.17, 0.0, 1.1],
+        [1.0, -0.17, 0.0, 0.875],
+        [1.6, -0.17, 0.0, 0.875],
+        [2.2, -0.17, 0.0, 1.2],
+    ]
+    data["duration"] = 3.6
+    scene = parse_scene(data, name="ee_panda_joint_limit")
+    j7 = panda.joint_names.index("panda_joint7")
+    strip = ElasticStrip(panda, scene.path, scene.n_configs, scene.params, task=scene.build_task(panda))
+    states = []
+    for k in range(int(round(scene.duration / scene.dt))):
+        t = (k + 1) * scene.dt
+        world = ObstacleSet.from_obstacles(scene.obstacles, t)
+        for _ in range(scene.updates_per_step):
+            s = strip.step(world)
+        assert not strip._task_off.any(), f"t={t}: no obstacle is on the task path"
+        states.append((t, s))
+    assert all(s.valid for _, s in states), "suspended or not, the strip stays certified"
+    frame = scene.task["frame"]
+    blocked = [(t, s) for t, s in states if 0.5 <= t <= 2.5]
+    worst_rot = 0.0
+    for t, s in blocked:
+        assert s.status == "task_suspended", f"t={t}: the blocked task must be reported"
+        assert np.any(s.configurations[:, j7] == panda.lower[j7]), f"t={t}: joint 7 must sit on its limit"
+        ep, er = frame_errors(panda, frame, s.configurations, planned(scene, s.path_parameter))
+        assert np.isclose(er.max(), s.task_error_rot) and ep.max() <= 1e-3  # the position still holds
+        worst_rot = max(worst_rot, er.max())
+    assert worst_rot > 0.1, f"the hand must turn off its plan (only {worst_rot:.3f} rad)"
+    after = [(t, s) for t, s in states if t >= 3.2]
+    for t, s in after:
+        assert s.status == "valid", f"t={t}: the task must resume once the ball has gone"
+        ep, er = frame_errors(panda, frame, s.configurations, planned(scene, s.path_parameter))
+        assert ep.max() <= 1e-3 and er.max() <= 1e-2, f"t={t}: task error after resumption {ep.max():.2e} m"
+        assert s.task_error <= 1e-3 and s.task_error_rot <= 1e-2
+    # Smooth: the hand turns off its plan and back without jumps between steps (0.04 rad measured).
+    rot = np.array([s.task_error_rot for _, s in states])
+    assert np.all(np.abs(np.diff(rot)) <= 0.06)
+    assert_limits_and_collisions(scene, panda, states, every=1)  # every step, valid or suspended
