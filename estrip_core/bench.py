@@ -44,8 +44,9 @@ class Case:
 
 
 def standard_cases() -> list[Case]:
-    """The issue's table: mobile_ur5 16/32/64 x 4/8/16 free, and panda 32 x 8."""
+    """The issue's table: mobile_ur5 16/32/64 x 4/8/16 free, 32 x 8 end_effector, panda 32 x 8."""
     cases = [Case("mobile_ur5", n, m) for n in (16, 32, 64) for m in (4, 8, 16)]
+    cases.append(Case("mobile_ur5", 32, 8, "end_effector"))
     cases.append(Case("panda", 32, 8))
     return cases
 
@@ -136,7 +137,7 @@ def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) ->
     robot = load_robot(case.robot)
     plan = _plan(robot)
     params = StripParams(min_configs=case.n_configs, max_configs=2 * case.n_configs)
-    strip = ElasticStrip(robot, plan, case.n_configs, params)
+    strip = ElasticStrip(robot, plan, case.n_configs, params, task=case.mode)
     obstacles = _obstacles(robot, plan, case.n_obstacles, rng)
     worlds = _worlds(obstacles, warmup + updates, rng)
     for w in worlds[:warmup]:
@@ -184,13 +185,13 @@ def run_bench(
 def format_table(doc: dict) -> str:
     """The human-readable table."""
     head = (
-        f"{'case':<26} {'configs':>7} {'obst':>4} {'updates/s':>9} {'median ms':>9} {'p99 ms':>7} "
+        f"{'case':<30} {'configs':>7} {'obst':>4} {'updates/s':>9} {'median ms':>9} {'p99 ms':>7} "
         f"{'floor ms':>8} {'ratio':>5} {'valid':>5} {'RSS MB':>6}"
     )
     lines = [head, "-" * len(head)]
     for r in doc["cases"]:
         lines.append(
-            f"{r['name']:<26} {r['mean_configs']:>7.1f} {r['n_obstacles']:>4d} {r['updates_per_s']:>9.0f} "
+            f"{r['name']:<30} {r['mean_configs']:>7.1f} {r['n_obstacles']:>4d} {r['updates_per_s']:>9.0f} "
             f"{r['update_ms_median']:>9.3f} {r['update_ms_p99']:>7.3f} {r['floor_ms']:>8.3f} "
             f"{r['ratio_to_floor']:>5.1f} {r['valid_fraction']:>5.2f} {r['peak_rss_mb']:>6.0f}"
         )
