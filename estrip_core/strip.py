@@ -602,18 +602,22 @@ class ElasticStrip:
         stiff = [np.full((n, 3 * Jc), p.k_c)]
         joints = [self._control_row_joint]
         # External repulsive forces at each spine's closest point to each obstacle (§2.5).
+        # Only the (spine, obstacle) pairs within d0 in some configuration carry a row: the
+        # others have no force and no stiffness, and most pairs are far.
         if ev.clearance is not None:
             M = ev.clearance.shape[2]
-            near = ev.clearance < p.d0
-            points.append(ev.point.reshape(n, -1, 3))
-            dirs.append(ev.normal.reshape(n, -1, 3))
-            mags.append(forces.repulsion_magnitude(ev.clearance, p.k_r, p.d0).reshape(n, -1))
-            stiff.append(np.where(near, p.k_r, 0.0).reshape(n, -1))
-            joints.append(np.repeat(self._spine_joint, M))
+            clearance = ev.clearance.reshape(n, -1)
+            cols = np.flatnonzero((clearance < p.d0).any(axis=0))
+            clearance = clearance[:, cols]
+            points.append(ev.point.reshape(n, -1, 3)[:, cols])
+            dirs.append(ev.normal.reshape(n, -1, 3)[:, cols])
+            mags.append(forces.repulsion_magnitude(clearance, p.k_r, p.d0))
+            stiff.append(np.where(clearance < p.d0, p.k_r, 0.0))
+            joints.append(np.repeat(self._spine_joint, M)[cols])
         # Link-link repulsion between the robot's own collision pairs, for the pairs whose
         # capsules are apart along the whole plan (the others touch by construction).
-        if self._repel.any():
-            rp = self._repel
+        rp = np.flatnonzero(self._repel & (ev.self_d < p.d0_self).any(axis=0))  # pairs that can repel
+        if len(rp):
             d_s = ev.self_d[:, rp]
             diff = ev.self_pa[:, rp] - ev.self_pb[:, rp]
             n_s = diff / np.maximum(np.linalg.norm(diff, axis=-1, keepdims=True), 1e-12)
