@@ -12,6 +12,8 @@ thread pool and go straight to the Inbox.
 
 from __future__ import annotations
 
+import logging
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -22,6 +24,8 @@ import viser
 from estrip_core import Obstacle, Robot, StripState
 
 from .geometry import BodyMesh, obstacle_mesh, placements, robot_meshes
+
+log = logging.getLogger("estrip.app")
 
 GREEN = np.array([40, 170, 70], np.uint8)
 RED = np.array([225, 45, 45], np.uint8)
@@ -120,6 +124,8 @@ class SceneView:
         self._data = None
         self.obstacles: dict[str, tuple[Obstacle, viser.TransformControlsHandle, viser.MeshHandle]] = {}
         self.selected: str | None = None
+        self._broken: set[str] = set()  # gizmos holding a rejected pose: recreated next frame
+        self._broken_lock = threading.Lock()
 
     # -- robot -----------------------------------------------------------------------------
     def set_robot(self, robot: Robot, light_geometry: bool) -> None:
@@ -203,23 +209,35 @@ class SceneView:
         otherwise the gizmo *is* the obstacle's pose and writing it back would fight the user.
         ``rebuild`` recreates every gizmo (a new scene was loaded: poses come from the file).
         """
+        with self._broken_lock:
+            broken, self._broken = self._broken, set()
         names = {o.name for o in obstacles} if not rebuild else set()
-        for name in [n for n in self.obstacles if n not in names]:
+        for name in [n for n in self.obstacles if n not in names or n in broken]:
             _, ctl, _ = self.obstacles.pop(name)
-            ctl.remove()
+            _remove(ctl)
         for o in obstacles:
             entry = self.obstacles.get(o.name)
             if entry is not None and _same_shape(entry[0], o):
                 _, ctl, mesh = entry
-                if moving and o.motion is not None:
-                    ctl.position, ctl.wxyz = o.position, o.wxyz
-                self.obstacles[o.name] = (o, ctl, mesh)
-                continue
+                try:
+                    if moving and o.motion is not None:
+                        ctl.position, ctl.wxyz = o.position, o.wxyz
+                    self.obstacles[o.name] = (o, ctl, mesh)
+                    continue
+                except Exception:  # noqa: BLE001 - a gizmo a client left in a bad state: recreate it
+                    log.warning("recreating the gizmo of %s", o.name, exc_info=True)
             if entry is not None:
-                entry[1].remove()
+                _remove(entry[1])
             self.obstacles[o.name] = self._add_obstacle(o, on_drag, on_click)
         for name, (_, _, mesh) in self.obstacles.items():
             mesh.color = SELECTED_COLOR if name == self.selected else OBSTACLE_COLOR
+
+    def invalidate(self, name: str) -> None:
+        """A client sent a pose that was refused: recreate this gizmo at the obstacle's real pose
+        on the next frame (any thread). Assigning to it is not safe: viser has already stored
+        the client's value, whatever its shape."""
+        with self._broken_lock:
+            self._broken.add(name)
 
     def _add_obstacle(
         self,
@@ -236,8 +254,11 @@ class SceneView:
         mesh = scene.add_mesh_simple(f"/obstacles/{o.name}/shape", vertices, faces, color=OBSTACLE_COLOR)
         name = o.name
 
+        # async: viser then runs a gizmo's callbacks in message order on its event loop (a
+        # thread-pool callback could commit an older pose after a newer one). The pose read
+        # here is the one this message carried; the drag's end (phase "end") commits it again.
         @ctl.on_update
-        def _(event) -> None:
+        async def _(event) -> None:
             on_drag(name, np.array(event.target.position), np.array(event.target.wxyz), event.client)
 
         @mesh.on_click
@@ -274,6 +295,13 @@ class SceneView:
             self.bubbles.batched_scales = np.concatenate([radii, np.zeros(pad, np.float32)])
             self.bubbles.batched_colors = np.concatenate([bubble_colors, np.zeros((pad, 3), np.uint8)])
             self.bubbles.batched_opacities = np.concatenate([bubble_opacity, np.zeros(pad, np.float32)])
+
+
+def _remove(handle) -> None:
+    try:
+        handle.remove()
+    except Exception:  # noqa: BLE001 - already gone with its client state
+        log.debug("removing a scene node failed", exc_info=True)
 
 
 def _same_shape(a: Obstacle, b: Obstacle) -> bool:

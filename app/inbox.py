@@ -178,8 +178,9 @@ class Inbox:
             self._c = replace(self._c, replan=self._c.replan + 1)
 
     def request_reset(self) -> None:
+        """Back to the plan; the robot stops there (play starts it again)."""
         with self._lock:
-            self._c = replace(self._c, reset=self._c.reset + 1)
+            self._c = replace(self._c, reset=self._c.reset + 1, executing=False)
 
     def request_build(self, label: str, build: Callable[[], Any], keep_world: bool) -> int:
         """Ask the loop to build and adopt a new setup; a newer request supersedes this one."""
@@ -191,11 +192,10 @@ class Inbox:
     def finish_build(self, ident: int, obstacles: tuple[Obstacle, ...] | None, params: StripParams | None) -> None:
         """Called by the loop when request ``ident`` is done: clear it and, for a preset, take its world."""
         with self._lock:
-            changes: dict[str, Any] = {}
+            changes: dict[str, Any] = {"executing": False}  # a new strip: the robot at rest at its start
             if self._c.build is not None and self._c.build.ident == ident:
                 changes["build"] = None
-            if obstacles is not None:  # a preset: its world, and the robot at rest at its start
-                changes["executing"] = False
+            if obstacles is not None:  # a preset: its world
                 changes["obstacles"] = tuple(obstacles)
                 changes["world_version"] = self._c.world_version + 1
             if params is not None:

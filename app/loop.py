@@ -100,6 +100,7 @@ class LoopSnapshot:
         loop_hz: smoothed update rate [Hz].
         error: the latest error message (a failed step, a failed build), or None.
         error_seq: increases with each new error.
+        error_time: ``time.monotonic()`` of the latest error.
         building: label of a setup being built, or None.
         insertions, removals: configurations inserted and removed since the setup was adopted.
         executing: whether the robot is moving along the strip.
@@ -122,6 +123,7 @@ class LoopSnapshot:
     building: str | None
     insertions: int = 0
     removals: int = 0
+    error_time: float = 0.0
     executing: bool = False
     at_goal: bool = False
     speed: float = 0.0
@@ -172,6 +174,7 @@ class StripLoop:
         self._hz = 0.0
         self._error: str | None = None
         self._error_seq = 0
+        self._error_time = 0.0
         self._reset_seen = inbox.snapshot().reset
         self._replan_seen = inbox.snapshot().replan
         self._world_key: tuple[int, float | None] | None = None
@@ -206,21 +209,16 @@ class StripLoop:
         last = window_start = time.perf_counter()
         window_seq = self._seq
         while not self._stop.is_set():
-            c = self.inbox.snapshot()
-            self._handle_build(c)
             now = time.perf_counter()
             dt, last = now - last, now
-            if c.animate:
-                self._t += dt
-            self._step(c)
-            if c.executing and self._state is not None and self._state.valid:
-                # Along the strip just certified in this world (advance holds otherwise).
-                self._setup.strip.advance(execution_speed(self._setup.scene) * dt)
+            try:
+                self._iterate(dt)
+            except Exception as exc:  # noqa: BLE001 - nothing may end the loop thread
+                self._fault("loop iteration", exc)
             if now - window_start >= 0.25:  # rate over a quarter second, smoothed over about a second
                 rate = (self._seq - window_seq) / (now - window_start)
                 self._hz = rate if self._hz == 0 else 0.7 * self._hz + 0.3 * rate
                 window_start, window_seq = now, self._seq
-            self._latest = self._snapshot(c, self._state)
             if self._max_rate_hz is not None:
                 spare = 1.0 / self._max_rate_hz - (time.perf_counter() - now)
                 if spare > 0:
@@ -228,22 +226,38 @@ class StripLoop:
             else:
                 time.sleep(0)  # hand the GIL to viser's and the publisher's threads
 
-    def _step(self, c: Controls) -> None:
-        world = self._world_for(c)
+    def _iterate(self, dt: float) -> None:
+        """One update: controls, setup switches, scripted time, the step, execution, snapshot."""
+        c = self.inbox.snapshot()
+        if self._handle_build(c):
+            c = self.inbox.snapshot()  # the new setup's world and gains, from its first update
+        if c.animate:
+            self._t += dt
+        self._state = self._setup.strip.step(self._world_for(c), c.params)
+        self._insertions += self._state.insertions
+        self._removals += self._state.removals
+        if c.executing and self._state.valid:
+            # Along the strip just certified in this world (advance holds otherwise).
+            self._setup.strip.advance(execution_speed(self._setup.scene) * dt)
+        if c.executing and self._setup.strip.at_goal:
+            self.inbox.set_executing(False)  # arrived: play starts again after a reset
+        self._latest = self._snapshot(c, self._state)
+
+    def _fault(self, where: str, exc: Exception) -> None:
+        """An exception anywhere in an update: report it, reset the strip, publish, go on."""
+        self.step_errors += 1
+        log.exception("%s failed; resetting the strip", where)
+        self._report(f"strip update failed ({type(exc).__name__}: {exc}); the strip was reset")
         try:
-            self._state = self._setup.strip.step(world, c.params)
-            self._insertions += self._state.insertions
-            self._removals += self._state.removals
-        except Exception as exc:  # noqa: BLE001 - the loop must survive any step failure
-            self.step_errors += 1
-            log.exception("strip update failed; resetting the strip")
-            self._report(f"strip update failed ({type(exc).__name__}: {exc}); the strip was reset")
-            try:
-                self._setup.strip.reset()
-            except Exception:  # noqa: BLE001
-                log.exception("strip reset failed")
-            self._state = None
-            self._stop.wait(0.05)  # a persistent fault must not flood the log
+            self._setup.strip.reset()
+        except Exception:  # noqa: BLE001
+            log.exception("strip reset failed")
+        self._state = None
+        try:
+            self._latest = self._snapshot(self.inbox.snapshot(), None)
+        except Exception:  # noqa: BLE001
+            log.exception("publishing a snapshot after a fault failed")
+        self._stop.wait(0.05)  # a persistent fault must not flood the log
 
     def _replan(self, c: Controls) -> None:
         if c.replan == self._replan_seen:
@@ -265,7 +279,8 @@ class StripLoop:
         assert self._world is not None
         return self._world
 
-    def _handle_build(self, c: Controls) -> None:
+    def _handle_build(self, c: Controls) -> bool:
+        """Resets, replans and setup switches; True when a new setup was adopted."""
         if c.reset != self._reset_seen:
             self._reset_seen = c.reset
             self._setup.strip.reset()
@@ -274,7 +289,7 @@ class StripLoop:
         if request is not None and (self._pending is None or self._pending[0].ident != request.ident):
             self._pending = (request, self._builder.submit(request.build))
         if self._pending is None or not self._pending[1].done():
-            return
+            return False
         request, future = self._pending
         self._pending = None
         try:
@@ -283,21 +298,24 @@ class StripLoop:
             log.warning("could not load %s: %s", request.label, exc)
             self._report(f"could not load {request.label}: {exc}; still running {self._setup.scene.robot}")
             self.inbox.finish_build(request.ident, None, None)
-            return
+            return False
         self._setup = setup
         self._generation += 1
         self._state = None
         self._insertions = self._removals = 0
         self._t = 0.0
         self._world_key = None
+        self._error = None  # a new setup starts with a clean slate
         if request.keep_world:
             self.inbox.finish_build(request.ident, None, None)
         else:
             self.inbox.finish_build(request.ident, setup.scene.obstacles, setup.scene.params)
+        return True
 
     def _report(self, message: str) -> None:
         self._error = message
         self._error_seq += 1
+        self._error_time = time.monotonic()
 
     def _snapshot(self, c: Controls, state: StripState | None) -> LoopSnapshot:
         self._seq += 1
@@ -315,6 +333,7 @@ class StripLoop:
             loop_hz=self._hz,
             error=self._error,
             error_seq=self._error_seq,
+            error_time=self._error_time,
             building=pending,
             insertions=self._insertions,
             removals=self._removals,

@@ -11,6 +11,7 @@ import json
 import logging
 import math
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
@@ -42,16 +43,26 @@ STATUS_COLORS = {
     "invalid": "#c92a2a",
     "replanning": "#e8590c",
     "task_suspended": "#d9a400",
+    "error": "#c92a2a",
+    "loop_stopped": "#212529",
 }
+
+#: Seconds an error stays in the status area.
+ERROR_SECONDS = 20.0
 
 #: Seconds of history in the live plot.
 PLOT_SECONDS = 20.0
 
 
-def status_html(snap: LoopSnapshot) -> str:
+def status_html(snap: LoopSnapshot, loop_alive: bool = True) -> str:
     """The coloured status badge a person reads at a glance."""
     state = snap.state
-    status = "starting" if state is None else state.status
+    if not loop_alive:
+        status = "loop_stopped"
+    elif state is None:
+        status = "error" if snap.error and snap.error_seq and _recent(snap) else "starting"
+    else:
+        status = state.status
     color = STATUS_COLORS.get(status, "#868e96")
     extra = ""
     if state is not None and state.held:
@@ -70,6 +81,10 @@ def status_html(snap: LoopSnapshot) -> str:
         f'font-weight:600;font-family:sans-serif" data-status="{status}">{label}'
         f'<span style="font-weight:400">{extra}</span></div>'
     )
+
+
+def _recent(snap: LoopSnapshot) -> bool:
+    return time.monotonic() - snap.error_time < ERROR_SECONDS
 
 
 def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, removals: int) -> str:
@@ -94,7 +109,7 @@ def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, rem
                 body += f" (suspended on {int(np.count_nonzero(state.task_suspended))} configurations)"
         if state.replans or state.planner not in ("idle", "planning"):
             body += f"  \n**replans** {state.replans} · planner {state.planner}"
-    if snap.error:
+    if snap.error and _recent(snap):
         body += f"  \n⚠ {snap.error}"
     return f"**{snap.scene.robot}** · {snap.scene.name}  \n{body}"
 
@@ -272,7 +287,9 @@ class Panel:
     def _on_robot(self, event: viser.GuiEvent) -> None:
         name = event.target.value
         snap = self.latest()
-        if name == snap.scene.robot:
+        # Latest value wins: going back to the running robot cancels a pending switch (a
+        # programmatic re-sync, with no client, never does).
+        if name == snap.scene.robot and (event.client is None or self.inbox.snapshot().build is None):
             return
         if name not in robot_names():
             self.tell(event.client, "unknown robot", f"{name!r} is not one of {', '.join(robot_names())}")
@@ -287,7 +304,8 @@ class Panel:
     def _on_task_mode(self, event: viser.GuiEvent) -> None:
         mode = event.target.value
         snap = self.latest()
-        if mode == snap.scene.task.get("mode", "free"):
+        running = snap.scene.task.get("mode", "free")
+        if mode == running and (event.client is None or self.inbox.snapshot().build is None):
             return
         if mode not in TASK_MODES:
             self.tell(event.client, "unknown task mode", f"{mode!r} is not one of {', '.join(TASK_MODES)}")
@@ -298,6 +316,9 @@ class Panel:
         self.inbox.request_build(f"task mode {mode}", lambda: build_setup(scene), keep_world=True)
 
     def _on_play(self, event: viser.GuiEvent) -> None:
+        if self.latest().at_goal and not self.inbox.snapshot().executing:
+            self.tell(event.client, "at the goal", "reset strip to run the path again", color="yellow")
+            return
         self.inbox.set_executing(not self.inbox.snapshot().executing)
 
     def show_execution(self, snap: LoopSnapshot) -> None:
@@ -376,10 +397,10 @@ class Panel:
                     h.value = v
         self.refresh_obstacles()
 
-    def show_status(self, snap: LoopSnapshot, display_hz: float, insertions: int, removals: int, now: float) -> None:
+    def show_status(self, snap: LoopSnapshot, display_hz: float, now: float, loop_alive: bool = True) -> None:
         """Update the status area (inside the publisher's ``server.atomic()``)."""
-        self.status.content = status_html(snap)
-        self.metrics.content = metrics_markdown(snap, display_hz, insertions, removals)
+        self.status.content = status_html(snap, loop_alive)
+        self.metrics.content = metrics_markdown(snap, display_hz, snap.insertions, snap.removals)
         if snap.state is not None:
             c = snap.state.min_clearance
             self._history.append((now, min(c, 1.0) if math.isfinite(c) else 1.0, snap.loop_hz))

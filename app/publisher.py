@@ -80,14 +80,20 @@ class Publisher:
                     world_version = version
                     self.panel.refresh_obstacles()
                 fresh = self.last_published is None or snap.seq != self.last_published.seq
+                if not self.loop.running:  # say so, once a second, instead of a frozen VALID
+                    with self.server.atomic():
+                        self.panel.show_status(snap, self.display_hz, t0, loop_alive=False)
+                    self._stop.wait(1.0)
+                    continue
                 if fresh or self._display_dirty.is_set() or new_setup:
                     self._display_dirty.clear()
+                    self.view.selected = self.panel.selected.value
                     with self.server.atomic():
                         self.view.sync_obstacles(
                             snap.obstacles, snap.animate, self._on_drag, self.panel.select, rebuild=new_setup
                         )
                         self.view.update(snap.state, display, snap.params.d0)
-                        self.panel.show_status(snap, self.display_hz, snap.insertions, snap.removals, t0)
+                        self.panel.show_status(snap, self.display_hz, t0, self.loop.running)
                         self.panel.show_execution(snap)
                     self.last_published = snap
                     self.frames += 1
@@ -108,19 +114,12 @@ class Publisher:
             self._stop.wait(max(0.0, self.period - (now - t0)))
 
     def _on_drag(self, name: str, position, wxyz, client) -> None:
-        """A gizmo moved (viser's thread pool): one whole pose into the Inbox, or put it back."""
+        """A gizmo moved (viser's event loop, in order): one whole pose into the Inbox, or put it back."""
         try:
             self.loop.inbox.move_obstacle(name, position, wxyz)
         except Exception as exc:  # noqa: BLE001 - a bad pose is the client's problem, not ours
             self.panel.tell(client, f"{name} not moved", str(exc))
-            self._restore_gizmo(name)
-
-    def _restore_gizmo(self, name: str) -> None:
-        entry = self.view.obstacles.get(name)
-        current = next((o for o in self.loop.inbox.snapshot().obstacles if o.name == name), None)
-        if entry is not None and current is not None:
-            ctl = entry[1]
-            ctl.position, ctl.wxyz = current.position, current.wxyz
+            self.view.invalidate(name)  # back where the obstacle really is, for every browser
 
     def _notify_all(self, title: str, body: str) -> None:
         for client in list(self.server.get_clients().values()):

@@ -113,12 +113,14 @@ def test_saved_scene_replays_headless_and_opens_in_the_app(make_app, tmp_path):
 
 
 def test_start_and_stop_in_process_are_quick():
-    t = time.monotonic()
     app = EstripApp(AppConfig(port=0, light_geometry=True)).start()
-    assert app.port > 0
-    app.stop()
-    assert not app.loop.running
-    assert time.monotonic() - t < 15
+    try:
+        assert app.port > 0 and app.wait_ready(20)
+    finally:
+        t = time.monotonic()
+        app.stop()
+    assert not app.loop.running and not app.publisher._thread.is_alive()
+    assert time.monotonic() - t < 2.0
 
 
 def test_importing_estrip_core_does_not_import_viser():

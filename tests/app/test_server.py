@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import threading
 import time
 
 import numpy as np
@@ -98,11 +99,42 @@ def test_nan_pose_and_unknown_names_are_rejected(app, client):
         send()
         client.wait_for(lambda c, k=k: len(c.notifications()) > k, timeout=5)
     client.drag("/obstacles/nosuch", (1.0, 0.0, 1.0))  # no such gizmo: viser drops it
+    client.drag("/obstacles/ball", (1.0, 2.0))  # a pose of the wrong shape
+    client.wait_for(lambda c: len(c.notifications()) > len(bad_inputs), timeout=5)
     now = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
     np.testing.assert_array_equal(now.position, ball.position)
     seq = app.loop.latest.seq
     wait_until(lambda: app.loop.latest.seq > seq + 10)
     assert app.loop.latest.robot.name == "mobile_ur5" and app.loop.latest.scene.name == "crossing"
+    # The refused gizmo is recreated where the ball is, and every frame is still drawn.
+    client.wait_for(lambda c: np.allclose(c.node("/obstacles/ball").get("position", np.zeros(2)), ball.position), 5)
+    frames = app.publisher.frames
+    wait_until(lambda: app.publisher.frames > frames + 10)
+    assert app.publisher.errors == 0 and app.loop.running
+
+
+def test_the_last_pose_of_a_fast_drag_wins(app, client):
+    """Drag callbacks run in message order: the pose the user let go at is the one used."""
+    poses = [(1.5, 1.5 - 0.003 * k, 0.8 + 0.001 * k) for k in range(300)]
+    client.send({"type": "TransformControlsDragStartMessage", "name": "/obstacles/ball", "owner": ""})
+    for p in poses:
+        client.send(
+            {
+                "type": "TransformControlsUpdateMessage",
+                "name": "/obstacles/ball",
+                "wxyz": [1.0, 0, 0, 0],
+                "position": list(p),
+                "owner": "",
+            }
+        )
+    client.send({"type": "TransformControlsDragEndMessage", "name": "/obstacles/ball", "owner": ""})
+
+    def ball():
+        return next(o for o in app.inbox.snapshot().obstacles if o.name == "ball").position
+
+    wait_until(lambda: np.allclose(ball(), poses[-1]), timeout=10)
+    time.sleep(0.3)
+    np.testing.assert_allclose(ball(), poses[-1])
 
 
 def test_obstacle_dragged_into_robot_is_shown_invalid_and_loop_runs(app, client):
@@ -127,6 +159,11 @@ def test_three_clients_see_one_scene_and_any_can_drag(app):
         # The other two see the gizmo where client 1 put it.
         for c in (clients[0], clients[2]):
             c.wait_for(lambda c: np.allclose(c.node("/obstacles/ball").get("position", np.zeros(3)), ON_PATH), 5)
+        clients[2].drag("/obstacles/ball", (1.5, 2.0, 0.8))  # another one takes it away again
+        for c, low in zip(clients, lowest, strict=True):
+            c.wait_for(lambda c, low=low: strip_points(c)[:, :, 1].min() > low - 0.005)
+        clients[0].drag("/obstacles/ball", (1.5, 1.7, 0.9))
+        wait_until(lambda: np.allclose(next(o for o in app.inbox.snapshot().obstacles).position, (1.5, 1.7, 0.9)))
     finally:
         for c in clients:
             c.close()
@@ -158,12 +195,42 @@ def test_an_exception_in_a_step_is_shown_and_the_loop_goes_on(app, client):
             raise RuntimeError("injected fault")
         return real(world, params)
 
+    resets = {"n": 0}
+    real_reset = strip.reset
+
+    def counted_reset():
+        resets["n"] += 1
+        real_reset()
+
+    strip.reset = counted_reset
     strip.step = faulty
     wait_until(lambda: app.loop.latest.error and "injected fault" in app.loop.latest.error)
+    assert resets["n"] == 1  # the strip was reset
     client.wait_for(lambda c: any("injected fault" in n["body"] for n in c.notifications()), 5)
     seq = app.loop.latest.seq
     wait_until(lambda: app.loop.latest.seq > seq + 20 and app.loop.latest.state is not None)
     assert app.loop.step_errors == 1 and app.loop.latest.state.valid
+
+
+def test_no_fault_outside_the_step_ends_the_loop(app, client, monkeypatch):
+    strip = app.loop._setup.strip
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("planner exploded")
+
+    monkeypatch.setattr(strip, "replan", broken)
+    client.set_gui("replan", True)
+    wait_until(lambda: app.loop.latest.error and "planner exploded" in app.loop.latest.error)
+    seq = app.loop.latest.seq
+    wait_until(lambda: app.loop.latest.seq > seq + 20 and app.loop.latest.state is not None)
+    assert app.loop.running
+    client.drag("/obstacles/ball", INSIDE_ROBOT)  # and the status still follows the strip
+    client.wait_for(lambda c: 'data-status="invalid"' in c.html(), timeout=5)
+
+
+def test_the_badge_says_when_the_loop_is_gone(app, client):
+    app.loop.stop()
+    client.wait_for(lambda c: 'data-status="loop_stopped"' in c.html(), timeout=5)
 
 
 def test_robot_switch_and_a_failing_robot_load(app, client, monkeypatch):
@@ -192,12 +259,37 @@ def test_robot_switch_and_a_failing_robot_load(app, client, monkeypatch):
     wait_until(lambda: app.loop.latest.seq > seq + 20)
 
 
+def test_dropdowns_latest_value_wins(app, client):
+    client.set_gui("robot", "ur5")
+    wait_until(lambda: app.inbox.snapshot().build is not None or app.loop.latest.robot.name == "ur5")
+    client.set_gui("robot", "mobile_ur5")  # changed my mind before the switch was done
+    wait_until(lambda: app.inbox.snapshot().build is None, timeout=30)
+    time.sleep(0.2)
+    assert app.loop.latest.robot.name == "mobile_ur5"
+
+
 def test_preset_load_takes_the_files_world(app, client):
+    seen = []
+    stop = threading.Event()
+
+    def sample():  # every snapshot of the new setup must already carry the file's obstacles
+        while not stop.is_set():
+            s = app.loop.latest
+            if s.generation > 0:
+                seen.append({o.name for o in s.obstacles})
+            time.sleep(0.0005)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
     client.set_gui("preset", "arm_only")
     wait_until(lambda: app.loop.latest.scene.name == "arm_only" and app.loop.latest.state is not None, timeout=30)
     assert app.loop.latest.robot.name == "ur5"
     names = {o.name for o in app.inbox.snapshot().obstacles}
     assert names == {o.name for o in app.loop.latest.scene.obstacles}
+    wait_until(lambda: len(seen) > 20)
+    stop.set()
+    sampler.join()
+    assert all(s == names for s in seen)
     client.wait_for(lambda c: c.gui_by_label("robot")["value"] == "ur5", 5)
 
 

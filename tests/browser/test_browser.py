@@ -133,7 +133,7 @@ def test_page_shows_robot_and_strip(app, page):
     green = (view[:, :, 1] > view[:, :, 0] + 30) & (view[:, :, 1] > view[:, :, 2] + 20)
     orange = (view[:, :, 0] > 200) & (view[:, :, 1] > 100) & (view[:, :, 1] < 190) & (view[:, :, 2] < 90)
     assert green.sum() > 1000 and orange.sum() > 100
-    assert "VALID" in page.inner_text("body")
+    assert page.locator('[data-status="valid"]').count() == 1  # the badge (not "INVALID")
 
 
 def test_slider_moved_in_the_page_reaches_the_server(app, page):
