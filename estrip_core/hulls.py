@@ -101,7 +101,9 @@ class ProtectiveHulls:
     def rho(self, L: int, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
         """Bubble radii of level L for (config, spine) index pairs, shape (m, 2**L)."""
         store = self._rho[L]
-        np.maximum.at(self.level, (ci, si), L)
+        # Repeated pairs write the same value, so plain fancy assignment is exact (and much
+        # faster than np.maximum.at).
+        self.level[ci, si] = np.maximum(self.level[ci, si], L)
         missing = np.isnan(store[ci, si, 0])
         if missing.any():
             mc, ms = ci[missing], si[missing]
@@ -135,9 +137,12 @@ class ProtectiveHulls:
             if len(pi) == 0:
                 break
             ci, cj = i[pi], j[pi]
-            rho_i = self.rho(L, ci, ps)
-            rho_j = self.rho(L, cj, ps)
-            D = np.linalg.norm(self.centres(L, cj, ps) - self.centres(L, ci, ps), axis=-1)
+            m = len(pi)
+            rho = self.rho(L, np.concatenate([ci, cj]), np.concatenate([ps, ps]))  # one distance call
+            rho_i, rho_j = rho[:m], rho[m:]
+            dA = self.A[cj, ps] - self.A[ci, ps]
+            dB = self.B[cj, ps] - self.B[ci, ps]
+            D = np.linalg.norm(dA[:, None, :] + self._tau(L)[None, :, None] * (dB - dA)[:, None, :], axis=-1)
             h = self.length[ps] / 2 ** (L + 1)
             need = 2.0 * (self.r[ps] + delta[pi, ps] + h + margin)
             ok = np.all(rho_i + rho_j - D > need[:, None], axis=1)
