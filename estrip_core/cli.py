@@ -53,6 +53,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"({s['updates_per_s']} updates/s), valid {100 * s['valid_fraction']:.1f} %, min clearance {clearance}, "
         f"insertions {s['insertions']}, removals {s['removals']}"
         + (f", task error {1e3 * s['task_error_max']:.3f} mm" if s.get("task_error_max") is not None else "")
+        + (f", base error {1e3 * s['base_error_max']:.3f} mm" if s.get("base_error_max") is not None else "")
         + (f", task suspended {s['task_suspended_steps']} steps" if s.get("task_suspended_steps") else "")
         + (f", replans {s['replans']}" if s["replans"] or s.get("replan_failures") else "")
         + (f", replanning failed {s['replan_failures']}x" if s.get("replan_failures") else "")

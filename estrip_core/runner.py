@@ -19,10 +19,14 @@ def _num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def _task_max(steps: list[dict[str, Any]]) -> float | None:
-    """The largest task error over the valid, unsuspended steps, or None without a task."""
-    errs = [s["task_error"] for s in steps if s["task_error"] is not None and s["status"] == "valid"]
+def _task_max(steps: list[dict[str, Any]], key: str = "task_error") -> float | None:
+    """The largest task (or base) error over the valid, unsuspended steps, or None without one."""
+    errs = [s[key] for s in steps if s.get(key) is not None and s["status"] == "valid"]
     return max(errs) if errs else None
+
+
+def _rounded(x: float | None) -> float | None:
+    return None if x is None else round(x, 7)
 
 
 def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
@@ -33,6 +37,7 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
         progress: called as ``progress(done_steps, total_steps)`` after each step.
     """
     robot = load_robot(scene.robot)
+    mode = scene.task.get("mode", "free")
     strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
     n_steps = max(1, int(round(scene.duration / scene.dt)))
     steps: list[dict[str, Any]] = []
@@ -68,7 +73,9 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
                 "min_clearance": _num(state.min_clearance),
                 "n_configs": state.n_configs,
                 "update_ms": round(state.update_ms, 4),
-                "task_error": None if state.task_error is None else round(state.task_error, 7),
+                # DESIGN: task_error is the end-effector task's; the base task's goes to base_error.
+                "task_error": _rounded(state.task_error) if mode == "end_effector" else None,
+                "base_error": _rounded(state.task_error) if mode == "base" else None,
                 "task_error_rot": None if state.task_error_rot is None else round(state.task_error_rot, 7),
                 "planner": state.planner,
             }
@@ -96,6 +103,7 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
             "replan_failures": strip.replan_failures,
             "replanning": strip.plan_log,
             "task_error_max": _task_max(steps),
+            "base_error_max": _task_max(steps, "base_error"),
             "task_suspended_steps": sum(s["status"] == "task_suspended" for s in steps),
             "reached_goal": reached if scene.execute_speed > 0 else None,
         },

@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from estrip_core import ElasticStrip, ObstacleSet, load_robot, load_scene
+from estrip_core import ElasticStrip, ObstacleSet, load_robot, load_scene, run_scene
 from estrip_core.scene import parse_scene, shipped_scenes
 
 from .judge import Judge, joint_points
@@ -204,3 +204,18 @@ def test_task_suspended_while_a_joint_limit_blocks_it_and_resumed_after(panda):
     rot = np.array([s.task_error_rot for _, s in states])
     assert np.all(np.abs(np.diff(rot)) <= 0.06)
     assert_limits_and_collisions(scene, panda, states, every=1)  # every step, valid or suspended
+
+
+def test_result_files_keep_task_error_for_the_end_effector_task_only():
+    """DESIGN: ``task_error`` is the end-effector task's, null otherwise; the base task's error
+    is reported as ``base_error``."""
+    from dataclasses import replace
+
+    base = replace(load_scene(shipped_scenes()["base_transport"]), duration=0.3)
+    result = run_scene(base)
+    assert all(s["task_error"] is None for s in result["steps"])
+    assert all(s["base_error"] is not None and s["base_error"] <= 1e-3 for s in result["steps"] if s["valid"])
+    assert result["summary"]["task_error_max"] is None and result["summary"]["base_error_max"] <= 1e-3
+    ee = replace(load_scene(shipped_scenes()["ee_elbow"]), duration=0.3)
+    steps = run_scene(ee)["steps"]
+    assert all(s["task_error"] is not None and s["base_error"] is None for s in steps)
