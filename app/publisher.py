@@ -11,6 +11,7 @@ import logging
 import threading
 import time
 
+import numpy as np
 import viser
 
 from .drawing import Display, SceneView
@@ -119,7 +120,23 @@ class Publisher:
             self.loop.inbox.move_obstacle(name, position, wxyz)
         except Exception as exc:  # noqa: BLE001 - a bad pose is the client's problem, not ours
             self.panel.tell(client, f"{name} not moved", str(exc))
-            self.view.invalidate(name)  # back where the obstacle really is, for every browser
+            self._restore_gizmo(name, position, wxyz)
+
+    def _restore_gizmo(self, name: str, position, wxyz) -> None:
+        """Put a gizmo back where its obstacle really is, for every browser. A pose of the right
+        shape is simply overwritten; one of another shape (viser has stored it already, and
+        its setters then fail) makes the publisher recreate the gizmo on its next frame."""
+        entry = self.view.obstacles.get(name)
+        current = next((o for o in self.loop.inbox.snapshot().obstacles if o.name == name), None)
+        if entry is None or current is None:
+            return
+        if np.shape(position) == (3,) and np.shape(wxyz) == (4,):
+            try:
+                entry[1].position, entry[1].wxyz = current.position, current.wxyz
+                return
+            except Exception:  # noqa: BLE001
+                log.debug("restoring the gizmo of %s failed", name, exc_info=True)
+        self.view.invalidate(name)
 
     def _notify_all(self, title: str, body: str) -> None:
         for client in list(self.server.get_clients().values()):

@@ -106,8 +106,14 @@ def test_nan_pose_and_unknown_names_are_rejected(app, client):
     seq = app.loop.latest.seq
     wait_until(lambda: app.loop.latest.seq > seq + 10)
     assert app.loop.latest.robot.name == "mobile_ur5" and app.loop.latest.scene.name == "crossing"
+
     # The refused gizmo is recreated where the ball is, and every frame is still drawn.
-    client.wait_for(lambda c: np.allclose(c.node("/obstacles/ball").get("position", np.zeros(2)), ball.position), 5)
+    def gizmo_back(c):
+        node = c.node("/obstacles/ball")
+        p = None if node is None else node.get("position")
+        return p is not None and np.shape(p) == (3,) and np.allclose(p, ball.position)
+
+    client.wait_for(gizmo_back, 5)
     frames = app.publisher.frames
     wait_until(lambda: app.publisher.frames > frames + 10)
     assert app.publisher.errors == 0 and app.loop.running
