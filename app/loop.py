@@ -16,9 +16,8 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
-import numpy as np
-
 from estrip_core import ElasticStrip, Obstacle, ObstacleSet, Robot, Scene, StripParams, StripState, load_robot
+from estrip_core.scene import default_plan
 
 from .inbox import BuildRequest, Controls, Inbox
 
@@ -50,20 +49,6 @@ def build_setup(scene: Scene) -> Setup:
     robot = load_robot(scene.robot)
     strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
     return Setup(scene=scene, robot=robot, strip=strip)
-
-
-def default_plan(robot: Robot) -> np.ndarray:
-    """A plan for a robot that has no scene: the base drives 3 m along x with the arm at its
-    nominal posture; a fixed arm sweeps its first joint by 2 rad. Shape (2, nq)."""
-    q0 = robot.q_nominal.copy()
-    q1 = q0.copy()
-    if robot.joint_names[:2] == ["base_x", "base_y"]:
-        q1[0] += 3.0
-    else:
-        lo, hi = robot.lower[0], robot.upper[0]
-        q0[0] = max(lo + 0.05, q0[0] - 1.0)
-        q1[0] = min(hi - 0.05, q1[0] + 1.0)
-    return np.stack([q0, q1])
 
 
 def scene_for_robot(name: str, scene: Scene, obstacles: tuple[Obstacle, ...], params: StripParams) -> Scene:

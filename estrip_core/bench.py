@@ -23,6 +23,7 @@ import pinocchio as pin
 from .obstacles import Obstacle, ObstacleSet, wxyz_to_matrix
 from .params import StripParams
 from .robot import Robot, load_robot
+from .scene import default_plan
 from .strip import ElasticStrip
 
 #: The paper's rate (9-DOF strip on an SGI Indigo2), for reference [Hz].
@@ -49,17 +50,6 @@ def standard_cases() -> list[Case]:
     cases.append(Case("mobile_ur5", 32, 8, "end_effector"))
     cases.append(Case("panda", 32, 8))
     return cases
-
-
-def _plan(robot: Robot) -> np.ndarray:
-    q0 = robot.q_nominal.copy()
-    q1 = q0.copy()
-    if robot.joint_names[:2] == ["base_x", "base_y"]:
-        q1[0] += 3.0
-    else:
-        q0[0] = max(robot.lower[0] + 0.05, q0[0] - 0.8)
-        q1[0] = min(robot.upper[0] - 0.05, q1[0] + 0.8)
-    return np.stack([q0, q1])
 
 
 def _obstacles(robot: Robot, plan: np.ndarray, n: int, rng: np.random.Generator) -> list[Obstacle]:
@@ -135,7 +125,7 @@ def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) ->
     """Time one case; returns the JSON row of ``estrip bench --json``."""
     rng = np.random.default_rng(seed)
     robot = load_robot(case.robot)
-    plan = _plan(robot)
+    plan = default_plan(robot, sweep=0.8)
     params = StripParams(min_configs=case.n_configs, max_configs=2 * case.n_configs)
     strip = ElasticStrip(robot, plan, case.n_configs, params, task=case.mode)
     obstacles = _obstacles(robot, plan, case.n_obstacles, rng)

@@ -284,3 +284,17 @@ def shipped_scenes() -> dict[str, Path]:
     """The scene presets shipped in ``static/scenes``, by name."""
     root = Path(__file__).resolve().parent.parent / "static" / "scenes"
     return {p.stem: p for p in sorted(root.glob("*.json"))}
+
+
+def default_plan(robot: Robot, drive: float = 3.0, sweep: float = 1.0) -> np.ndarray:
+    """A plan for a robot that has no scene, shape (2, nq): a mobile base drives ``drive`` [m]
+    along x with the arm at its nominal posture; a fixed arm sweeps its first joint through
+    ``2 sweep`` [rad] around it (inside its limits)."""
+    q0 = robot.q_nominal.copy()
+    q1 = q0.copy()
+    if robot.joint_names[:2] == ["base_x", "base_y"]:
+        q1[0] += drive
+    else:
+        q0[0] = max(robot.lower[0] + 0.05, q0[0] - sweep)
+        q1[0] = min(robot.upper[0] - 0.05, q1[0] + sweep)
+    return np.stack([q0, q1])
