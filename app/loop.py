@@ -13,7 +13,7 @@ import logging
 import math
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, replace
 
 from estrip_core import ElasticStrip, Obstacle, ObstacleSet, Robot, Scene, StripParams, StripState, load_robot
@@ -134,6 +134,21 @@ def obstacles_at(obstacles: tuple[Obstacle, ...], t: float) -> tuple[Obstacle, .
     return tuple(o if o.motion is None else o.moved(o.position_at(t)) for o in obstacles)
 
 
+def _build_in_background(request: BuildRequest) -> Future:
+    """Run ``request.build`` on a daemon thread (a pool's workers are joined at exit, so a
+    robot still loading would delay shutdown past the 2 s SIGTERM promise)."""
+    future: Future = Future()
+
+    def run() -> None:
+        try:
+            future.set_result(request.build())
+        except BaseException as exc:  # noqa: BLE001 - handed to the loop, which reports it
+            future.set_exception(exc)
+
+    threading.Thread(target=run, name=f"StripBuild-{request.ident}", daemon=True).start()
+    return future
+
+
 class StripLoop:
     """The loop thread. ``start()``, then read :attr:`latest`; ``stop()`` joins it.
 
@@ -151,7 +166,6 @@ class StripLoop:
         self._max_rate_hz = max_rate_hz
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="StripLoop", daemon=True)
-        self._builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="StripBuild")
         self._pending: tuple[BuildRequest, Future] | None = None
         self._generation = 0
         self._seq = 0
@@ -183,7 +197,6 @@ class StripLoop:
         """Stop the thread and wait up to ``timeout`` s for it."""
         self._stop.set()
         self._thread.join(timeout)
-        self._builder.shutdown(wait=False, cancel_futures=True)
 
     @property
     def running(self) -> bool:
@@ -272,7 +285,7 @@ class StripLoop:
         self._replan(c)
         request = c.build
         if request is not None and (self._pending is None or self._pending[0].ident != request.ident):
-            self._pending = (request, self._builder.submit(request.build))
+            self._pending = (request, _build_in_background(request))
         if self._pending is None or not self._pending[1].done():
             return False
         request, future = self._pending

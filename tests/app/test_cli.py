@@ -128,3 +128,20 @@ def test_importing_estrip_core_does_not_import_viser():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=os.environ)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
+
+
+def test_sigterm_during_a_robot_load_still_stops_within_2s():
+    proc, url = start_cli()
+    try:
+        with ViserClient(url) as c:
+            c.wait_for(lambda c: c.gui, 15)
+            c.set_gui("robot", "panda")  # a first load in this process: meshes, spines, hulls
+            time.sleep(0.2)
+            t = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            code = proc.wait(timeout=10)
+            took = time.monotonic() - t
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 0 and took < 2.0, f"exit {code} after {took:.2f} s"
