@@ -12,9 +12,10 @@ from estrip_core.scene import parse_scene, shipped_scenes
 from .judge import Judge, joint_points
 
 
-def run(scene_name: str, every: int = 1):
-    """Step a shipped scene as ``estrip run`` does; keep (t, state) of every ``every``-th step."""
-    scene = load_scene(shipped_scenes()[scene_name])
+def run(scene_name, every: int = 1, check=None):
+    """Step a scene (a shipped one by name, or a Scene) as ``estrip run`` does; keep (t, state)
+    of every ``every``-th step. ``check(t, strip)`` runs after each step."""
+    scene = load_scene(shipped_scenes()[scene_name]) if isinstance(scene_name, str) else scene_name
     robot = load_robot(scene.robot)
     strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
     out = []
@@ -23,6 +24,8 @@ def run(scene_name: str, every: int = 1):
         world = ObstacleSet.from_obstacles(scene.obstacles, t)
         for _ in range(scene.updates_per_step):
             state = strip.step(world)
+        if check is not None:
+            check(t, strip)
         out.append((t, state))
     return scene, robot, strip, out
 
@@ -174,15 +177,11 @@ def test_task_suspended_while_a_joint_limit_blocks_it_and_resumed_after(panda):
     data["duration"] = 3.6
     scene = parse_scene(data, name="ee_panda_joint_limit")
     j7 = panda.joint_names.index("panda_joint7")
-    strip = ElasticStrip(panda, scene.path, scene.n_configs, scene.params, task=scene.build_task(panda))
-    states = []
-    for k in range(int(round(scene.duration / scene.dt))):
-        t = (k + 1) * scene.dt
-        world = ObstacleSet.from_obstacles(scene.obstacles, t)
-        for _ in range(scene.updates_per_step):
-            s = strip.step(world)
+
+    def no_obstacle_on_the_task_path(t, strip):
         assert not strip._task_off.any(), f"t={t}: no obstacle is on the task path"
-        states.append((t, s))
+
+    _, _, _, states = run(scene, check=no_obstacle_on_the_task_path)
     assert all(s.valid for _, s in states), "suspended or not, the strip stays certified"
     frame = scene.task["frame"]
     blocked = [(t, s) for t, s in states if 0.5 <= t <= 2.5]
