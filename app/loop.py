@@ -130,7 +130,12 @@ def motion_period(obstacles: tuple[Obstacle, ...], duration: float) -> float:
 
 
 def obstacles_at(obstacles: tuple[Obstacle, ...], t: float) -> tuple[Obstacle, ...]:
-    """The obstacles with scripted ones placed where their script has them at ``t`` [s]."""
+    """The obstacles with scripted ones placed where their script has them at ``t`` [s], for display.
+
+    The copies keep their keyframes (the display moves only scripted gizmos), so their
+    ``position_at`` still follows the script: build the strip's world with
+    ``ObstacleSet.from_obstacles(obstacles, t)``, never from these copies at another time.
+    """
     return tuple(o if o.motion is None else o.moved(o.position_at(t)) for o in obstacles)
 
 
@@ -270,9 +275,11 @@ class StripLoop:
         t = math.fmod(self._t, period) if scripted else None
         key = (c.world_version, t)
         if key != self._world_key:
-            at = obstacles_at(c.obstacles, t if t is not None else math.fmod(self._t, period))
-            self._world_obstacles = at
-            self._world = ObstacleSet.from_obstacles(at)
+            # Static obstacles stay where they are; scripted ones are placed at t (held where
+            # they are when the motion is paused). The strip and the display see the same world.
+            at_t = t if t is not None else math.fmod(self._t, period)
+            self._world_obstacles = obstacles_at(c.obstacles, at_t)
+            self._world = ObstacleSet.from_obstacles(c.obstacles, at_t)
             self._world_key = key
         assert self._world is not None
         return self._world
