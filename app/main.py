@@ -8,13 +8,13 @@ SIGTERM and Ctrl-C stop it cleanly. A bad scene or robot is one line on stderr a
 from __future__ import annotations
 
 import argparse
-import logging
 import signal
 import sys
 import threading
 
 from estrip_core import EstripError
 
+from .logs import configure_logging
 from .server import AppConfig, EstripApp
 
 
@@ -45,9 +45,7 @@ def parse_args(argv: list[str] | None) -> AppConfig:
 
 def main(argv: list[str] | None = None) -> int:
     config = parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    for noisy in ("websockets", "viser", "trimesh"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
+    configure_logging()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

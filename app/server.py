@@ -22,6 +22,7 @@ from estrip_core.scene import shipped_scenes
 
 from .drawing import Display, SceneView
 from .inbox import Inbox
+from .logs import install_malformed_client_filter
 from .loop import StripLoop, build_setup, scene_for_robot
 from .panel import Panel
 from .publisher import Publisher
@@ -90,6 +91,7 @@ class EstripApp:
     def start(self) -> EstripApp:
         """Load the scene (raises EstripError for a bad one, before anything listens), then serve."""
         scene = initial_scene(self.config)
+        install_malformed_client_filter()
         setup = build_setup(scene)
         self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
         self.loop = StripLoop(self.inbox, setup, max_rate_hz=self.config.max_rate_hz)
