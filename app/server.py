@@ -26,6 +26,7 @@ from .logs import install_malformed_client_filter
 from .loop import StripLoop, build_setup, scene_for_robot
 from .panel import Panel
 from .publisher import Publisher
+from .watchdog import StalledClientWatchdog, abort_all
 
 log = logging.getLogger("estrip.app")
 
@@ -46,6 +47,8 @@ class AppConfig:
         max_rate_hz: optional cap on the strip update rate [Hz] (None: as fast as it can).
         display_hz: browser update rate [Hz].
         animate: play the scene's scripted obstacle motion from the start.
+        stall_timeout_s: a client whose unsent data has not shrunk for this long [s] has
+            stopped reading; its connection is closed (app/watchdog.py).
     """
 
     host: str = "127.0.0.1"
@@ -56,6 +59,7 @@ class AppConfig:
     max_rate_hz: float | None = None
     display_hz: float = 30.0
     animate: bool = True
+    stall_timeout_s: float = 20.0
 
 
 def initial_scene(config: AppConfig) -> Scene:
@@ -77,6 +81,7 @@ class EstripApp:
         self.panel: Panel | None = None
         self.view: SceneView | None = None
         self.inbox: Inbox | None = None
+        self.watchdog: StalledClientWatchdog | None = None
 
     @property
     def port(self) -> int:
@@ -103,6 +108,7 @@ class EstripApp:
         self.publisher = None
         self.panel = Panel(self.server, self.inbox, lambda: self.loop.latest, self._display_changed, display)
         self.publisher = Publisher(self.server, self.loop, self.view, self.panel, rate_hz=self.config.display_hz)
+        self.watchdog = StalledClientWatchdog(self.server, self.config.stall_timeout_s).start()
         self.loop.start()
         self.publisher.start()
         log.info("serving %s on %s", scene.name, self.url)
@@ -137,5 +143,8 @@ class EstripApp:
             self.publisher.stop()
         if self.loop is not None:
             self.loop.stop()
+        if self.watchdog is not None:
+            self.watchdog.stop()
         if self.server is not None:
+            abort_all(self.server)  # a client that does not read would hold up the close handshake
             self.server.stop()
