@@ -191,8 +191,7 @@ class SceneView:
         pos, wxyz = placements(robot.model, robot.collision_model, Q, self._data[0], self._data[2])
         for m, h in self.ghost_nodes:
             h.visible = True
-            h.batched_positions = pos[:, m.index].astype(np.float32)
-            h.batched_wxyzs = wxyz[:, m.index].astype(np.float32)
+            set_props(h, batched_positions=pos[:, m.index], batched_wxyzs=wxyz[:, m.index])
 
     # -- obstacles -------------------------------------------------------------------------
     def sync_obstacles(
@@ -278,8 +277,7 @@ class SceneView:
         points, colors = strip_segments(state.joint_positions, state.connected)
         self.lines.visible = display.lines and len(points) > 0
         if display.lines and len(points) > 0:
-            self.lines.points = points
-            self.lines.colors = colors
+            set_props(self.lines, points=points, colors=colors)
         centres, radii, bubble_colors, bubble_opacity = bubble_instances(state, cap=d0)
         self.bubbles.visible = display.bubbles and len(centres) > 0
         if display.bubbles and len(centres) > 0:
@@ -288,13 +286,40 @@ class SceneView:
             n = len(centres)
             capacity = max(self._n_bubbles, 1 << (n - 1).bit_length())
             pad = capacity - n
-            if capacity != self._n_bubbles:  # a new instance count: every per-instance array at once
-                self.bubbles.batched_wxyzs = np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (capacity, 1))
-                self._n_bubbles = capacity
-            self.bubbles.batched_positions = np.concatenate([centres, np.zeros((pad, 3), np.float32)])
-            self.bubbles.batched_scales = np.concatenate([radii, np.zeros(pad, np.float32)])
-            self.bubbles.batched_colors = np.concatenate([bubble_colors, np.zeros((pad, 3), np.uint8)])
-            self.bubbles.batched_opacities = np.concatenate([bubble_opacity, np.zeros(pad, np.float32)])
+            self._n_bubbles = capacity
+            set_props(  # every per-instance array in one message: a new count never meets old arrays
+                self.bubbles,
+                batched_wxyzs=np.tile(np.array([[1.0, 0, 0, 0]], np.float32), (capacity, 1)),
+                batched_positions=np.concatenate([centres, np.zeros((pad, 3), np.float32)]),
+                batched_scales=np.concatenate([radii, np.zeros(pad, np.float32)]),
+                batched_colors=np.concatenate([bubble_colors, np.zeros((pad, 3), np.uint8)]),
+                batched_opacities=np.concatenate([bubble_opacity, np.zeros(pad, np.float32)]),
+            )
+
+
+def set_props(handle: viser.SceneNodeHandle, **props: np.ndarray) -> None:
+    """Assign several array props of a scene node in one wire message.
+
+    viser sends one ``SceneNodeUpdateMessage`` per assignment, and every client's stream
+    serialises each message separately, so per-frame cost grows with messages x clients. The
+    message's ``updates`` is a dict: this stores each changed array in the handle's server-side
+    props (which new clients are replayed from) as an assignment would, then queues one message
+    with all of them. Uses viser internals (``_impl``, ``_queue_scene_message``), pinned with
+    viser 1.1.x; tests/app/test_server.py checks that clients receive the values.
+    """
+    impl = handle._impl
+    updates: dict[str, np.ndarray] = {}
+    for name, value in props.items():
+        current = getattr(impl.props, name)
+        value = np.asarray(value)
+        if isinstance(current, np.ndarray):
+            value = value.astype(current.dtype, copy=False)  # keep the dtype the client was sent
+            if value.shape == current.shape and np.array_equal(value, current):
+                continue
+        setattr(impl.props, name, value.copy())
+        updates[name] = value.copy()  # the wire's own copy (the stored one may change in place)
+    if updates:
+        impl.api._queue_scene_message(viser._messages.SceneNodeUpdateMessage(impl.name, updates))
 
 
 def _remove(handle) -> None:

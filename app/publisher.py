@@ -23,6 +23,9 @@ log = logging.getLogger("estrip.app")
 #: Seconds between live-plot redraws (the plot is the heaviest GUI message).
 PLOT_PERIOD = 0.25
 
+#: Seconds between reports of a frame failure that keeps repeating.
+ERROR_LOG_PERIOD = 10.0
+
 
 class Publisher:
     """The display thread.
@@ -47,6 +50,7 @@ class Publisher:
         self.frames = 0
         self.last_published: LoopSnapshot | None = None
         self.errors = 0
+        self._last_error, self._last_error_logged, self._errors_logged = "", 0.0, 0
 
     def start(self) -> None:
         self._thread.start()
@@ -105,14 +109,24 @@ class Publisher:
                     error_seq = snap.error_seq
                     self.panel.sync_to(snap)  # a failed switch: the dropdowns show what still runs
                     self._notify_all("elastic strip", snap.error or "")
-            except Exception:  # noqa: BLE001 - the display must keep going whatever a frame hit
+            except Exception as exc:  # noqa: BLE001 - the display must keep going whatever a frame hit
                 self.errors += 1
-                log.exception("publishing a frame failed")
+                self._log_error(exc, t0)
             now = time.perf_counter()
             if now - window_start >= 0.5:  # frames actually sent per second, over half a second
                 self.display_hz = (self.frames - window_frames) / (now - window_start)
                 window_start, window_frames = now, self.frames
             self._stop.wait(max(0.0, self.period - (now - t0)))
+
+    def _log_error(self, exc: Exception, now: float) -> None:
+        """Log a failed frame with its traceback; a repeating failure once per ``ERROR_LOG_PERIOD``
+        (at 30 frames a second it would otherwise flood the log)."""
+        key = f"{type(exc).__name__}: {exc}"
+        if key != self._last_error or now - self._last_error_logged >= ERROR_LOG_PERIOD:
+            repeats = self.errors - self._errors_logged - 1
+            suffix = f" (and {repeats} times since the last report)" if repeats > 0 else ""
+            log.error("publishing a frame failed%s", suffix, exc_info=exc)
+            self._last_error, self._last_error_logged, self._errors_logged = key, now, self.errors
 
     def _on_drag(self, name: str, position, wxyz, client) -> None:
         """A gizmo moved (viser's event loop, in order): one whole pose into the Inbox, or put it back."""

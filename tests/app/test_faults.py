@@ -19,12 +19,12 @@ from .viser_ws import ViserClient
 
 
 def assert_everyone_else_is_fine(app, client, seconds: float = 1.0) -> None:
-    """The loop runs, frames flow to ``client``, a newcomer gets the whole scene."""
-    seq, frames = app.loop.latest.seq, app.publisher.frames
+    """The loop runs, frames flow to ``client`` without a publishing error, a newcomer gets the whole scene."""
+    seq, frames, errors = app.loop.latest.seq, app.publisher.frames, app.publisher.errors
     t = time.monotonic()
     client.wait_for(lambda c: c.node("/strip/lines")["updated"] > t, timeout=5)
     wait_until(lambda: app.loop.latest.seq > seq + 50 and app.publisher.frames > frames + int(10 * seconds))
-    assert app.loop.running and app.publisher.errors == 0
+    assert app.loop.running and app.publisher.errors == errors
     with ViserClient(app.url) as late:
         late.wait_for(lambda c: c.node("/strip/lines") and c.node("/robot/0") and c.gui, 10)
 
@@ -94,3 +94,18 @@ def test_stop_is_quick_with_a_client_that_does_not_read(make_app):
     app.stop()
     assert time.monotonic() - t < 2.0
     peer.close()
+
+
+def test_a_frame_that_keeps_failing_is_logged_once_and_drawing_resumes(app, client, caplog, monkeypatch):
+    caplog.set_level(logging.ERROR, logger="estrip.app")
+    real = app.view.update
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("injected drawing fault")
+
+    monkeypatch.setattr(app.view, "update", broken)
+    wait_until(lambda: app.publisher.errors >= 20, 10)  # two-thirds of a second at 30 Hz
+    reports = [r for r in caplog.records if "publishing a frame failed" in r.getMessage()]
+    assert len(reports) == 1 and reports[0].exc_info is not None  # the first, with its traceback
+    monkeypatch.setattr(app.view, "update", real)
+    assert_everyone_else_is_fine(app, client)
