@@ -2,6 +2,18 @@
 
 from __future__ import annotations
 
+import reprlib
+
+_SHORT = reprlib.Repr()
+_SHORT.maxstring = _SHORT.maxother = 60
+_SHORT.maxlist = _SHORT.maxdict = _SHORT.maxtuple = 4
+_SHORT.maxlevel = 2
+
+
+def shown(value: object) -> str:
+    """``repr(value)``, shortened: for error messages that quote what a user gave (one short line)."""
+    return _SHORT.repr(value)
+
 
 class EstripError(Exception):
     """Base class of every error the library raises for bad input (never for bugs)."""

@@ -69,8 +69,10 @@ class Obstacle:
             raise SceneError(f"obstacle {self.name!r}: unknown shape {self.shape!r} (one of {', '.join(SHAPES)})")
         object.__setattr__(self, "position", _finite(f"obstacle {self.name!r} position", self.position, (3,)))
         q = _finite(f"obstacle {self.name!r} wxyz", self.wxyz, (4,))
-        if np.linalg.norm(q) < 1e-9:
+        scale = float(np.max(np.abs(q)))  # scaled first: the norm of [1e300, 1e300, 0, 0] overflows
+        if scale == 0.0 or scale * np.linalg.norm(q / scale) < 1e-9:
             raise SceneError(f"obstacle {self.name!r}: wxyz must not be zero")
+        q = q / scale
         object.__setattr__(self, "wxyz", q / np.linalg.norm(q))
         object.__setattr__(self, "size", _finite(f"obstacle {self.name!r} size", self.size, (3,)))
         for key in ("radius", "length"):

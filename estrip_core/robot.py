@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .errors import RobotError
+from .errors import RobotError, shown
 from .spines import Spines, build_spines
 
 #: Fixed-base arms of example-robot-data that have collision geometry and nq == nv
@@ -174,7 +174,7 @@ def _build(name: str) -> Robot:
         tool = ARMS[arm_name]
         q_nominal = np.concatenate([np.zeros(3), _posture(arm_name, arm)])
     else:
-        raise RobotError(f"unknown robot {name!r}; valid names: {', '.join(robot_names())}")
+        raise RobotError(f"unknown robot {shown(name)}; valid names: {', '.join(robot_names())}")
     if not model.existFrame(tool):
         raise RobotError(f"robot {name!r} has no tool frame {tool!r}")
     return Robot(

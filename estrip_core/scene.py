@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import EstripError, SceneError
+from .errors import EstripError, SceneError, shown
 from .obstacles import SHAPES, Obstacle
 from .params import StripParams
 from .robot import DEFAULT_ROBOT, Robot, load_robot
@@ -38,6 +38,25 @@ _SHAPE_KEYS = {
     "cylinder": {"radius", "length"},
 }
 _OBSTACLE_COMMON = {"name", "shape", "position", "wxyz", "motion"}
+
+#: A scene file larger than this is refused unread [bytes] (the shipped ones are a few kB).
+MAX_SCENE_BYTES = 16 * 1024 * 1024
+
+#: At most this many strip updates in a headless run (``duration / dt * updates_per_step``).
+MAX_UPDATES = 10_000_000
+
+#: ``gains.max_configs`` (and so ``n_configs``) at most this (a strip of 128 is the default).
+MAX_CONFIGS = 4096
+
+#: Obstacle names at most this long.
+MAX_NAME = 64
+
+#: Obstacle positions, sizes and keyframe positions at most this large [m] (beyond it the
+#: distance computations overflow long before a float does).
+LENGTH_LIMIT = 1e3
+
+#: Gains at most this large (the sliders go to 10 or 50; 1e100 makes the update singular).
+GAIN_LIMIT = 1e6
 
 
 @dataclass(frozen=True)
@@ -114,6 +133,10 @@ class Scene:
 def _number(key: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise SceneError(f"{key} must be a number, got {type(v).__name__}")
+    try:
+        v = float(v)
+    except OverflowError:  # an integer beyond any float (JSON allows them)
+        raise SceneError(f"{key} must be finite, got an integer of {v.bit_length()} bits") from None
     if not math.isfinite(v):
         raise SceneError(f"{key} must be finite, got {v!r}")
     if positive and v <= 0:
@@ -123,11 +146,19 @@ def _number(key: str, v: Any, *, positive: bool = False, nonneg: bool = False) -
     return float(v)
 
 
-def _integer(key: str, v: Any, low: int) -> int:
+def _bounded(key: str, v: Any, limit: float, unit: str = "") -> None:
+    """Raise SceneError unless every element of ``v`` is at most ``limit`` in magnitude."""
+    if np.max(np.abs(v)) > limit:
+        raise SceneError(f"{key} must be at most {limit:g}{unit} in magnitude, got {np.max(np.abs(v)):.3g}")
+
+
+def _integer(key: str, v: Any, low: int, high: int | None = None) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
         raise SceneError(f"{key} must be an integer, got {type(v).__name__}")
     if v < low:
-        raise SceneError(f"{key} must be >= {low}, got {v}")
+        raise SceneError(f"{key} must be >= {low}, got {v if v > -(10**30) else 'a huge negative number'}")
+    if high is not None and v > high:
+        raise SceneError(f"{key} must be <= {high}, got {v if v < 10**30 else 'a huge number'}")
     return v
 
 
@@ -146,7 +177,7 @@ def _object(key: str, v: Any) -> dict:
 def _unknown(where: str, d: dict, allowed: set[str]) -> None:
     extra = sorted(set(d) - allowed)
     if extra:
-        raise SceneError(f"unknown key {where}{extra[0]!r} (allowed: {', '.join(sorted(allowed))})")
+        raise SceneError(f"unknown key {where}{shown(extra[0])} (allowed: {', '.join(sorted(allowed))})")
 
 
 def _obstacle(i: int, d: Any) -> Obstacle:
@@ -154,7 +185,7 @@ def _obstacle(i: int, d: Any) -> Obstacle:
     d = _object(where, d)
     shape = d.get("shape")
     if shape not in SHAPES:
-        raise SceneError(f"{where}.shape must be one of {', '.join(SHAPES)}, got {shape!r}")
+        raise SceneError(f"{where}.shape must be one of {', '.join(SHAPES)}, got {shown(shape)}")
     _unknown(f"in {where}: ", d, _OBSTACLE_COMMON | _SHAPE_KEYS[shape])
     for key in ("name", "position", *_SHAPE_KEYS[shape]):
         if key not in d:
@@ -162,6 +193,8 @@ def _obstacle(i: int, d: Any) -> Obstacle:
     name = d["name"]
     if not isinstance(name, str) or not name:
         raise SceneError(f"{where}.name must be a non-empty string")
+    if len(name) > MAX_NAME or "/" in name:  # the app draws it as the scene node /obstacles/<name>
+        raise SceneError(f"{where}.name must have at most {MAX_NAME} characters and no '/', got {shown(name)}")
     kwargs: dict[str, Any] = {"name": name, "shape": shape, "position": _vector(f"{where}.position", d["position"], 3)}
     if "wxyz" in d:
         kwargs["wxyz"] = _vector(f"{where}.wxyz", d["wxyz"], 4)
@@ -178,6 +211,10 @@ def _obstacle(i: int, d: Any) -> Obstacle:
         if not isinstance(frames, list) or not frames:
             raise SceneError(f"{where}.motion must be a non-empty list of [t, x, y, z] keyframes")
         kwargs["motion"] = np.array([_vector(f"{where}.motion[{k}]", f, 4) for k, f in enumerate(frames)])
+        _bounded(f"{where}.motion positions", kwargs["motion"][:, 1:], LENGTH_LIMIT, " m")
+    for key in ("position", "size", "radius", "length"):
+        if key in kwargs:
+            _bounded(f"{where}.{key}", kwargs[key], LENGTH_LIMIT, " m")
     return Obstacle(**kwargs)
 
 
@@ -201,31 +238,33 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
     for k, w in enumerate(raw):
         if not isinstance(w, list) or len(w) != robot.nq:
             got = len(w) if isinstance(w, list) else type(w).__name__
-            raise SceneError(f"path[{k}] must have {robot.nq} joint values for robot {robot_name!r}, got {got}")
+            raise SceneError(f"path[{k}] must have {robot.nq} joint values for robot {shown(robot_name)}, got {got}")
         path.append(_vector(f"path[{k}]", w))
     path_arr = check_path(robot, path)
 
-    n_configs = _integer("n_configs", data.get("n_configs", 24), 2)
+    n_configs = _integer("n_configs", data.get("n_configs", 24), 2, MAX_CONFIGS)
     task = _object("task", data.get("task", {"mode": "free"}))
     _unknown("in task: ", task, {"mode", "frame", "posture"})
     mode = task.get("mode", "free")
     if mode not in TASK_MODES:
-        raise SceneError(f"task.mode must be one of {', '.join(TASK_MODES)}, got {mode!r}")
+        raise SceneError(f"task.mode must be one of {', '.join(TASK_MODES)}, got {shown(mode)}")
     if "frame" in task and not isinstance(task["frame"], str):
         raise SceneError(f"task.frame must be a string, got {type(task['frame']).__name__}")
     posture = task.get("posture", "plan")
     if isinstance(posture, list):
         posture = _vector("task.posture", posture, robot.nq)
     elif posture not in ("plan", "nominal"):
-        raise SceneError(f"task.posture must be 'plan', 'nominal' or a list of {robot.nq} numbers, got {posture!r}")
+        raise SceneError(
+            f"task.posture must be 'plan', 'nominal' or a list of {robot.nq} numbers, got {shown(posture)}"
+        )
     Task.build(robot, mode, task.get("frame"), None if isinstance(posture, str) and posture == "plan" else posture)
     gains = _object("gains", data.get("gains", {}))
     _unknown("in gains: ", gains, set(StripParams.names()))
     for k, v in gains.items():
         if k in StripParams.integer_names():
-            _integer(f"gains.{k}", v, 0)
+            _integer(f"gains.{k}", v, 0, MAX_CONFIGS if k.endswith("configs") else None)
         else:
-            _number(f"gains.{k}", v)
+            _bounded(f"gains.{k}", _number(f"gains.{k}", v), GAIN_LIMIT)
     gains = {"min_configs": min(n_configs, StripParams.max_configs), **gains}
     try:
         params = StripParams(**gains)
@@ -237,15 +276,26 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
     raw_obs = data.get("obstacles", [])
     if not isinstance(raw_obs, list):
         raise SceneError("obstacles must be a list")
+    if n_configs > params.max_configs:
+        raise SceneError(f"n_configs ({n_configs}) must not exceed gains.max_configs ({params.max_configs})")
     obstacles = tuple(_obstacle(i, o) for i, o in enumerate(raw_obs))
     names = [o.name for o in obstacles]
     if len(set(names)) != len(names):
         raise SceneError(
-            f"obstacle names must be unique, {sorted(n for n in names if names.count(n) > 1)[0]!r} repeats"
+            f"obstacle names must be unique, {shown(sorted(n for n in names if names.count(n) > 1)[0])} repeats"
         )
     for key in ("name", "description"):
         if key in data and not isinstance(data[key], str):
             raise SceneError(f"{key} must be a string")
+    duration = _number("duration", data.get("duration", 6.0), positive=True)
+    dt = _number("dt", data.get("dt", 0.02), positive=True)
+    updates_per_step = _integer("updates_per_step", data.get("updates_per_step", 5), 1, MAX_UPDATES)
+    updates = (duration / dt) * updates_per_step  # runner: round(duration / dt) steps (inf if dt is tiny)
+    if not updates <= MAX_UPDATES:
+        raise SceneError(
+            f"duration / dt * updates_per_step must be at most {MAX_UPDATES} updates, got {updates:.3g}"
+            f" (duration {duration:g}, dt {dt:g}, updates_per_step {updates_per_step})"
+        )
     return Scene(
         robot=robot_name,
         path=path_arr,
@@ -258,9 +308,9 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
         params=params,
         execute_speed=speed,
         obstacles=obstacles,
-        duration=_number("duration", data.get("duration", 6.0), positive=True),
-        dt=_number("dt", data.get("dt", 0.02), positive=True),
-        updates_per_step=_integer("updates_per_step", data.get("updates_per_step", 5), 1),
+        duration=duration,
+        dt=dt,
+        updates_per_step=updates_per_step,
         name=data.get("name", name),
         description=data.get("description", ""),
     )
@@ -270,13 +320,24 @@ def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file. Raises SceneError for unreadable or malformed files."""
     path = Path(path)
     try:
-        text = path.read_text()
+        with path.open("rb") as f:
+            raw = f.read(MAX_SCENE_BYTES + 1)  # bounded: a huge file or an endless device is not read whole
     except OSError as exc:
         raise SceneError(f"cannot read scene {str(path)!r}: {exc.strerror or exc}") from None
+    if len(raw) > MAX_SCENE_BYTES:
+        raise SceneError(f"{path.name}: larger than {MAX_SCENE_BYTES // 2**20} MiB, not a scene file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"{path.name}: not UTF-8 text (byte {exc.start} is {raw[exc.start]:#04x})") from None
     try:
         data = json.loads(text, parse_constant=lambda c: float(c))
     except json.JSONDecodeError as exc:
         raise SceneError(f"{path.name}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+    except RecursionError:
+        raise SceneError(f"{path.name}: not a scene (JSON nested too deeply)") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise SceneError(f"{path.name}: not valid JSON ({str(exc).split(':')[0]})") from None
     return parse_scene(data, name=path.stem)
 
 

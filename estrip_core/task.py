@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .errors import SceneError
+from .errors import SceneError, shown
 from .robot import BASE_JOINT_NAMES, Robot
 
 TASK_MODES = ("free", "end_effector", "base")
@@ -60,14 +60,14 @@ class Task:
     def build(robot: Robot, mode: str = "free", frame: str | None = None, posture=None) -> Task:
         """The task for ``robot``; raises SceneError naming ``task.mode``/``task.frame``/``task.posture``."""
         if mode not in TASK_MODES:
-            raise SceneError(f"task.mode must be one of {', '.join(TASK_MODES)}, got {mode!r}")
+            raise SceneError(f"task.mode must be one of {', '.join(TASK_MODES)}, got {shown(mode)}")
         model = robot.model
         post = None
         if posture is not None:
             if isinstance(posture, str):
                 if posture != "nominal":
                     raise SceneError(
-                        f"task.posture must be 'plan', 'nominal' or {robot.nq} joint values, got {posture!r}"
+                        f"task.posture must be 'plan', 'nominal' or {robot.nq} joint values, got {shown(posture)}"
                     )
                 post = robot.q_nominal.copy()
             else:
@@ -85,7 +85,7 @@ class Task:
         if mode == "end_effector":
             name = robot.tool_frame if frame is None else frame
             if not isinstance(name, str) or not model.existFrame(name):
-                raise SceneError(f"task.frame {name!r} is not a frame of robot {robot.name!r}")
+                raise SceneError(f"task.frame {shown(name)} is not a frame of robot {robot.name!r}")
             f = model.frames[model.getFrameId(name)]
             return Task(
                 mode=mode,
