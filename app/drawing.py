@@ -202,13 +202,19 @@ class SceneView:
         on_drag: Callable[[str, np.ndarray, np.ndarray, object], None],
         on_click: Callable[[str], None],
         rebuild: bool = False,
+        placed: tuple[Obstacle, ...] = (),
     ) -> None:
         """Create gizmos for new obstacles, remove gone ones, and move scripted ones.
 
         A gizmo is only moved from here while its obstacle follows a script (``moving``);
         otherwise the gizmo *is* the obstacle's pose and writing it back would fight the user.
         ``rebuild`` recreates every gizmo (a new scene was loaded: poses come from the file).
+        ``placed`` are the obstacles as placed now (the Inbox): a gizmo recreated after a refused
+        pose takes its pose from there, not from ``obstacles`` (the loop's snapshot can be an
+        update behind a pose accepted just before: the gizmo, and the next drag's start, would
+        put the obstacle back there).
         """
+        now = {o.name: o for o in placed}
         with self._broken_lock:
             broken, self._broken = self._broken, set()
         names = {o.name for o in obstacles} if not rebuild else set()
@@ -228,6 +234,9 @@ class SceneView:
                     log.warning("recreating the gizmo of %s", o.name, exc_info=True)
             if entry is not None:
                 _remove(entry[1])
+            latest = now.get(o.name)
+            if latest is not None and _same_shape(latest, o) and not (moving and o.motion is not None):
+                o = latest
             self.obstacles[o.name] = self._add_obstacle(o, on_drag, on_click)
         for name, (_, _, mesh) in self.obstacles.items():
             mesh.color = SELECTED_COLOR if name == self.selected else OBSTACLE_COLOR

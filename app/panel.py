@@ -20,6 +20,7 @@ import numpy as np
 import viser
 
 from estrip_core import EstripError, Obstacle, ParameterError, StripParams, load_scene, robot_names
+from estrip_core.errors import shown
 from estrip_core.scene import shipped_scenes
 from estrip_core.task import TASK_MODES
 
@@ -52,6 +53,9 @@ ERROR_SECONDS = 20.0
 
 #: Seconds of history in the live plot.
 PLOT_SECONDS = 20.0
+
+#: Seconds a widget may show a value the app never took before it is put back (see ``reconcile``).
+STALE_SECONDS = 1.0
 
 
 def status_html(snap: LoopSnapshot, loop_alive: bool = True) -> str:
@@ -171,6 +175,7 @@ class Panel:
             presets = list(shipped_scenes())
             initial_preset = snap.scene.name if snap.scene.name in presets else presets[0]
             self.preset = gui.add_dropdown("preset", options=presets, initial_value=initial_preset)
+            self._preset = initial_preset  # the preset shown as chosen (a refused name is put back to it)
             self.preset.on_update(self._on_preset)
             names = robot_names()
             self.robot = gui.add_dropdown(
@@ -217,6 +222,7 @@ class Panel:
                 h = gui.add_checkbox(label, initial_value=getattr(display, field))
                 h.on_update(self._display_callback(field))
                 self.show[field] = h
+        self._stale: dict[str, tuple[object, float]] = {}  # widget -> (value shown, since when)
 
     # -- helpers -----------------------------------------------------------------------------
     @staticmethod
@@ -271,17 +277,19 @@ class Panel:
 
     def _on_preset(self, event: viser.GuiEvent) -> None:
         name = event.target.value
+        if event.client is None and name in (self._preset, self.latest().scene.name):
+            return  # put back (or re-synced) by the app itself
         presets = shipped_scenes()
         if name not in presets:  # only the shipped files: never a path from a client
-            self.tell(event.client, "unknown preset", f"{name!r} is not a shipped scene")
-            return
-        if event.client is None and name == self.latest().scene.name:
+            self.tell(event.client, "unknown preset", f"{shown(name)} is not a shipped scene")
+            event.target.value = self._preset  # for every browser: viser has shown them the name
             return
         try:
             scene = load_scene(presets[name])
         except EstripError as exc:
             self.tell(event.client, f"cannot load {name}", str(exc))
             return
+        self._preset = name
         self.inbox.request_build(f"scene {name}", lambda: build_setup(scene), keep_world=False)
 
     def _on_robot(self, event: viser.GuiEvent) -> None:
@@ -292,7 +300,7 @@ class Panel:
         if name == snap.scene.robot and (event.client is None or self.inbox.snapshot().build is None):
             return
         if name not in robot_names():
-            self.tell(event.client, "unknown robot", f"{name!r} is not one of {', '.join(robot_names())}")
+            self.tell(event.client, "unknown robot", f"{shown(name)} is not one of {', '.join(robot_names())}")
             event.target.value = snap.scene.robot
             return
         c = self.inbox.snapshot()
@@ -308,7 +316,7 @@ class Panel:
         if mode == running and (event.client is None or self.inbox.snapshot().build is None):
             return
         if mode not in TASK_MODES:
-            self.tell(event.client, "unknown task mode", f"{mode!r} is not one of {', '.join(TASK_MODES)}")
+            self.tell(event.client, "unknown task mode", f"{shown(mode)} is not one of {', '.join(TASK_MODES)}")
             event.target.value = snap.scene.task.get("mode", "free")
             return
         c = self.inbox.snapshot()
@@ -378,6 +386,39 @@ class Panel:
             self.selected.value = name
 
     # -- from the publisher ------------------------------------------------------------------
+    def reconcile(self, now: float) -> None:
+        """Put back widget values the app never took. Viser stores a client's value and shows it
+        to every browser first, then runs no callback at all if that client has left meanwhile
+        (a NaN gain or a bogus preset sent just before disconnecting): such a value is put back
+        once it has stood unchanged for ``STALE_SECONDS`` (a callback in flight is not raced)."""
+        c = self.inbox.snapshot()
+        snap = self.latest()
+        wanted: dict[str, tuple[object, object]] = {
+            f"gain {n}": (h, self._accepted[n]) for n, h in self.sliders.items()
+        }
+        wanted["animate"] = (self.animate, c.animate)
+        wanted.update({f"show {f}": (h, getattr(self.display, f)) for f, h in self.show.items()})
+        if c.build is None:  # a switch being built shows its target meanwhile
+            wanted["robot"] = (self.robot, snap.scene.robot)
+            wanted["preset"] = (self.preset, self._preset)
+            mode = snap.scene.task.get("mode", "free")
+            if mode in TASK_MODES:
+                wanted["task mode"] = (self.task_mode, mode)
+        if self.selected.value not in self.selected.options:
+            wanted["selected"] = (self.selected, "(none)")
+        for key, (handle, good) in wanted.items():
+            value = handle.value
+            if _same(value, good):
+                self._stale.pop(key, None)
+                continue
+            seen = self._stale.get(key)
+            if seen is None or not _same(seen[0], value):
+                self._stale[key] = (value, now)
+            elif now - seen[1] >= STALE_SECONDS:
+                del self._stale[key]
+                log.info("putting back %s (%s was shown, never taken)", key, shown(value))
+                handle.value = good
+
     def sync_to(self, snap: LoopSnapshot) -> None:
         """After a new setup: show its robot, task mode and gains (programmatic, no client)."""
         if self.robot.value != snap.scene.robot:
@@ -412,3 +453,10 @@ class Panel:
             return
         a = np.array(h)
         self.plot.data = (a[:, 0] - now, a[:, 1], a[:, 2])
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal, with NaN equal to NaN (a NaN a client sent must not restart the clock forever)."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return type(a) is type(b) and a == b

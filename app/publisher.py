@@ -91,7 +91,12 @@ class Publisher:
                     self.view.selected = self.panel.selected.value
                     with self.server.atomic():
                         self.view.sync_obstacles(
-                            snap.obstacles, snap.animate, self._on_drag, self.panel.select, rebuild=new_setup
+                            snap.obstacles,
+                            snap.animate,
+                            self._on_drag,
+                            self.panel.select,
+                            rebuild=new_setup,
+                            placed=self.loop.inbox.snapshot().obstacles,
                         )
                         self.view.update(snap.state, display, snap.params.d0)
                         self.panel.show_status(snap, self.display_hz, t0, self.loop.running)
@@ -101,6 +106,7 @@ class Publisher:
                 if t0 - last_plot > PLOT_PERIOD:
                     last_plot = t0
                     self.panel.show_plot(t0)
+                    self.panel.reconcile(t0)
                 if snap.error_seq != error_seq:
                     error_seq = snap.error_seq
                     self.panel.sync_to(snap)  # a failed switch: the dropdowns show what still runs
