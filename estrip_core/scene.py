@@ -280,10 +280,17 @@ def load_scene(path: str | Path) -> Scene:
     return parse_scene(data, name=path.stem)
 
 
+def shipped_scenes_dir() -> Path:
+    """Where the shipped scenes are: ``estrip_core/scenes`` in an installed wheel (package data,
+    see pyproject.toml), else ``static/scenes`` of the source tree (the repo, an editable install)."""
+    here = Path(__file__).resolve().parent
+    packaged = here / "scenes"
+    return packaged if packaged.is_dir() else here.parent / "static" / "scenes"
+
+
 def shipped_scenes() -> dict[str, Path]:
-    """The scene presets shipped in ``static/scenes``, by name."""
-    root = Path(__file__).resolve().parent.parent / "static" / "scenes"
-    return {p.stem: p for p in sorted(root.glob("*.json"))}
+    """The scene presets shipped in ``static/scenes`` (found by :func:`shipped_scenes_dir`), by name."""
+    return {p.stem: p for p in sorted(shipped_scenes_dir().glob("*.json"))}
 
 
 def default_plan(robot: Robot, drive: float = 3.0, sweep: float = 1.0) -> np.ndarray:

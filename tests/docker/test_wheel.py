@@ -1,0 +1,63 @@
+"""A regular (non-editable) install, as in the Docker image, finds the shipped scenes.
+
+The wheel is built from a copy of the sources with pip (build isolation: pip fetches setuptools
+as ``pip install .`` does), unpacked, and imported from a folder that has no ``static/`` beside
+it: ``shipped_scenes()`` must then list the scenes packaged as ``estrip_core/scenes``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_wheel_ships_the_scenes_and_shipped_scenes_finds_them(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, src / name)
+    for name in ("estrip_core", "app", "static"):
+        shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(tmp_path / "dist"), str(src)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert build.returncode == 0, f"pip wheel failed:\n{build.stdout}\n{build.stderr}"
+    (wheel,) = (tmp_path / "dist").glob("estrip-*.whl")
+
+    expected = sorted(p.name for p in (ROOT / "static" / "scenes").glob("*.json"))
+    with zipfile.ZipFile(wheel) as z:
+        names = z.namelist()
+        assert sorted(n.split("/")[-1] for n in names if n.startswith("estrip_core/scenes/")) == expected
+        for scene in expected:
+            assert z.read(f"estrip_core/scenes/{scene}") == (ROOT / "static" / "scenes" / scene).read_bytes()
+        assert {n.split("/")[0] for n in names} <= {"estrip_core", "app", wheel.name.split("-py")[0] + ".dist-info"}
+        site = tmp_path / "site"
+        z.extractall(site)
+
+    probe = (
+        "import json, estrip_core, estrip_core.scene as s; "
+        "print(json.dumps([estrip_core.__file__, str(s.shipped_scenes_dir()), sorted(s.shipped_scenes())]))"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(site)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    module, scenes_dir, found = json.loads(run.stdout.strip().splitlines()[-1])
+    assert Path(module).parent == site / "estrip_core", "imported the source tree, not the unpacked wheel"
+    assert Path(scenes_dir) == site / "estrip_core" / "scenes"
+    assert found == [n.removesuffix(".json") for n in expected]
