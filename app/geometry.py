@@ -17,7 +17,11 @@ from estrip_core import Obstacle
 
 
 def matrix_to_wxyz(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions (w, x, y, z) of rotation matrices.
+    """Unit quaternions (w, x, y, z) of rotation matrices, batched (Shepperd's method).
+
+    Not ``pin.Quaternion(R)``: with pin 4.1 / eigenpy 3.13 each construction from a numpy matrix
+    leaks about 70 bytes, which at 30 frames a second over 45 placements grew a running app's
+    memory by several MB a minute (found by the soak test).
 
     Args:
         R: rotations, shape (..., 3, 3).
@@ -26,13 +30,32 @@ def matrix_to_wxyz(R: np.ndarray) -> np.ndarray:
         Quaternions, shape (..., 4), w >= 0.
     """
     R = np.asarray(R, float)
-    flat = R.reshape(-1, 3, 3)
-    out = np.empty((len(flat), 4))
-    for k, m in enumerate(flat):
-        xyzw = pin.Quaternion(m).coeffs()  # Pinocchio's order: x, y, z, w
-        q = np.array([xyzw[3], xyzw[0], xyzw[1], xyzw[2]])
-        out[k] = q if q[0] >= 0 else -q
-    return out.reshape(*R.shape[:-2], 4)
+    m = R.reshape(-1, 3, 3)
+    r00, r11, r22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    # Four candidate formulas; each is well conditioned where its leading term is largest.
+    lead = np.stack([r00 + r11 + r22, r00 - r11 - r22, r11 - r00 - r22, r22 - r00 - r11], axis=1)
+    k = np.argmax(lead, axis=1)
+    s = 2.0 * np.sqrt(np.maximum(1.0 + lead[np.arange(len(m)), k], 1e-12))  # 4 |q_k|
+    a = m[:, 2, 1] - m[:, 1, 2]
+    b = m[:, 0, 2] - m[:, 2, 0]
+    c = m[:, 1, 0] - m[:, 0, 1]
+    xy = m[:, 0, 1] + m[:, 1, 0]
+    xz = m[:, 0, 2] + m[:, 2, 0]
+    yz = m[:, 1, 2] + m[:, 2, 1]
+    quarter = s / 4.0
+    cand = np.stack(
+        [
+            np.stack([quarter, a / s, b / s, c / s], axis=1),
+            np.stack([a / s, quarter, xy / s, xz / s], axis=1),
+            np.stack([b / s, xy / s, quarter, yz / s], axis=1),
+            np.stack([c / s, xz / s, yz / s, quarter], axis=1),
+        ],
+        axis=1,
+    )  # (N, 4 cases, 4)
+    q = cand[np.arange(len(m)), k]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 0] < 0] *= -1.0
+    return q.reshape(*R.shape[:-2], 4)
 
 
 @dataclass(frozen=True)
