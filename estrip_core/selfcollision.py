@@ -58,7 +58,7 @@ class SelfCollision:
         self._sp = sp
         self._model = model
         self._hulls = _hull_model(gm, pairs)
-        self._geom_datas: list[pin.GeometryData] = []
+        self._geom_data: pin.GeometryData | None = None  # placed for one configuration at a time
         # Relative-motion coefficients of each body of each pair, shape (P, nv) each: the
         # bound for any point of the capsule (ends' bound plus the radius for revolute joints).
         C_a = motion_bound_coefficients(robot, sp.joint, sp.a)
@@ -169,15 +169,15 @@ class SelfCollision:
         """Convex-hull distances of pairs pi in configurations ci, whose kinematics ``kin`` holds."""
         out = np.empty(len(ci))
         placed = -1
-        while len(self._geom_datas) < len(Q):
-            self._geom_datas.append(pin.GeometryData(self._hulls))
+        if self._geom_data is None:  # made on first use: the hull model's pairs are complete by then
+            self._geom_data = pin.GeometryData(self._hulls)
+        gd = self._geom_data
         for k, (c, p) in enumerate(zip(ci, pi, strict=True)):
             # The pair's distance depends only on the joints that move one body relative to
             # the other, so those values alone key the cache.
             key = Q[c, self._rel_joints[p]].tobytes() + int(p).to_bytes(4, "little")
             hit = self._cache.get(key)
             if hit is None:
-                gd = self._geom_datas[c]
                 if placed != c:
                     pin.updateGeometryPlacements(self._model, kin.data(c), self._hulls, gd)
                     placed = c
