@@ -1,0 +1,154 @@
+"""The app under soak, in its own process: the real :class:`~app.server.EstripApp`, plus a recorder.
+
+    python -m tests.soak.serve --port P --record FILE [--scene FILE] [--sample-hz 4]
+
+With ``--drive-for S`` it first plays the soak's user model for S seconds straight into the
+Inbox (``drive``): the harness's unloaded reference, the same world changes without clients.
+
+The recorder thread writes JSON lines to ``FILE``: once a second a ``stats`` record (update
+counter, published frames, RSS, error counters) and, ``--sample-hz`` times a second, a
+``state`` record of the newest *published* snapshot, i.e. what the clients were shown: its
+status, every strip configuration, the robot's configuration and the obstacles exactly as the
+update placed them. The soak harness checks those states independently afterwards.
+
+Logging goes to stderr as ``estrip-app`` configures it; SIGTERM stops it cleanly (exit 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import random
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+from app.logs import configure_logging
+from app.server import AppConfig, EstripApp
+
+from .users import PAUSE, next_action
+
+
+def rss_mb() -> float:
+    """This process's resident set size [MB] (Linux)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+def state_record(snap: Any) -> dict[str, Any] | None:
+    """A published snapshot as a JSON record (None before its first update)."""
+    state = snap.state
+    if state is None:
+        return None
+    return {
+        "kind": "state",
+        "wall": time.monotonic(),
+        "seq": snap.seq,
+        "robot": snap.robot.name,
+        "status": state.status,
+        "valid": bool(state.valid),
+        "planner": state.planner,
+        "replans": state.replans,
+        "configurations": state.configurations.tolist(),
+        "robot_q": state.robot_q.tolist(),
+        "obstacles": [
+            {
+                "name": o.name,
+                "shape": o.shape,
+                "position": o.position.tolist(),
+                "wxyz": o.wxyz.tolist(),
+                "radius": o.radius,
+                "size": o.size.tolist(),
+                "length": o.length,
+            }
+            for o in snap.obstacles
+        ],
+    }
+
+
+def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event) -> None:
+    """Write stats once a second and published states ``sample_hz`` times a second until ``stop``."""
+    period = 1.0 / sample_hz
+    next_stats = 0.0
+    last_seq = -1
+    while not stop.wait(period):
+        now = time.monotonic()
+        published = app.publisher.last_published if app.publisher is not None else None
+        if published is not None and published.seq != last_seq:
+            rec = state_record(published)
+            if rec is not None:
+                out.write(json.dumps(rec) + "\n")
+                last_seq = published.seq
+        if now >= next_stats:
+            next_stats = now + 1.0
+            loop = app.loop
+            stats = {
+                "kind": "stats",
+                "wall": now,
+                "seq": loop.latest.seq,
+                "loop_hz": loop.latest.loop_hz,
+                "loop_running": loop.running,
+                "step_errors": loop.step_errors,
+                "frames": app.publisher.frames,
+                "publish_errors": app.publisher.errors,
+                "rss_mb": rss_mb(),
+            }
+            out.write(json.dumps(stats) + "\n")
+        out.flush()
+
+
+def drive(app: EstripApp, seconds: float, users: int, seed: int, stop: threading.Event) -> None:
+    """Play ``users`` soak users for ``seconds`` straight into the Inbox (no client connected):
+    the unloaded reference sees the same kind of world changes as the loaded phase."""
+    rng = random.Random(seed)
+    deadline = time.monotonic() + seconds
+    inbox = app.inbox
+    assert inbox is not None
+    while time.monotonic() < deadline and not stop.is_set():
+        a = next_action(rng, [o.name for o in inbox.snapshot().obstacles])
+        if a.kind == "drag":
+            inbox.move_obstacle(a.name, a.position, (1.0, 0.0, 0.0, 0.0))
+        elif a.kind == "gain":
+            inbox.set_param(a.name, a.value)
+        elif a.kind == "reset":
+            inbox.request_reset()
+        stop.wait(rng.uniform(*PAUSE) / users)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tests.soak.serve")
+    p.add_argument("--port", type=int, required=True)
+    p.add_argument("--record", type=Path, required=True)
+    p.add_argument("--scene", default=None)
+    p.add_argument("--sample-hz", type=float, default=4.0)
+    p.add_argument("--no-animate", action="store_true", help="start with scripted motion paused")
+    p.add_argument("--drive-for", type=float, default=0.0, help="play soak users in-process for this long [s]")
+    p.add_argument("--drive-users", type=int, default=8, help="how many users --drive-for plays")
+    a = p.parse_args(argv)
+    configure_logging()
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    app = EstripApp(AppConfig(port=a.port, scene=a.scene, light_geometry=True, animate=not a.no_animate)).start()
+    app.wait_ready(30)
+    logging.getLogger("estrip.soak").info("serving on %s, recording to %s", app.url, a.record)
+    if a.drive_for > 0:
+        args = (app, a.drive_for, a.drive_users, 0, stop)
+        threading.Thread(target=drive, args=args, name="SoakDriver", daemon=True).start()
+    with a.record.open("w") as out:
+        try:
+            record(app, out, a.sample_hz, stop)
+        finally:
+            app.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
