@@ -145,3 +145,27 @@ def test_sigterm_during_a_robot_load_still_stops_within_2s():
         if proc.poll() is None:
             proc.kill()
     assert code == 0 and took < 2.0, f"exit {code} after {took:.2f} s"
+
+
+def _listeners(port: int) -> set[str]:
+    """Local addresses (hex, as /proc/net/tcp{,6} write them) listening on ``port``."""
+    out = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            for line in list(f)[1:]:
+                local, state = line.split()[1], line.split()[3]
+                address, hex_port = local.rsplit(":", 1)
+                if state == "0A" and int(hex_port, 16) == port:  # 0A: LISTEN
+                    out.add(address)
+    return out
+
+
+def test_the_default_bind_is_loopback_only():
+    from app.main import parse_args
+
+    assert parse_args([]).host == "127.0.0.1" and AppConfig().host == "127.0.0.1"
+    app = EstripApp(AppConfig(port=0, light_geometry=True)).start()
+    try:
+        assert _listeners(app.port) == {"0100007F"}  # 127.0.0.1 only: no 0.0.0.0, no ::
+    finally:
+        app.stop()
