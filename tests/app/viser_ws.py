@@ -68,6 +68,10 @@ class ViserClient:
         self.messages: list[tuple[float, dict[str, Any]]] = []
         self.closed = False
         self.error: Exception | None = None
+        self.frames = 0  # server frames received
+        #: False: frames are only counted, not decoded (a load generator's client, once it has
+        #: the scene: a browser decodes on its own machine, not on the server's).
+        self.decode = True
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         if register:
@@ -78,6 +82,9 @@ class ViserClient:
         try:
             for frame in self.ws:
                 if isinstance(frame, str):
+                    continue
+                self.frames += 1
+                if not self.decode:
                     continue
                 now = time.monotonic()
                 for m in decode_frame(frame):

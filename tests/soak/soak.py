@@ -14,7 +14,8 @@ either with a close handshake or by dropping its socket; then it comes back.
 Pass criteria (``SoakReport.failures`` lists each one missed):
 
 - zero unhandled exceptions in the server's log (tracebacks, ERROR records);
-- the loop rate in every 10 s window stays above half its unloaded value;
+- the loop rate in every window (as long as the unloaded measurement, 30 s) stays above half
+  its unloaded value;
 - the server's RSS grows less than 50 MB after the warm-up (in which the working set grows to
   its size: insertions up to max_configs, caches, the first replans; reported separately);
 - every recorded state that was published as valid is collision-free under the independent
@@ -98,9 +99,9 @@ class SoakReport:
     def text(self) -> str:
         lines = [
             f"soak: {self.clients} clients, {self.minutes:g} min, {self.sessions} sessions, {self.actions} actions, "
-            f"{self.frames_received} frames received",
+            f"{self.frames_received} server frames received",
             f"loop rate: unloaded {self.unloaded_hz:.0f}/s, loaded min {self.loaded_hz_min:.0f}/s "
-            f"(10 s windows), mean {self.loaded_hz_mean:.0f}/s",
+            f"(30 s windows), mean {self.loaded_hz_mean:.0f}/s",
             f"RSS: {self.rss_load_start_mb:.1f} MB at load start, {self.rss_start_mb:.1f} after the warm-up, "
             f"max {self.rss_max_mb:.1f}, end {self.rss_end_mb:.1f} (growth after the warm-up "
             f"{self.rss_max_mb - self.rss_start_mb:+.1f} MB)",
@@ -155,6 +156,10 @@ def client_worker(url: str, seed: int, deadline: float, stats: ClientStats, edit
             except TimeoutError:
                 stats.failures.append("a client session never received the scene within 20 s")
                 continue
+            # It has the scene and the widgets: from here frames are counted, not decoded (the
+            # server's work is the same; a browser would decode on its own machine, not on the
+            # 2 cores the server shares with this harness). With edits the obstacle list changes.
+            c.decode = edits
             session_end = min(deadline, time.monotonic() + rng.uniform(4.0, 15.0))
             while time.monotonic() < session_end and not c.closed:
                 act(c, rng, edits)
@@ -162,7 +167,7 @@ def client_worker(url: str, seed: int, deadline: float, stats: ClientStats, edit
                 time.sleep(rng.uniform(*PAUSE))
             if c.error is not None:
                 stats.failures.append(f"client decode error: {c.error!r}")
-            stats.frames += sum(1 for _, m in c.messages if m.get("type") == "SceneNodeUpdateMessage")
+            stats.frames += c.frames
         finally:
             if rng.random() < 0.3:  # gone without a close handshake
                 try:
@@ -230,7 +235,7 @@ def run_soak(
     minutes: float = 2.0,
     clients: int = 8,
     seed: int = 0,
-    unloaded_s: float = 10.0,
+    unloaded_s: float = 30.0,
     warmup_s: float = 30.0,
     scene: str | None = None,
     edits: bool = False,
@@ -291,7 +296,9 @@ def run_soak(
     stats = [r for r in records if r["kind"] == "stats"]
     states = [r for r in records if r["kind"] == "state"]
     unloaded = rate(stats, t_unloaded, t_load)
-    windows = [rate(stats, t, min(t + 10.0, t_end)) for t in np.arange(t_load, t_end - 5.0, 10.0)]
+    # Windows as long as the unloaded measurement: both then average over as many world changes.
+    starts = np.arange(t_load, t_end - unloaded_s / 2, unloaded_s)
+    windows = [rate(stats, t, min(t + unloaded_s, t_end)) for t in starts]
     windows = [w for w in windows if np.isfinite(w)]
     loaded = [s for s in stats if t_load <= s["wall"] <= t_end]
     rss = [s["rss_mb"] for s in loaded if s["wall"] >= t_warm] or [float("nan")]
