@@ -76,7 +76,7 @@ def test_clients_that_stop_reading_are_dropped_and_harm_nobody(make_app, caplog)
         updates = [m for t, m in client.messages[n0:] if m.get("name") == "/strip/lines"]
         assert len(updates) / (time.monotonic() - t0) > 15, f"{len(updates)} strip updates in 4 s"
         # The stalled ones were noticed, reported and disconnected.
-        wait_until(lambda: len(app.server.get_clients()) == 1, 30)
+        wait_until(lambda: len(app.server.get_clients()) == 1, 60)  # their socket buffers fill first
         stalls = [r for r in caplog.records if "stopped reading" in r.getMessage()]
         assert len(stalls) == 3, [r.getMessage() for r in caplog.records]
         assert_everyone_else_is_fine(app, client)
