@@ -14,19 +14,9 @@ import socket
 import msgspec
 import viser
 
-#: What a browser sends first; viser registers a client only after it.
-CAMERA = {
-    "type": "ViewerCameraMessage",
-    "wxyz": [1.0, 0.0, 0.0, 0.0],
-    "position": [0.0, -3.0, 2.0],
-    "fov": 1.0,
-    "near": 0.01,
-    "far": 100.0,
-    "image_height": 480,
-    "image_width": 640,
-    "look_at": [1.5, 0.0, 0.5],
-    "up_direction": [0.0, 0.0, 1.0],
-}
+from .viser_ws import CAMERA
+
+__all__ = ["CAMERA", "RawPeer", "ws_frame"]
 
 
 def ws_frame(payload: bytes, opcode: int = 2) -> bytes:

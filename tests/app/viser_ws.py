@@ -25,6 +25,20 @@ import websockets.exceptions
 import websockets.sync.client
 import zstandard
 
+#: What a browser sends first; viser registers a client only after it.
+CAMERA = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [0.0, -3.0, 2.0],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 480,
+    "image_width": 640,
+    "look_at": [1.5, 0.0, 0.5],
+    "up_direction": [0.0, 0.0, 1.0],
+}
+
 
 def _resolve(obj: Any, buffers: list[memoryview]) -> Any:
     """Replace binary placeholders by numpy arrays (copies: the frame is released)."""
@@ -172,20 +186,7 @@ class ViserClient:
         self.ws.send(msgspec.msgpack.encode(message))
 
     def send_camera(self) -> None:
-        self.send(
-            {
-                "type": "ViewerCameraMessage",
-                "wxyz": [1.0, 0.0, 0.0, 0.0],
-                "position": [0.0, -3.0, 2.0],
-                "fov": 1.0,
-                "near": 0.01,
-                "far": 100.0,
-                "image_height": 480,
-                "image_width": 640,
-                "look_at": [1.5, 0.0, 0.5],
-                "up_direction": [0.0, 0.0, 1.0],
-            }
-        )
+        self.send(CAMERA)
 
     def set_gui(self, label: str, value: Any) -> None:
         """What a browser sends when a widget changes (a button click is ``True``)."""

@@ -26,20 +26,11 @@ from app.panel import GAIN_SLIDERS
 from app.server import AppConfig, EstripApp
 from estrip_core.scene import shipped_scenes
 
+from ..app.conftest import wait_until
 from ..app.viser_ws import ViserClient
 from .conftest import fuzz_settings
 
 STATIC = (Path(__file__).resolve().parents[2] / "static" / "scenes").resolve()
-
-
-def wait_until(predicate, timeout: float = 10.0, period: float = 0.01):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period)
-    raise AssertionError(f"condition not met within {timeout} s")
 
 
 @pytest.fixture(scope="module")
