@@ -359,7 +359,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--clients", type=int, default=8, help="concurrent websocket clients (default 8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scene", default=None, help="scene file (default: the app's default scene)")
-    p.add_argument("--edits", action="store_true", help="clients also add and remove obstacles")
+    p.add_argument(
+        "--edits",
+        action="store_true",
+        help="clients also add and remove obstacles (up to 6: a bigger problem, so the loop rate "
+        "falls below the reference, which is measured without additions)",
+    )
     p.add_argument("--keep", action="store_true", help="keep the server log and record")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     a = p.parse_args(argv)

@@ -55,7 +55,7 @@ def next_action(rng: random.Random, obstacles: list[str], edits: bool = False) -
         lo, hi = GAIN_RANGES[name]
         return Action("gain", name, value=lo + (hi - lo) * rng.random())
     if r < 0.99:
-        if len(obstacles) < 6 or len(obstacles) < 2:
+        if len(obstacles) < 6:
             return Action("add")
         return Action("remove", rng.choice(obstacles))
     return Action("reset")
