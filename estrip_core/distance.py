@@ -1,26 +1,30 @@
 """Batched signed distances from points and segments to every obstacle (paper §2.3).
 
-Everything is computed in each obstacle's frame with numpy, for all queries against all
-obstacles of a kind in one go. Distances are *signed*: negative inside an obstacle (then the
-magnitude is the penetration depth of a point). ``normal`` is the unit gradient of the distance,
-pointing from the obstacle towards the query, and ``closest`` the nearest obstacle surface point.
+Every query is resolved against every obstacle in each obstacle's frame by compiled kernels
+(numba, see :mod:`estrip_core.jit`): a strip update asks for a few thousand pairs, and numpy's
+per-call overhead over the handful of shape cases cost more than the arithmetic (measured:
+0.28 ms per update for 32 configurations x 8 obstacles in numpy, ~0.02 ms compiled).
+Distances are *signed*: negative inside an obstacle (then the magnitude is the penetration depth
+of a point). ``normal`` is the unit gradient of the distance, pointing from the obstacle towards
+the query, and ``closest`` the nearest obstacle surface point.
 
 Segments against spheres and capsules use closed forms; against boxes and cylinders the
 distance along the segment is a convex function of the segment parameter (the signed distance
 to a convex set is convex): for boxes its minimum is found exactly among a few candidate
-parameters, for cylinders by a vectorised golden-section search.
+parameters, for cylinders by golden-section search.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .obstacles import SHAPES, ObstacleSet
+from .jit import jit
+from .obstacles import _BOUND, _HALF, _HALF_LENGTH, _KIND, _RADIUS, BOX, CAPSULE, SPHERE, ObstacleSet
 
-SPHERE, BOX, CAPSULE, CYLINDER = (SHAPES.index(s) for s in ("sphere", "box", "capsule", "cylinder"))
-_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section iterations: the bracket shrinks to 0.618**40 ~ 4e-9 of the segment length.
 SEGMENT_ITERATIONS = 40
 
@@ -44,138 +48,101 @@ class Distances:
     point: np.ndarray | None = None
 
 
-def _to_local(P: np.ndarray, obs: ObstacleSet, idx: np.ndarray) -> np.ndarray:
-    """Points (N, 3) or (N, m, 3) in the frames of obstacles ``idx`` (m,): shape (N, m, 3)."""
-    # As rows, R^T (p - c) is (p - c)^T R: one stacked matmul over the m obstacles, which is
-    # 2-5x faster than einsum on these shapes (and has no path search per call).
-    c = obs.centre[idx]
-    D = P[None, :, :] - c[:, None, :] if P.ndim == 2 else (P - c).transpose(1, 0, 2)  # (m, N, 3)
-    return (D @ obs.rot[idx]).transpose(1, 0, 2)
+# -- 3-vectors as tuples (registers, no allocation) ---------------------------------------------
+@jit
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _to_world(v: np.ndarray, obs: ObstacleSet, idx: np.ndarray, point: bool) -> np.ndarray:
-    w = (v.transpose(1, 0, 2) @ obs.rot[idx].transpose(0, 2, 1)).transpose(1, 0, 2)  # rows R v
-    return w + obs.centre[idx] if point else w
+@jit
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-def _unit(v: np.ndarray, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = np.linalg.norm(v, axis=-1)
-    safe = n > 1e-12
-    u = np.where(safe[..., None], v / np.where(safe, n, 1.0)[..., None], fallback)
-    return u, n
+@jit
+def _axpy(s, a, b):
+    """s a + b."""
+    return (s * a[0] + b[0], s * a[1] + b[1], s * a[2] + b[2])
 
 
-def _local_sdf(kind: int, q: np.ndarray, obs: ObstacleSet, idx: np.ndarray, full: bool):
-    """Signed distance of local points q (N, m, 3) to obstacles ``idx`` of one kind.
-
-    Returns (distance (N, m), normal (N, m, 3) | None, closest (N, m, 3) | None), local frame.
-    """
-    ex = np.array([1.0, 0.0, 0.0])
-    if kind in (SPHERE, CAPSULE):
-        r = obs.radius[idx]
-        if kind == CAPSULE:
-            hl = obs.half_length[idx]
-            axis = np.zeros_like(q)
-            axis[..., 2] = np.clip(q[..., 2], -hl, hl)
-            v = q - axis
-        else:
-            axis = 0.0
-            v = q
-        n = np.linalg.norm(v, axis=-1)
-        d = n - r
-        if not full:
-            return d, None, None
-        u, _ = _unit(v, ex)
-        return d, u, axis + r[..., None] * u
-    if kind == BOX:
-        h = obs.half[idx]
-        e = np.abs(q) - h
-        outside = np.maximum(e, 0.0)
-        d_out = np.linalg.norm(outside, axis=-1)
-        e_max = e.max(axis=-1)
-        d = np.where(e_max > 0.0, d_out, e_max)
-        if not full:
-            return d, None, None
-        sgn = np.where(q >= 0.0, 1.0, -1.0)
-        face = np.argmax(e, axis=-1)
-        face_n = np.zeros_like(q)
-        np.put_along_axis(face_n, face[..., None], np.take_along_axis(sgn, face[..., None], -1), axis=-1)
-        out_n, _ = _unit(sgn * outside, face_n)
-        inside = (e_max <= 0.0)[..., None]
-        normal = np.where(inside, face_n, out_n)
-        closest_out = np.clip(q, -h, h)
-        closest_in = q.copy()
-        np.put_along_axis(closest_in, face[..., None], np.take_along_axis(sgn * h, face[..., None], -1), axis=-1)
-        return d, normal, np.where(inside, closest_in, closest_out)
-    if kind == CYLINDER:
-        R = obs.radius[idx]
-        hl = obs.half_length[idx]
-        rho = np.linalg.norm(q[..., :2], axis=-1)
-        e1 = rho - R
-        e2 = np.abs(q[..., 2]) - hl
-        o1, o2 = np.maximum(e1, 0.0), np.maximum(e2, 0.0)
-        e_max = np.maximum(e1, e2)
-        d = np.where(e_max > 0.0, np.hypot(o1, o2), e_max)
-        if not full:
-            return d, None, None
-        er = np.zeros_like(q)
-        safe = rho > 1e-12
-        er[..., 0] = np.where(safe, q[..., 0] / np.where(safe, rho, 1.0), 1.0)
-        er[..., 1] = np.where(safe, q[..., 1] / np.where(safe, rho, 1.0), 0.0)
-        ez = np.zeros_like(q)
-        ez[..., 2] = np.where(q[..., 2] >= 0.0, 1.0, -1.0)
-        radial_face = (e1 >= e2)[..., None]
-        face_n = np.where(radial_face, er, ez)
-        out_n, _ = _unit(o1[..., None] * er + o2[..., None] * ez, face_n)
-        inside = (e_max <= 0.0)[..., None]
-        normal = np.where(inside, face_n, out_n)
-        z_clip = np.clip(q[..., 2], -hl, hl)
-        closest_out = np.minimum(rho, R)[..., None] * er + z_clip[..., None] * ez * ez[..., 2:3]
-        closest_in = np.where(
-            radial_face,
-            R[..., None] * er + q[..., 2:3] * np.abs(ez),
-            q * np.array([1.0, 1.0, 0.0]) + hl[..., None] * ez,
-        )
-        return d, normal, np.where(inside, closest_in, closest_out)
-    raise ValueError(f"unknown obstacle kind {kind}")
+@jit
+def _clip01(x):
+    return min(max(x, 0.0), 1.0)
 
 
-def _groups(obs: ObstacleSet):
-    for kind in range(len(SHAPES)):
-        idx = np.flatnonzero(obs.kind == kind)
-        if len(idx):
-            yield kind, idx
+@jit
+def _unit(v, fallback):
+    n = math.sqrt(_dot(v, v))
+    if n > 1e-12:
+        return (v[0] / n, v[1] / n, v[2] / n)
+    return fallback
 
 
-def point_clearance(P: np.ndarray, obs: ObstacleSet) -> np.ndarray:
-    """Signed distance of each point to the *nearest* obstacle, rho(p) of §2.3 [m], shape (N,).
-
-    Args:
-        P: query points [m], shape (N, 3).
-    """
-    best = np.full(len(P), np.inf)
-    for kind, idx in _groups(obs):
-        d, _, _ = _local_sdf(kind, _to_local(P, obs, idx), obs, idx, full=False)
-        np.minimum(best, d.min(axis=1), out=best)
-    return best
+@jit
+def _row(A, k):
+    return (A[k, 0], A[k, 1], A[k, 2])
 
 
-def point_distances(P: np.ndarray, obs: ObstacleSet) -> Distances:
-    """Signed distance, closest point and normal of each point to each obstacle.
+@jit
+def _to_local(obs, m, x):
+    """R^T (x - c) for obstacle m of a packed world (:attr:`ObstacleSet.packed`)."""
+    d = (x[0] - obs[m, 0], x[1] - obs[m, 1], x[2] - obs[m, 2])
+    return (
+        obs[m, 3] * d[0] + obs[m, 6] * d[1] + obs[m, 9] * d[2],
+        obs[m, 4] * d[0] + obs[m, 7] * d[1] + obs[m, 10] * d[2],
+        obs[m, 5] * d[0] + obs[m, 8] * d[1] + obs[m, 11] * d[2],
+    )
 
-    Args:
-        P: query points [m], shape (N, 3).
-    """
-    N, M = len(P), obs.count
-    dist = np.full((N, M), np.inf)
-    closest = np.zeros((N, M, 3))
-    normal = np.zeros((N, M, 3))
-    for kind, idx in _groups(obs):
-        d, n, c = _local_sdf(kind, _to_local(P, obs, idx), obs, idx, full=True)
-        dist[:, idx] = d
-        normal[:, idx] = _to_world(n, obs, idx, point=False)
-        closest[:, idx] = _to_world(c, obs, idx, point=True)
-    return Distances(dist, closest, normal)
+
+@jit
+def _to_local_dir(obs, m, v):
+    """R^T v."""
+    return (
+        obs[m, 3] * v[0] + obs[m, 6] * v[1] + obs[m, 9] * v[2],
+        obs[m, 4] * v[0] + obs[m, 7] * v[1] + obs[m, 10] * v[2],
+        obs[m, 5] * v[0] + obs[m, 8] * v[1] + obs[m, 11] * v[2],
+    )
+
+
+@jit
+def _rotate(obs, m, v):
+    """R v."""
+    return (
+        obs[m, 3] * v[0] + obs[m, 4] * v[1] + obs[m, 5] * v[2],
+        obs[m, 6] * v[0] + obs[m, 7] * v[1] + obs[m, 8] * v[2],
+        obs[m, 9] * v[0] + obs[m, 10] * v[1] + obs[m, 11] * v[2],
+    )
+
+
+# -- closest points of two segments ---------------------------------------------------------
+@jit
+def _segment_segment(a, b, c, d):
+    """Parameters (s on [a, b], t on [c, d]) of the closest pair (Ericson 5.1.9)."""
+    d1, d2, r = _sub(b, a), _sub(d, c), _sub(a, c)
+    A, E, F = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    eps = 1e-15
+    if A <= eps and E <= eps:
+        return 0.0, 0.0
+    if A <= eps:  # a point: the closest point of the other segment to it
+        return 0.0, _clip01(F / E)
+    C = _dot(d1, r)
+    if E <= eps:
+        return _clip01(-C / A), 0.0
+    B = _dot(d1, d2)
+    denom = A * E - B * B
+    s = _clip01((B * F - C * E) / denom) if denom > eps * max(A * E, eps) else 0.0
+    t = (B * s + F) / E
+    if t < 0.0:
+        return _clip01(-C / A), 0.0
+    if t > 1.0:
+        return _clip01((B - C) / A), 1.0
+    return s, t
+
+
+@jit
+def _segment_segment_kernel(a, b, c, d, s, t):
+    for k in range(a.shape[0]):
+        s[k], t[k] = _segment_segment(_row(a, k), _row(b, k), _row(c, k), _row(d, k))
 
 
 def segment_segment_params(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -184,127 +151,267 @@ def segment_segment_params(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.nd
     Ericson, Real-Time Collision Detection, 5.1.9; degenerate (point) segments handled. All
     arrays broadcast to (..., 3); returns two arrays of shape (...,) in [0, 1].
     """
-    d1, d2, r = b - a, d - c, a - c
-    A = np.einsum("...i,...i", d1, d1)
-    E = np.einsum("...i,...i", d2, d2)
-    F = np.einsum("...i,...i", d2, r)
-    C = np.einsum("...i,...i", d1, r)
-    B = np.einsum("...i,...i", d1, d2)
-    eps = 1e-15
-    A_ok, E_ok = A > eps, E > eps
-    A_safe, E_safe = np.where(A_ok, A, 1.0), np.where(E_ok, E, 1.0)
-    denom = A * E - B * B
-    s = np.where(
-        denom > eps * np.maximum(A * E, eps), np.clip((B * F - C * E) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0
-    )
-    t = (B * s + F) / E_safe
-    s = np.where(t < 0.0, np.clip(-C / A_safe, 0.0, 1.0), np.where(t > 1.0, np.clip((B - C) / A_safe, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    # A point segment: the closest point of the other segment to it.
-    s = np.where(A_ok, s, 0.0)
-    t = np.where(A_ok, t, np.clip(F / E_safe, 0.0, 1.0))
-    s = np.where(E_ok, s, np.clip(-C / A_safe, 0.0, 1.0))
-    t = np.where(E_ok, t, 0.0)
-    return np.where(A_ok | E_ok, s, 0.0), np.where(A_ok | E_ok, t, 0.0)
+    a, b, c, d = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (a, b, c, d)))
+    shape = a.shape[:-1]
+    flat = [np.ascontiguousarray(x.reshape(-1, 3)) for x in (a, b, c, d)]
+    s, t = np.empty(len(flat[0])), np.empty(len(flat[0]))
+    _segment_segment_kernel(*flat, s, t)
+    return s.reshape(shape), t.reshape(shape)
 
 
-def _box_segment_t(qa: np.ndarray, ab: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Exact segment parameter of the minimum signed distance to boxes, shape (N, m).
+# -- signed distance of a local point to one primitive -------------------------------------------
+@jit
+def _sdf(obs, m, q):
+    """Signed distance of the point q (in obstacle m's frame) to obstacle m."""
+    kind = int(obs[m, _KIND])
+    r, hl = obs[m, _RADIUS], obs[m, _HALF_LENGTH]
+    if kind == SPHERE:
+        return math.sqrt(_dot(q, q)) - r
+    if kind == CAPSULE:
+        z = min(max(q[2], -hl), hl)
+        return math.sqrt(q[0] * q[0] + q[1] * q[1] + (q[2] - z) ** 2) - r
+    if kind == BOX:
+        e0, e1, e2 = abs(q[0]) - obs[m, 13], abs(q[1]) - obs[m, 14], abs(q[2]) - obs[m, 15]
+        e_max = max(e0, e1, e2)
+        if e_max > 0.0:
+            o0, o1, o2 = max(e0, 0.0), max(e1, 0.0), max(e2, 0.0)
+            return math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+        return e_max
+    e1 = math.hypot(q[0], q[1]) - r  # cylinder
+    e2 = abs(q[2]) - hl
+    e_max = max(e1, e2)
+    if e_max > 0.0:
+        return math.hypot(max(e1, 0.0), max(e2, 0.0))
+    return e_max
+
+
+@jit
+def _sdf_full(obs, m, q):
+    """(distance, normal, closest point) of the local point q; normal and point in the local frame."""
+    kind = int(obs[m, _KIND])
+    r, hl = obs[m, _RADIUS], obs[m, _HALF_LENGTH]
+    ex = (1.0, 0.0, 0.0)
+    if kind == SPHERE or kind == CAPSULE:
+        z = min(max(q[2], -hl), hl) if kind == CAPSULE else 0.0
+        v = (q[0], q[1], q[2] - z)
+        u = _unit(v, ex)
+        return math.sqrt(_dot(v, v)) - r, u, (r * u[0], r * u[1], z + r * u[2])
+    if kind == BOX:
+        h = (obs[m, _HALF], obs[m, _HALF + 1], obs[m, _HALF + 2])
+        e = (abs(q[0]) - h[0], abs(q[1]) - h[1], abs(q[2]) - h[2])
+        sgn = (1.0 if q[0] >= 0.0 else -1.0, 1.0 if q[1] >= 0.0 else -1.0, 1.0 if q[2] >= 0.0 else -1.0)
+        face = 0
+        if e[1] > e[face]:
+            face = 1
+        if e[2] > e[face]:
+            face = 2
+        e_max = e[face]
+        if e_max <= 0.0:  # inside: the nearest face
+            normal = (sgn[0] if face == 0 else 0.0, sgn[1] if face == 1 else 0.0, sgn[2] if face == 2 else 0.0)
+            closest = (
+                sgn[0] * h[0] if face == 0 else q[0],
+                sgn[1] * h[1] if face == 1 else q[1],
+                sgn[2] * h[2] if face == 2 else q[2],
+            )
+            return e_max, normal, closest
+        o = (max(e[0], 0.0), max(e[1], 0.0), max(e[2], 0.0))
+        face_n = (sgn[0] if face == 0 else 0.0, sgn[1] if face == 1 else 0.0, sgn[2] if face == 2 else 0.0)
+        normal = _unit((sgn[0] * o[0], sgn[1] * o[1], sgn[2] * o[2]), face_n)
+        closest = (min(max(q[0], -h[0]), h[0]), min(max(q[1], -h[1]), h[1]), min(max(q[2], -h[2]), h[2]))
+        return math.sqrt(_dot(o, o)), normal, closest
+    # cylinder
+    rho = math.hypot(q[0], q[1])
+    e1, e2 = rho - r, abs(q[2]) - hl
+    er = (q[0] / rho, q[1] / rho, 0.0) if rho > 1e-12 else ex
+    ez = (0.0, 0.0, 1.0 if q[2] >= 0.0 else -1.0)
+    radial_face = e1 >= e2
+    face_n = er if radial_face else ez
+    e_max = max(e1, e2)
+    if e_max <= 0.0:
+        if radial_face:
+            return e_max, face_n, (r * er[0], r * er[1], q[2])
+        return e_max, face_n, (q[0], q[1], hl * ez[2])
+    o1, o2 = max(e1, 0.0), max(e2, 0.0)
+    normal = _unit((o1 * er[0], o1 * er[1], o2 * ez[2]), face_n)
+    radial = min(rho, r)
+    return math.hypot(o1, o2), normal, (radial * er[0], radial * er[1], min(max(q[2], -hl), hl))
+
+
+# -- the segment parameter of the minimum distance -------------------------------------------
+@jit
+def _box_edge(axis, s1, s2, h, end):
+    """End ``end`` (+-1) of the box edge along ``axis`` at signs s1, s2 of the other two axes."""
+    if axis == 0:
+        return (end * h[0], s1 * h[1], s2 * h[2])
+    if axis == 1:
+        return (s1 * h[0], end * h[1], s2 * h[2])
+    return (s1 * h[0], s2 * h[1], end * h[2])
+
+
+@jit
+def _better(obs, m, qa, ab, t, best_t, best_d):
+    """The better of the best parameter so far and the candidate t (clipped to [0, 1])."""
+    t = _clip01(t)
+    d = _sdf(obs, m, _axpy(t, ab, qa))
+    return (t, d) if d < best_d else (best_t, best_d)
+
+
+@jit
+def _box_segment_t(obs, m, qa, ab):
+    """Exact segment parameter of the minimum signed distance to a box.
 
     The signed distance along a segment is convex and piecewise smooth; its minimum lies at a
     segment end, where the closest box feature changes (the segment crosses a face plane
     ``q_i = +-h_i``), at the closest approach to an edge or a vertex, or, inside the box where it
     is ``max_i(|q_i| - h_i)``, where ``q_i = 0`` or two of those terms are equal. Evaluating the
     distance at all these candidates and keeping the best is exact.
-
-    Args:
-        qa: segment starts in the box frames, shape (N, m, 3); ab: segment directions, (N, m, 3).
-        h: half extents, shape (m, 3).
     """
-    N, m = qa.shape[:2]
-    hb = np.broadcast_to(h, (N, m, 3))
-    safe = np.where(np.abs(ab) > 1e-15, ab, 1e-15)
-    cands = [np.zeros((N, m, 1)), np.ones((N, m, 1))]
-    cands += [(hb - qa) / safe, (-hb - qa) / safe, -qa / safe]  # face planes and q_i = 0
-    for i, j in ((0, 1), (0, 2), (1, 2)):
+    h = (obs[m, _HALF], obs[m, _HALF + 1], obs[m, _HALF + 2])
+    t, d = _better(obs, m, qa, ab, 1.0, 0.0, _sdf(obs, m, qa))
+    for i in range(3):  # face planes and q_i = 0
+        safe = ab[i] if abs(ab[i]) > 1e-15 else 1e-15
+        t, d = _better(obs, m, qa, ab, (h[i] - qa[i]) / safe, t, d)
+        t, d = _better(obs, m, qa, ab, (-h[i] - qa[i]) / safe, t, d)
+        t, d = _better(obs, m, qa, ab, -qa[i] / safe, t, d)
+    for i, j in ((0, 1), (0, 2), (1, 2)):  # two of the |q_i| - h_i terms equal
         for si in (1.0, -1.0):
             for sj in (1.0, -1.0):
-                den = si * ab[..., i] - sj * ab[..., j]
-                num = h[:, i] - h[:, j] - si * qa[..., i] + sj * qa[..., j]
-                cands.append((num / np.where(np.abs(den) > 1e-15, den, 1e-15))[..., None])
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    vertices = signs[None, None] * hb[:, :, None, :]  # (N, m, 8, 3)
-    L2 = np.maximum(np.einsum("nmi,nmi->nm", ab, ab), 1e-18)
-    cands.append(((vertices - qa[:, :, None]) @ ab[..., None])[..., 0] / L2[..., None])
+                den = si * ab[i] - sj * ab[j]
+                num = h[i] - h[j] - si * qa[i] + sj * qa[j]
+                t, d = _better(obs, m, qa, ab, num / (den if abs(den) > 1e-15 else 1e-15), t, d)
+    L2 = max(_dot(ab, ab), 1e-18)
+    for sx in (-1.0, 1.0):  # vertices
+        for sy in (-1.0, 1.0):
+            for sz in (-1.0, 1.0):
+                t, d = _better(obs, m, qa, ab, _dot(_sub((sx * h[0], sy * h[1], sz * h[2]), qa), ab) / L2, t, d)
+    qb = _axpy(1.0, ab, qa)
     for axis in range(3):  # the 4 edges along each axis
-        others = [k for k in range(3) if k != axis]
         for s1 in (-1.0, 1.0):
             for s2 in (-1.0, 1.0):
-                e0 = np.zeros((N, m, 3))
-                e0[..., others[0]] = s1 * h[:, others[0]]
-                e0[..., others[1]] = s2 * h[:, others[1]]
-                e1 = e0.copy()
-                e0[..., axis] = -h[:, axis]
-                e1[..., axis] = h[:, axis]
-                cands.append(segment_segment_params(qa, qa + ab, e0, e1)[0][..., None])
-    T = np.clip(np.concatenate(cands, axis=-1), 0.0, 1.0)  # (N, m, K)
-    q = qa[:, :, None, :] + T[..., None] * ab[:, :, None, :]
-    e = np.abs(q) - hb[:, :, None, :]
-    e_max = e.max(axis=-1)
-    d = np.where(e_max > 0.0, np.linalg.norm(np.maximum(e, 0.0), axis=-1), e_max)
-    return np.take_along_axis(T, np.argmin(d, axis=-1)[..., None], axis=-1)[..., 0]
+                e0, e1 = _box_edge(axis, s1, s2, h, -1.0), _box_edge(axis, s1, s2, h, 1.0)
+                t, d = _better(obs, m, qa, ab, _segment_segment(qa, qb, e0, e1)[0], t, d)
+    return t
 
 
-def _golden_segment_t(kind: int, qa: np.ndarray, ab: np.ndarray, obs: ObstacleSet, idx: np.ndarray, iterations: int):
-    """Segment parameter of the minimum signed distance by golden-section search, (N, m).
+@jit
+def _golden_segment_t(obs, m, qa, ab, iterations):
+    """Segment parameter of the minimum signed distance by golden-section search.
 
     Valid because the signed distance to a convex set is convex along a segment.
     """
-
-    def f(t: np.ndarray) -> np.ndarray:
-        return _local_sdf(kind, qa + t[..., None] * ab, obs, idx, full=False)[0]
-
-    lo = np.zeros(qa.shape[:2])
-    hi = np.ones(qa.shape[:2])
-    x1 = hi - _GOLDEN * (hi - lo)
-    x2 = lo + _GOLDEN * (hi - lo)
-    f1, f2 = f(x1), f(x2)
+    lo, hi = 0.0, 1.0
+    x1, x2 = hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo)
+    f1, f2 = _sdf(obs, m, _axpy(x1, ab, qa)), _sdf(obs, m, _axpy(x2, ab, qa))
     for _ in range(iterations):
-        left = f1 < f2  # the minimum lies in [lo, x2]
-        hi = np.where(left, x2, hi)
-        lo = np.where(left, lo, x1)
-        x2n = np.where(left, x1, lo + _GOLDEN * (hi - lo))
-        x1n = np.where(left, hi - _GOLDEN * (hi - lo), x2)
-        fn = f(np.where(left, x1n, x2n))
-        f1, f2 = np.where(left, fn, f2), np.where(left, f1, fn)
-        x1, x2 = x1n, x2n
+        if f1 < f2:  # the minimum lies in [lo, x2]
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - _GOLDEN * (hi - lo)
+            f1 = _sdf(obs, m, _axpy(x1, ab, qa))
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + _GOLDEN * (hi - lo)
+            f2 = _sdf(obs, m, _axpy(x2, ab, qa))
     t = 0.5 * (lo + hi)
+    f = _sdf(obs, m, _axpy(t, ab, qa))
     # The ends are candidates too (a convex minimum may sit exactly on a boundary).
-    t = np.where(f(np.zeros_like(t)) <= f(t), 0.0, t)
-    return np.where(f(np.ones_like(t)) < f(t), 1.0, t)
+    f0 = _sdf(obs, m, qa)
+    if f0 <= f:
+        t, f = 0.0, f0
+    if _sdf(obs, m, _axpy(1.0, ab, qa)) < f:
+        t = 1.0
+    return t
 
 
-def bounding_radius(obs: ObstacleSet) -> np.ndarray:
-    """Radius of the smallest centred sphere containing each obstacle [m], shape (M,)."""
-    r = np.where(obs.kind == SPHERE, obs.radius, 0.0)
-    r = np.where(obs.kind == BOX, np.linalg.norm(obs.half, axis=1), r)
-    r = np.where(obs.kind == CAPSULE, obs.radius + obs.half_length, r)
-    return np.where(obs.kind == CYLINDER, np.hypot(obs.radius, obs.half_length), r)
-
-
-def _segment_t_local(kind: int, qa: np.ndarray, ab: np.ndarray, obs: ObstacleSet, idx: np.ndarray, iterations: int):
-    """Segment parameter of the closest point to obstacles ``idx`` of one kind, (N, m)."""
+@jit
+def _segment_t(obs, m, qa, ab, iterations):
+    """Segment parameter of the closest point of [qa, qa + ab] (local frame) to the obstacle."""
+    kind = int(obs[m, _KIND])
     if kind == SPHERE:
-        L2 = np.einsum("nmi,nmi->nm", ab, ab)
-        t = np.clip(-np.einsum("nmi,nmi->nm", qa, ab) / np.where(L2 > 1e-18, L2, 1.0), 0.0, 1.0)
-        return np.where(L2 > 1e-18, t, 0.0)
+        L2 = _dot(ab, ab)
+        return _clip01(-_dot(qa, ab) / L2) if L2 > 1e-18 else 0.0
     if kind == CAPSULE:
-        c = np.zeros_like(qa)
-        c[..., 2] = -obs.half_length[idx]
-        return segment_segment_params(qa, qa + ab, c, -c)[0]
+        hl = obs[m, _HALF_LENGTH]
+        return _segment_segment(qa, _axpy(1.0, ab, qa), (0.0, 0.0, -hl), (0.0, 0.0, hl))[0]
     if kind == BOX:
-        return _box_segment_t(qa, ab, obs.half[idx])
-    return _golden_segment_t(kind, qa, ab, obs, idx, iterations)
+        return _box_segment_t(obs, m, qa, ab)
+    return _golden_segment_t(obs, m, qa, ab, iterations)
+
+
+# -- the batched kernels -------------------------------------------------------------------------
+@jit
+def _segment_kernel(Pa, Pb, obs, cutoff, iterations, dist, closest, normal, t_out, point):
+    """Fill the (N, M) outputs of :func:`segment_distances`."""
+    for n in range(Pa.shape[0]):
+        a = _row(Pa, n)
+        ab = _sub(_row(Pb, n), a)
+        L2 = max(_dot(ab, ab), 1e-18)
+        for m in range(obs.shape[0]):
+            c = (obs[m, 0], obs[m, 1], obs[m, 2])
+            # Closest point of the segment to the obstacle centre: the bounding-sphere bound.
+            t = _clip01(_dot(_sub(c, a), ab) / L2)
+            p = _axpy(t, ab, a)
+            away = _sub(p, c)
+            lower = math.sqrt(_dot(away, away)) - obs[m, _BOUND]
+            if lower > cutoff:
+                d, nrm = lower, _unit(away, (1.0, 0.0, 0.0))
+                cl = _axpy(-lower, nrm, p)
+            else:
+                qa, qab = _to_local(obs, m, a), _to_local_dir(obs, m, ab)
+                t = _segment_t(obs, m, qa, qab, iterations)
+                p = _axpy(t, ab, a)
+                d, nl, cl_local = _sdf_full(obs, m, _axpy(t, qab, qa))
+                nrm = _rotate(obs, m, nl)
+                cl = _axpy(1.0, _rotate(obs, m, cl_local), c)
+            dist[n, m], t_out[n, m] = d, t
+            for i in range(3):
+                normal[n, m, i], closest[n, m, i], point[n, m, i] = nrm[i], cl[i], p[i]
+
+
+@jit
+def clearance(obs, p):
+    """rho(p) of §2.3: the smallest signed distance of the point p to any obstacle [m].
+
+    An obstacle whose bounding sphere is no nearer than the best distance so far cannot be
+    nearer itself, so its exact distance is skipped.
+    """
+    best = np.inf
+    for m in range(obs.shape[0]):
+        dx, dy, dz = p[0] - obs[m, 0], p[1] - obs[m, 1], p[2] - obs[m, 2]
+        if math.sqrt(dx * dx + dy * dy + dz * dz) - obs[m, _BOUND] < best:
+            best = min(best, _sdf(obs, m, _to_local(obs, m, p)))
+    return best
+
+
+@jit
+def _clearance_kernel(P, obs, out):
+    for n in range(P.shape[0]):
+        out[n] = clearance(obs, _row(P, n))
+
+
+def _points(P: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(P, dtype=np.float64).reshape(-1, 3))
+
+
+def point_clearance(P: np.ndarray, obs: ObstacleSet) -> np.ndarray:
+    """Signed distance of each point to the *nearest* obstacle, rho(p) of §2.3 [m], shape (N,).
+
+    Args:
+        P: query points [m], shape (N, 3).
+    """
+    P = _points(P)
+    out = np.empty(len(P))
+    _clearance_kernel(P, obs.packed, out)
+    return out
+
+
+def point_distances(P: np.ndarray, obs: ObstacleSet) -> Distances:
+    """Signed distance, closest point and normal of each point to each obstacle.
+
+    Args:
+        P: query points [m], shape (N, 3).
+    """
+    seg = segment_distances(P, P, obs)
+    return Distances(seg.distance, seg.closest, seg.normal)
 
 
 def segment_distances(
@@ -323,33 +430,10 @@ def segment_distances(
             normal are the bounding sphere's. Pairs within ``cutoff`` are exact.
         iterations: golden-section iterations for cylinders.
     """
+    Pa, Pb = _points(Pa), _points(Pb)
     N, M = len(Pa), obs.count
-    ab_w = Pb - Pa
-    # Closest point of each segment to each obstacle centre, and the bounding-sphere bound.
-    L2 = np.maximum(np.einsum("ni,ni->n", ab_w, ab_w), 1e-18)
-    t_c = np.clip(np.einsum("nmi,ni->nm", obs.centre[None] - Pa[:, None], ab_w) / L2[:, None], 0.0, 1.0)
-    p_c = Pa[:, None] + t_c[..., None] * ab_w[:, None]
-    away = p_c - obs.centre[None]
-    n_c = np.linalg.norm(away, axis=-1)
-    lower = n_c - bounding_radius(obs)[None]
-    near = np.ones((N, M), dtype=bool) if cutoff is None else lower <= cutoff
-
-    dist = lower.copy()
-    t_all = t_c.copy()
-    normal = np.where(n_c[..., None] > 1e-12, away / np.maximum(n_c, 1e-12)[..., None], np.array([1.0, 0.0, 0.0]))
-    closest = p_c - lower[..., None] * normal
-    for kind, _ in _groups(obs):
-        seg, ob = np.nonzero(near & (obs.kind == kind)[None])
-        if len(seg) == 0:
-            continue
-        # Near pairs of this kind as one batch: N' = 1 query row, m' = K pairs.
-        qa = _to_local(Pa[seg][None], obs, ob)  # (1, K, 3)
-        ab = _to_local(Pb[seg][None], obs, ob) - qa
-        t = _segment_t_local(kind, qa, ab, obs, ob, iterations)
-        d, n, c = _local_sdf(kind, qa + t[..., None] * ab, obs, ob, full=True)
-        dist[seg, ob] = d[0]
-        t_all[seg, ob] = t[0]
-        normal[seg, ob] = _to_world(n, obs, ob, point=False)[0]
-        closest[seg, ob] = _to_world(c, obs, ob, point=True)[0]
-    point = Pa[:, None, :] + t_all[..., None] * ab_w[:, None, :]
-    return Distances(dist, closest, normal, t_all, point)
+    dist, t = np.empty((N, M)), np.empty((N, M))
+    closest, normal, point = np.empty((N, M, 3)), np.empty((N, M, 3)), np.empty((N, M, 3))
+    limit = np.inf if cutoff is None else float(cutoff)
+    _segment_kernel(Pa, Pb, obs.packed, limit, int(iterations), dist, closest, normal, t, point)
+    return Distances(dist, closest, normal, t, point)

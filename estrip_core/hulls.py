@@ -26,11 +26,13 @@ delta = 0 and D_k = 0 it reduces to the single-configuration test rho_k > r + h.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import point_clearance
+from .distance import clearance
+from .jit import jit, jit_inline
 from .obstacles import ObstacleSet
 
 #: Finest bubble level: 2**MAX_LEVEL bubbles per spine.
@@ -64,28 +66,113 @@ class Bubbles:
     spine: np.ndarray
 
 
+def _offset(L: int) -> int:
+    """Column of level L's first bubble in the radius store: levels 0..L-1 hold 2**L - 1."""
+    return 2**L - 1
+
+
+@jit_inline
+def _bubble_radii(A, B, obs, c, s, L, store, level):
+    """Compute (once) the level-L bubble radii of spine s in configuration c into ``store``."""
+    level[c, s] = max(level[c, s], L)
+    first = 2**L - 1
+    if not math.isnan(store[c, s, first]):
+        return
+    cells = 2**L
+    for k in range(cells):
+        tau = (k + 0.5) / cells
+        p = (
+            A[c, s, 0] + tau * (B[c, s, 0] - A[c, s, 0]),
+            A[c, s, 1] + tau * (B[c, s, 1] - A[c, s, 1]),
+            A[c, s, 2] + tau * (B[c, s, 2] - A[c, s, 2]),
+        )
+        store[c, s, first + k] = clearance(obs, p)
+
+
+@jit
+def _radii_kernel(A, B, obs, ci, si, L, store, level):
+    for k in range(ci.shape[0]):
+        _bubble_radii(A, B, obs, ci[k], si[k], L, store, level)
+
+
+@jit
+def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, store, level, certified):
+    """Condition (2) for every pair (i[p], j[p]) and spine, coarsest level first.
+
+    ``certified[p, s]``: the level that certified spine s of pair p, -1 where none did.
+    """
+    for p in range(i.shape[0]):
+        ci, cj = i[p], j[p]
+        for s in range(A.shape[1]):
+            certified[p, s] = -1
+            for L in range(max_level + 1):
+                cells = 1 << L
+                first = cells - 1
+                for c in (ci, cj):
+                    level[c, s] = max(level[c, s], L)
+                    if math.isnan(store[c, s, first]):
+                        _bubble_radii(A, B, obs, c, s, L, store, level)
+                need = 2.0 * (r[s] + delta[p, s] + length[s] / 2 ** (L + 1) + margin)
+                ok = True
+                for k in range(cells):
+                    tau = (k + 0.5) / cells
+                    D2 = 0.0
+                    for x in range(3):
+                        dA = A[cj, s, x] - A[ci, s, x]
+                        dB = B[cj, s, x] - B[ci, s, x]
+                        D2 += (dA + tau * (dB - dA)) ** 2
+                    if not (store[ci, s, first + k] + store[cj, s, first + k] - math.sqrt(D2) > need):
+                        ok = False
+                        break
+                if ok:
+                    certified[p, s] = L
+                    break
+
+
+@jit
+def _bubbles_kernel(A, B, obs, max_level, store, level, centre, radius, config, spine):
+    """Fill the flattened bubbles: by configuration, then level, then spine, then cell."""
+    b = 0
+    for c in range(A.shape[0]):
+        for L in range(max_level + 1):
+            cells = 1 << L
+            for s in range(A.shape[1]):
+                if level[c, s] != L:
+                    continue
+                if math.isnan(store[c, s, cells - 1]):
+                    _bubble_radii(A, B, obs, c, s, L, store, level)
+                for k in range(cells):
+                    tau = (k + 0.5) / cells
+                    for x in range(3):
+                        centre[b, x] = A[c, s, x] + tau * (B[c, s, x] - A[c, s, x])
+                    radius[b], config[b], spine[b] = store[c, s, cells - 1 + k], c, s
+                    b += 1
+
+
 class ProtectiveHulls:
     """Lazily refined protective hulls of n configurations (spine ends A, B of shape (n, S, 3)).
 
     Bubble radii are computed on demand, level by level, only where a coarser level did not
-    certify; every request is one vectorised distance call.
+    certify, and at most once per (configuration, spine, level).
     """
 
     def __init__(
         self, A: np.ndarray, B: np.ndarray, radius: np.ndarray, obstacles: ObstacleSet, max_level: int = MAX_LEVEL
     ):
-        self.A, self.B, self.r = A, B, radius
+        self.A, self.B = np.ascontiguousarray(A, dtype=np.float64), np.ascontiguousarray(B, dtype=np.float64)
+        self.r = np.ascontiguousarray(radius, dtype=np.float64)
         self.obstacles = obstacles
         self.max_level = max_level
-        self.length = np.linalg.norm(B[0] - A[0], axis=-1)  # (S,), rigid: the same in every configuration
+        self.length = np.linalg.norm(self.B[0] - self.A[0], axis=-1)  # (S,), rigid: the same in every configuration
         n, S = A.shape[:2]
-        self._rho = [np.full((n, S, 2**L), np.nan) for L in range(max_level + 1)]
-        self.level = np.zeros((n, S), dtype=int)  # finest level requested per (config, spine), for display
+        # Bubble radii of every level, level L in columns _offset(L) .. _offset(L + 1) - 1 (NaN: not computed).
+        self._store = np.full((n, S, _offset(max_level + 1)), np.nan)
+        self.level = np.zeros((n, S), dtype=np.int64)  # finest level requested per (config, spine), for display
 
     def take(self, idx: np.ndarray) -> ProtectiveHulls:
         """The hulls of configurations ``idx`` only, with every bubble already computed."""
         out = ProtectiveHulls(self.A[idx], self.B[idx], self.r, self.obstacles, self.max_level)
-        out._rho = [r[idx] for r in self._rho]
+        out._store = self._store[idx]
         out.level = self.level[idx]
         return out
 
@@ -100,21 +187,10 @@ class ProtectiveHulls:
 
     def rho(self, L: int, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
         """Bubble radii of level L for (config, spine) index pairs, shape (m, 2**L)."""
-        store = self._rho[L]
-        # Repeated pairs write the same value, so plain fancy assignment is exact (and much
-        # faster than np.maximum.at).
-        self.level[ci, si] = np.maximum(self.level[ci, si], L)
-        missing = np.isnan(store[ci, si, 0])
-        if missing.any():
-            mc, ms = ci[missing], si[missing]
-            key = np.unique(mc * store.shape[1] + ms)  # compute each (config, spine) once
-            uc, us = np.divmod(key, store.shape[1])
-            pts = self.centres(L, uc, us).reshape(-1, 3)
-            if self.obstacles.count:
-                store[uc, us] = point_clearance(pts, self.obstacles).reshape(len(uc), 2**L)
-            else:
-                store[uc, us] = np.inf
-        return store[ci, si]
+        ci = np.ascontiguousarray(ci, dtype=np.int64)
+        si = np.ascontiguousarray(si, dtype=np.int64)
+        _radii_kernel(self.A, self.B, self.obstacles.packed, ci, si, L, self._store, self.level)
+        return self._store[ci, si, _offset(L) : _offset(L + 1)]
 
     def connected(
         self, i: np.ndarray, j: np.ndarray, delta: np.ndarray, margin: float = 0.0
@@ -129,46 +205,42 @@ class ProtectiveHulls:
         Returns:
             (connected (P,), level (P, S)): the level that certified each spine, -1 where none did.
         """
+        i = np.ascontiguousarray(i, dtype=np.int64)
+        j = np.ascontiguousarray(j, dtype=np.int64)
         P, S = delta.shape
-        level = np.full((P, S), -1, dtype=int)
-        pending = np.ones((P, S), dtype=bool)
-        for L in range(self.max_level + 1):
-            pi, ps = np.nonzero(pending)
-            if len(pi) == 0:
-                break
-            ci, cj = i[pi], j[pi]
-            m = len(pi)
-            rho = self.rho(L, np.concatenate([ci, cj]), np.concatenate([ps, ps]))  # one distance call
-            rho_i, rho_j = rho[:m], rho[m:]
-            dA = self.A[cj, ps] - self.A[ci, ps]
-            dB = self.B[cj, ps] - self.B[ci, ps]
-            D = np.linalg.norm(dA[:, None, :] + self._tau(L)[None, :, None] * (dB - dA)[:, None, :], axis=-1)
-            h = self.length[ps] / 2 ** (L + 1)
-            need = 2.0 * (self.r[ps] + delta[pi, ps] + h + margin)
-            ok = np.all(rho_i + rho_j - D > need[:, None], axis=1)
-            level[pi[ok], ps[ok]] = L
-            pending[pi[ok], ps[ok]] = False
-        return ~pending.any(axis=1), level
+        level = np.empty((P, S), dtype=np.int64)
+        _connected_kernel(
+            self.A,
+            self.B,
+            self.r,
+            self.length,
+            self.obstacles.packed,
+            i,
+            j,
+            np.ascontiguousarray(delta, dtype=np.float64),
+            float(margin),
+            int(self.max_level),
+            self._store,
+            self.level,
+            level,
+        )
+        return (level >= 0).all(axis=1), level
 
     def bubbles(self) -> Bubbles:
         """The bubbles of every configuration at the finest level its checks used."""
-        n, S = self.level.shape
-        cs, rs, cfg, sp = [], [], [], []
-        for L in range(self.max_level + 1):
-            ci, si = np.nonzero(self.level == L)
-            if len(ci) == 0:
-                continue
-            rho = self.rho(L, ci, si)
-            cs.append(self.centres(L, ci, si).reshape(-1, 3))
-            rs.append(rho.reshape(-1))
-            cfg.append(np.repeat(ci, 2**L))
-            sp.append(np.repeat(si, 2**L))
-        if not cs:
-            return Bubbles(np.zeros((0, 3)), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
-        order = np.argsort(np.concatenate(cfg), kind="stable")
-        return Bubbles(
-            centre=np.concatenate(cs)[order],
-            radius=np.concatenate(rs)[order],
-            config=np.concatenate(cfg)[order],
-            spine=np.concatenate(sp)[order],
+        count = int((1 << self.level).sum())
+        centre, radius = np.empty((count, 3)), np.empty(count)
+        config, spine = np.empty(count, np.int64), np.empty(count, np.int64)
+        _bubbles_kernel(
+            self.A,
+            self.B,
+            self.obstacles.packed,
+            self.max_level,
+            self._store,
+            self.level,
+            centre,
+            radius,
+            config,
+            spine,
         )
+        return Bubbles(centre, radius, config, spine)

@@ -1,12 +1,16 @@
 """Batched kinematics: one Pinocchio ``Data`` per configuration, results read through views.
 
 Reading Pinocchio results element by element costs more than computing them (NOTES.md), so
-each ``Data`` is created once and its ``oMi`` translations/rotations, ``J`` and ``M`` are kept
-as live numpy views; one ``np.array`` over the views gathers a whole batch.
+each ``Data`` is created once and its ``oMi`` placements, ``J`` and ``M`` are kept as live numpy
+views; one ``np.array`` over the views gathers a whole batch. ``oMi`` is a contiguous
+``std::vector<SE3>``, so one strided view per ``Data`` covers every joint's placement
+(:func:`placement_view`): gathering 32 configurations then costs ~5 us instead of the ~85 us of
+one view per joint (measured, mobile_ur5).
 """
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,6 +156,38 @@ class MotionBound:
         return L
 
 
+#: Doubles in one SE3 as Pinocchio stores it: the rotation (column-major), then the translation.
+_SE3_DOUBLES = 12
+
+
+def placement_view(data: pin.Data) -> np.ndarray | None:
+    """A live view of every ``data.oMi[j]``, shape (njoints, 12): the rotation column-major
+    (``R[r, c]`` at ``3 c + r``), then the translation.
+
+    The layout is checked, not assumed: every joint's rotation and translation must sit at the
+    offsets and with the strides this view reads; otherwise None (read one view per joint
+    then). The view does not own its memory: ``data`` must outlive it.
+    """
+    rots = [data.oMi[j].rotation for j in range(len(data.oMi))]
+    trans = [data.oMi[j].translation for j in range(len(data.oMi))]
+    base = rots[0].__array_interface__["data"][0]
+    step = rots[1].__array_interface__["data"][0] - base if len(rots) > 1 else 8 * _SE3_DOUBLES
+    for j, (R, t) in enumerate(zip(rots, trans, strict=True)):
+        if (
+            R.dtype != np.float64
+            or R.strides != (8, 24)
+            or t.strides != (8,)
+            or R.__array_interface__["data"][0] != base + j * step
+            or t.__array_interface__["data"][0] != base + j * step + 72
+        ):
+            return None
+    if step < 8 * _SE3_DOUBLES or step % 8:
+        return None
+    count = (len(rots) - 1) * step // 8 + _SE3_DOUBLES
+    flat = np.ctypeslib.as_array((ctypes.c_double * count).from_address(base))
+    return np.lib.stride_tricks.as_strided(flat, shape=(len(rots), _SE3_DOUBLES), strides=(step, 8))
+
+
 class BatchKinematics:
     """Kinematics of up to ``capacity`` configurations with one ``Data`` each (grows on demand)."""
 
@@ -159,8 +195,8 @@ class BatchKinematics:
         self.model = robot.model
         self.nj = self.model.njoints
         self._datas: list[pin.Data] = []
-        self._pos_views: list[list[np.ndarray]] = []
-        self._rot_views: list[list[np.ndarray]] = []
+        self._placements: list[np.ndarray] = []  # (nj, 12) per Data, see placement_view
+        self._strided = True  # False: the layout check failed, read one view per joint
         self._J_views: list[np.ndarray] = []
         self._M_views: list[np.ndarray] = []
         self._grow(capacity)
@@ -169,10 +205,22 @@ class BatchKinematics:
         while len(self._datas) < capacity:
             d = self.model.createData()
             self._datas.append(d)
-            self._pos_views.append([d.oMi[j].translation for j in range(self.nj)])
-            self._rot_views.append([d.oMi[j].rotation for j in range(self.nj)])
+            view = placement_view(d) if self._strided else None
+            self._strided = view is not None
+            self._placements.append(view)
             self._J_views.append(d.J)
             self._M_views.append(d.M)
+
+    def _gather_placements(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(joint_pos (n, nj, 3), joint_rot (n, nj, 3, 3)) of the first n ``Data``."""
+        if self._strided:
+            blocks = np.array(self._placements[:n])  # (n, nj, 12)
+        else:
+            blocks = np.array(
+                [[np.concatenate([m.rotation.T.ravel(), m.translation]) for m in d.oMi] for d in self._datas[:n]]
+            ).reshape(n, self.nj, _SE3_DOUBLES)
+        rot = np.ascontiguousarray(blocks[..., :9].reshape(n, self.nj, 3, 3).transpose(0, 1, 3, 2))
+        return np.ascontiguousarray(blocks[..., 9:]), rot
 
     def data(self, i: int) -> pin.Data:
         """The ``Data`` holding configuration i of the last :meth:`compute` (read-only use)."""
@@ -201,9 +249,10 @@ class BatchKinematics:
             for i in range(n):
                 pin.forwardKinematics(model, datas[i], Q[i])
         M = self.inertia(Q) if inertia else None
+        joint_pos, joint_rot = self._gather_placements(n)
         return KinematicsBatch(
-            joint_pos=np.array(self._pos_views[:n]),
-            joint_rot=np.array(self._rot_views[:n]),
+            joint_pos=joint_pos,
+            joint_rot=joint_rot,
             J=np.array(self._J_views[:n]).reshape(n, 6, model.nv) if jacobians else None,  # 1-DOF: vectors
             M=M,
         )

@@ -10,12 +10,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
 from .errors import SceneError
 
 SHAPES = ("sphere", "box", "capsule", "cylinder")
+SPHERE, BOX, CAPSULE, CYLINDER = range(len(SHAPES))
+
+#: Columns of :attr:`ObstacleSet.packed`, one row per obstacle: centre (3), rotation row-major
+#: (9), radius, half extents (3), half length, bounding radius, kind.
+_CENTRE, _ROT, _RADIUS, _HALF, _HALF_LENGTH, _BOUND, _KIND = 0, 3, 12, 13, 16, 17, 18
+PACKED_COLUMNS = 19
 
 
 def wxyz_to_matrix(wxyz: np.ndarray) -> np.ndarray:
@@ -132,6 +139,30 @@ class ObstacleSet:
     @property
     def count(self) -> int:
         return len(self.names)
+
+    @property
+    def bounding_radius(self) -> np.ndarray:
+        """Radius of the smallest centred sphere containing each obstacle [m], shape (M,)."""
+        r = np.where(self.kind == SPHERE, self.radius, 0.0)
+        r = np.where(self.kind == BOX, np.linalg.norm(self.half, axis=1), r)
+        r = np.where(self.kind == CAPSULE, self.radius + self.half_length, r)
+        return np.where(self.kind == CYLINDER, np.hypot(self.radius, self.half_length), r)
+
+    @cached_property
+    def packed(self) -> np.ndarray:
+        """The world as one C-contiguous float array for the compiled distance kernels, shape
+        (M, PACKED_COLUMNS) (layout: the ``_CENTRE``... column offsets). Built once per set."""
+        M = self.count
+        columns = [
+            self.centre.reshape(M, 3),
+            self.rot.reshape(M, 9),
+            self.radius.reshape(M, 1),
+            self.half.reshape(M, 3),
+            self.half_length.reshape(M, 1),
+            self.bounding_radius.reshape(M, 1),
+            self.kind.reshape(M, 1),
+        ]
+        return np.ascontiguousarray(np.concatenate(columns, axis=1, dtype=np.float64))
 
     @staticmethod
     def from_obstacles(obstacles: list[Obstacle] | tuple[Obstacle, ...], t: float = 0.0) -> ObstacleSet:
