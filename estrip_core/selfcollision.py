@@ -12,20 +12,28 @@ joints below their deepest common ancestor; the chain-length bound of
 :func:`kinematics.motion_bound_coefficients`, restricted to those joints, bounds that relative
 motion by L_a + L_b. The distance along the straight joint-space motion then stays above
 ``(d_i + d_j - L_a - L_b) / 2``, so the pair is certified when ``d_i + d_j > L_a + L_b``.
+
+The same bound makes every exact distance reusable: a pair's distance changes by at most
+``rel . |q - q'|`` between any two configurations (``rel`` its relative-motion coefficients), so
+``d(q') - rel . |q - q'|`` is a lower bound at q. Each pair keeps its recent exact distances
+(:data:`SAMPLES` of them); a strip moves little per update, so most refinements are certified
+from the previous update's samples without calling coal.
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
+import math
 
 import numpy as np
 import pinocchio as pin
 
-from .distance import segment_segment_params
+from .distance import _segment_segment
+from .jit import jit
 from .kinematics import BatchKinematics, joint_kinds, motion_bound_coefficients, support_matrix
 from .robot import Robot
 
-_CACHE_SIZE = 4096
+#: Exact distances kept per pair for the Lipschitz bound (a ring buffer).
+SAMPLES = 128
 #: Subtracted from coal's GJK distances [m]: they are accurate to about 1e-6 m, and a lower
 #: bound must stay one.
 GJK_TOLERANCE = 1e-5
@@ -45,6 +53,44 @@ def _hull_model(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
     for a, b in pairs:
         out.addCollisionPair(pin.CollisionPair(int(a), int(b)))
     return out
+
+
+@jit
+def _capsule_kernel(A, B, pairs, radius, d, pa, pb):
+    """Capsule clearance of every pair in every configuration, and the closest spine points."""
+    for c in range(A.shape[0]):
+        for k in range(pairs.shape[0]):
+            a, b = pairs[k, 0], pairs[k, 1]
+            a0 = (A[c, a, 0], A[c, a, 1], A[c, a, 2])
+            a1 = (B[c, a, 0], B[c, a, 1], B[c, a, 2])
+            b0 = (A[c, b, 0], A[c, b, 1], A[c, b, 2])
+            b1 = (B[c, b, 0], B[c, b, 1], B[c, b, 2])
+            s, t = _segment_segment(a0, a1, b0, b1)
+            dist2 = 0.0
+            for x in range(3):
+                pa[c, k, x] = a0[x] + s * (a1[x] - a0[x])
+                pb[c, k, x] = b0[x] + t * (b1[x] - b0[x])
+                dist2 += (pa[c, k, x] - pb[c, k, x]) ** 2
+            d[c, k] = math.sqrt(dist2) - radius[a] - radius[b]
+
+
+@jit
+def _sampled_bound(Q, ci, pi, rel_joint, rel, sample_q, sample_d, out):
+    """Best Lipschitz lower bound ``d_k - rel . |q - q_k|`` over each pair's samples (-inf: none)."""
+    for n in range(ci.shape[0]):
+        c, p = ci[n], pi[n]
+        best = -np.inf
+        for k in range(sample_d.shape[1]):
+            bound = sample_d[p, k]
+            if bound <= best:  # -inf: an empty slot; and the bound only decreases below
+                continue
+            for r in range(rel_joint.shape[1]):
+                v = rel_joint[p, r]
+                if v < 0:
+                    break
+                bound -= rel[p, v] * abs(Q[c, v] - sample_q[p, k, r])
+            best = max(best, bound)
+        out[n] = best
 
 
 class SelfCollision:
@@ -90,7 +136,15 @@ class SelfCollision:
         self._rel_joints = [self._rel_joints[k] for k in keep]
         self.count = len(keep)
         self._hulls = _hull_model(gm, self.pairs)
-        self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        # Exact distances for the Lipschitz bound: per pair, the values of its relative joints
+        # (rel_joint, padded with -1) at up to SAMPLES configurations and the distance there.
+        width = max((len(r) for r in self._rel_joints), default=0)
+        self._rel_joint = np.full((self.count, max(width, 1)), -1, dtype=np.int64)
+        for k, r in enumerate(self._rel_joints):
+            self._rel_joint[k, : len(r)] = r
+        self._sample_q = np.zeros((self.count, SAMPLES, self._rel_joint.shape[1]))
+        self._sample_d = np.full((self.count, SAMPLES), -np.inf)
+        self._sample_next = np.zeros(self.count, dtype=np.int64)
 
     def _never_collide(self, robot: Robot, k: int, max_samples: int = 5000) -> bool:
         """Certify pair k free over the whole range of its single relative joint, if it has one.
@@ -140,12 +194,11 @@ class SelfCollision:
             (d (n, P) [m], pa (n, P, 3), pb (n, P, 3)): clearance (negative when the capsules
             overlap) and the closest points on the two spines.
         """
-        a, b = self.pairs[:, 0], self.pairs[:, 1]
-        Aa, Ba, Ab, Bb = A[:, a], B[:, a], A[:, b], B[:, b]
-        s, t = segment_segment_params(Aa, Ba, Ab, Bb)
-        pa = Aa + s[..., None] * (Ba - Aa)
-        pb = Ab + t[..., None] * (Bb - Ab)
-        d = np.linalg.norm(pa - pb, axis=-1) - self._sp.radius[a] - self._sp.radius[b]
+        n, P = len(A), self.count
+        d, pa, pb = np.empty((n, P)), np.empty((n, P, 3)), np.empty((n, P, 3))
+        A = np.ascontiguousarray(A, dtype=np.float64)
+        B = np.ascontiguousarray(B, dtype=np.float64)
+        _capsule_kernel(A, B, self.pairs, self._sp.radius, d, pa, pb)
         return d, pa, pb
 
     def distances(self, Q: np.ndarray, kin: BatchKinematics, A: np.ndarray, B: np.ndarray) -> SelfDistances:
@@ -155,10 +208,7 @@ class SelfCollision:
         only where it needs to. ``kin`` must hold the kinematics of ``Q`` (its last
         ``compute``) until :meth:`SelfDistances.freeze` is called.
         """
-        n = len(Q)
-        capsule = (
-            self.capsule_distances(A, B) if self.count else (np.zeros((n, 0)), np.zeros((n, 0, 3)), np.zeros((n, 0, 3)))
-        )
+        capsule = self.capsule_distances(A, B)
         return SelfDistances(self, Q, kin, capsule[0].copy(), capsule)
 
     def relative_motion(self, dQ: np.ndarray) -> np.ndarray:
@@ -172,20 +222,36 @@ class SelfCollision:
         if self._geom_data is None:  # made on first use: the hull model's pairs are complete by then
             self._geom_data = pin.GeometryData(self._hulls)
         gd = self._geom_data
-        for k, (c, p) in enumerate(zip(ci, pi, strict=True)):
-            # The pair's distance depends only on the joints that move one body relative to
-            # the other, so those values alone key the cache.
-            key = Q[c, self._rel_joints[p]].tobytes() + int(p).to_bytes(4, "little")
-            hit = self._cache.get(key)
-            if hit is None:
-                if placed != c:
-                    pin.updateGeometryPlacements(self._model, kin.data(c), self._hulls, gd)
-                    placed = c
-                hit = pin.computeDistance(self._hulls, gd, int(p)).min_distance - GJK_TOLERANCE
-                self._cache[key] = hit
-                if len(self._cache) > _CACHE_SIZE:
-                    self._cache.popitem(last=False)
-            out[k] = hit
+        for k, (c, p) in enumerate(zip(ci.tolist(), pi.tolist(), strict=True)):
+            if placed != c:
+                pin.updateGeometryPlacements(self._model, kin.data(c), self._hulls, gd)
+                placed = c
+            out[k] = pin.computeDistance(self._hulls, gd, p).min_distance - GJK_TOLERANCE
+            self._record(Q[c], p, out[k])
+        return out
+
+    def _record(self, q: np.ndarray, p: int, d: float) -> None:
+        """Keep the exact distance d of pair p at configuration q for :meth:`sampled_bound`."""
+        slot = self._sample_next[p] % SAMPLES
+        joints = self._rel_joints[p]
+        self._sample_q[p, slot, : len(joints)] = q[joints]
+        self._sample_d[p, slot] = d
+        self._sample_next[p] += 1
+
+    def sampled_bound(self, Q: np.ndarray, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
+        """Lower bounds on the distance of pairs pi in configurations Q[ci] from the recorded
+        exact distances (-inf where a pair has none), shape (len(ci),) [m]."""
+        out = np.empty(len(ci))
+        _sampled_bound(
+            np.ascontiguousarray(Q, dtype=np.float64),
+            np.ascontiguousarray(ci, dtype=np.int64),
+            np.ascontiguousarray(pi, dtype=np.int64),
+            self._rel_joint,
+            self._rel,
+            self._sample_q,
+            self._sample_d,
+            out,
+        )
         return out
 
 
@@ -221,7 +287,12 @@ class SelfDistances:
         out.exact = self.exact[idx]
         return out
 
+    def _bound(self, ci: np.ndarray, pi: np.ndarray) -> None:
+        """Tighten entries (ci, pi) with the pairs' recorded exact distances (no coal call)."""
+        self.d[ci, pi] = np.maximum(self.d[ci, pi], self._owner.sampled_bound(self.Q, ci, pi))
+
     def _refine(self, ci: np.ndarray, pi: np.ndarray) -> None:
+        """Entries (ci, pi) to the exact convex-hull distance (coal), each computed once."""
         todo = ~self.exact[ci, pi]
         if self._kin is None or not todo.any():
             return
@@ -232,22 +303,27 @@ class SelfDistances:
 
     def free(self) -> np.ndarray:
         """Is each configuration free of self-collision? shape (n,)."""
-        ci, pi = np.nonzero(self.d <= 0.0)
-        self._refine(ci, pi)
+        for tighten in (self._bound, self._refine):
+            ci, pi = np.nonzero(self.d <= 0.0)
+            if len(ci):
+                tighten(ci, pi)
         return np.all(self.d > 0.0, axis=1)
 
     def connected(self, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Is the straight motion from Q[i] to Q[j] free of self-collision? shape (len(i),).
 
         Certified when ``d_i + d_j > L_a + L_b`` for every pair (module docstring), with
-        ``margin`` [m] of extra clearance demanded on each side.
+        ``margin`` [m] of extra clearance demanded on each side. Where the current bounds do
+        not certify, they are tightened: from recorded exact distances first, then by coal.
         """
         if self.d.shape[1] == 0:
             return np.ones(len(i), dtype=bool)
         L = self._owner.relative_motion(self.Q[j] - self.Q[i])
         ok = self.d[i] + self.d[j] - 2.0 * margin > L
-        bad_k, bad_p = np.nonzero(~ok)
-        if len(bad_k) and self._kin is not None:
-            self._refine(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]))
+        for tighten in (self._bound, self._refine):
+            bad_k, bad_p = np.nonzero(~ok)
+            if len(bad_k) == 0:
+                break
+            tighten(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]))
             ok[bad_k, bad_p] = self.d[i[bad_k], bad_p] + self.d[j[bad_k], bad_p] - 2.0 * margin > L[bad_k, bad_p]
         return ok.all(axis=1)

@@ -92,3 +92,36 @@ def test_rim_of_a_body_whose_spine_starts_at_its_joint_is_bounded(n_joints):
     assert judge.segment_collides(q0, q1, samples=400)
     strip = ElasticStrip(robot, np.stack([q0, q1]), 2, StripParams(min_configs=2))
     assert not strip.certify(ObstacleSet.from_obstacles([]))[0]
+
+
+@pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
+def test_bounds_from_recorded_distances_stay_below_the_real_distance(name):
+    """d(q') - rel . |q - q'| (the reuse of exact distances) never exceeds coal's distance between
+    the real meshes at q, and near q' it is nearly as tight as a fresh computation."""
+    from estrip_core.kinematics import BatchKinematics
+
+    robot = load_robot(name)
+    sc = SelfCollision(robot)
+    gm = robot.collision_model
+    model, data, gd = robot.model, robot.model.createData(), pin.GeometryData(gm)
+    index = [gm.findCollisionPair(pin.CollisionPair(int(a), int(b))) for a, b in sc.pairs]
+    rng = np.random.default_rng(3)
+    lo, hi = np.maximum(robot.lower, -3.0), np.minimum(robot.upper, 3.0)
+    kin = BatchKinematics(robot, 8)
+    every = np.arange(sc.count)
+    tight, checked = 0, 0
+    for _ in range(25):
+        q0 = rng.uniform(lo, hi)[None]
+        kin.compute(q0, jacobians=False)
+        exact0 = sc._exact(q0, kin, np.zeros(sc.count, dtype=int), every)  # recorded as samples
+        for scale in (0.002, 0.02, 0.2, 1.0):
+            q = np.clip(q0 + rng.normal(size=q0.shape) * scale, lo, hi)
+            bound = sc.sampled_bound(q, np.zeros(sc.count, dtype=int), every)
+            pin.forwardKinematics(model, data, q[0])
+            pin.updateGeometryPlacements(model, data, gm, gd)
+            real = np.array([pin.computeDistance(gm, gd, k).min_distance for k in index])
+            assert np.all(bound <= real + 1e-9), (name, scale, np.max(bound - real))
+            checked += len(real)
+            if scale == 0.002:
+                tight += int(np.sum((bound > 0) & (np.abs(bound - exact0) < 0.02)))
+    assert checked > 1000 and tight > 100  # the bound is used, not vacuous
