@@ -6,7 +6,11 @@ All functions are batched over the configurations of the strip: arrays are shape
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from .jit import jit, jit_inline
 
 #: Below this total [m], a joint frame does not move along the planned path; its spring is
 #: then centred (ratio 1/2).
@@ -117,6 +121,121 @@ def row_jacobians(
     """
     G = point_wrench(points, directions) @ J  # (n, r, 6) @ (n, 6, nv): one batched BLAS product
     return G * support[joint][None]
+
+
+# -- Eq. (3) for every force, compiled --------------------------------------------------------
+# Each force is a *row*: a point p on joint j's body, a unit direction u, a magnitude f and a
+# stiffness w. Its Jacobian row G = u^T J_p (see row_jacobians) is formed in a loop and added
+# at once, torque += f G and K += w G^T G, without materialising the (n, R, nv) rows.
+
+
+@jit_inline
+def _add_row(J, support, c, j, p0, p1, p2, u0, u1, u2, f, w, g, torque, K):
+    w0, w1, w2 = p1 * u2 - p2 * u1, p2 * u0 - p0 * u2, p0 * u1 - p1 * u0  # p x u
+    for k in range(J.shape[2]):
+        if support[j, k] == 0.0:
+            g[k] = 0.0
+            continue
+        g[k] = u0 * J[c, 0, k] + u1 * J[c, 1, k] + u2 * J[c, 2, k] + w0 * J[c, 3, k] + w1 * J[c, 4, k] + w2 * J[c, 5, k]
+        torque[c, k] += f * g[k]
+    if w != 0.0:
+        for k in range(J.shape[2]):
+            if g[k] != 0.0:
+                for m in range(J.shape[2]):
+                    K[c, k, m] += w * g[k] * g[m]
+
+
+@jit
+def _contraction_kernel(J, support, P, joint, F, k_c, torque, K):
+    g = np.empty(J.shape[2])
+    n = P.shape[0]
+    for c in range(n):
+        w = 0.0 if c == 0 or c == n - 1 else k_c  # the held ends get no stiffness
+        for r in range(P.shape[1]):
+            p0, p1, p2, j = P[c, r, 0], P[c, r, 1], P[c, r, 2], joint[r]
+            _add_row(J, support, c, j, p0, p1, p2, 1.0, 0.0, 0.0, F[c, r, 0], w, g, torque, K)
+            _add_row(J, support, c, j, p0, p1, p2, 0.0, 1.0, 0.0, F[c, r, 1], w, g, torque, K)
+            _add_row(J, support, c, j, p0, p1, p2, 0.0, 0.0, 1.0, F[c, r, 2], w, g, torque, K)
+
+
+@jit
+def _repulsion_kernel(J, support, point, normal, distance, joint, k_r, d0, torque, K):
+    g = np.empty(J.shape[2])
+    n = point.shape[0]
+    for c in range(n):
+        w = 0.0 if c == 0 or c == n - 1 else k_r
+        for r in range(point.shape[1]):
+            if distance[c, r] < d0:
+                u0, u1, u2 = normal[c, r, 0], normal[c, r, 1], normal[c, r, 2]
+                p0, p1, p2 = point[c, r, 0], point[c, r, 1], point[c, r, 2]
+                f = k_r * (d0 - distance[c, r])
+                _add_row(J, support, c, joint[r], p0, p1, p2, u0, u1, u2, f, w, g, torque, K)
+
+
+@jit
+def _self_repulsion_kernel(J, support, pa, pb, distance, joint_a, joint_b, k_r, d0, torque, K):
+    g = np.empty(J.shape[2])
+    n = pa.shape[0]
+    for c in range(n):
+        w = 0.0 if c == 0 or c == n - 1 else k_r
+        for r in range(pa.shape[1]):
+            if not distance[c, r] < d0[r]:
+                continue
+            u0, u1, u2 = pa[c, r, 0] - pb[c, r, 0], pa[c, r, 1] - pb[c, r, 1], pa[c, r, 2] - pb[c, r, 2]
+            norm = max(math.sqrt(u0 * u0 + u1 * u1 + u2 * u2), 1e-12)
+            u0, u1, u2 = u0 / norm, u1 / norm, u2 / norm  # from b towards a
+            f = k_r * (d0[r] - distance[c, r])
+            _add_row(J, support, c, joint_a[r], pa[c, r, 0], pa[c, r, 1], pa[c, r, 2], u0, u1, u2, f, w, g, torque, K)
+            _add_row(
+                J, support, c, joint_b[r], pb[c, r, 0], pb[c, r, 1], pb[c, r, 2], -u0, -u1, -u2, f, w, g, torque, K
+            )
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def add_contraction(torque, K, J, support, P, joint, F, k_c: float) -> None:
+    """Add the torque and stiffness of the contraction forces (§2.5) to ``torque``, ``K``.
+
+    Args:
+        torque: (n, nv), K: (n, nv, nv), accumulated in place.
+        J: joint Jacobians (n, 6, nv); support: (njoints, nv), see :func:`row_jacobians`.
+        P: control points [m], shape (n, C, 3), on the bodies of joints ``joint`` (C,).
+        F: contraction forces at them [N], shape (n, C, 3); k_c: their stiffness [N/m].
+    """
+    _contraction_kernel(
+        _f64(J), _f64(support), _f64(P), np.ascontiguousarray(joint, np.int64), _f64(F), float(k_c), torque, K
+    )
+
+
+def add_repulsion(torque, K, J, support, point, normal, distance, joint, k_r: float, d0: float) -> None:
+    """Add the torque and stiffness of the repulsive forces ``k_r (d0 - d) n`` where d < d0 (§2.5).
+
+    Args:
+        torque: (n, nv), K: (n, nv, nv), accumulated in place.
+        point: application points [m], shape (n, R, 3), on the bodies of joints ``joint`` (R,).
+        normal: unit directions from the obstacle towards the body, shape (n, R, 3).
+        distance: clearance d [m], shape (n, R); k_r: gain [N/m]; d0: region of influence [m].
+    """
+    args = (_f64(point), _f64(normal), _f64(distance), np.ascontiguousarray(joint, np.int64))
+    _repulsion_kernel(_f64(J), _f64(support), *args, float(k_r), float(d0), torque, K)
+
+
+def add_self_repulsion(torque, K, J, support, pa, pb, distance, joint_a, joint_b, k_r: float, d0) -> None:
+    """Add the link-link repulsion pushing the bodies of self-collision pairs apart (§2.5).
+
+    Args:
+        torque: (n, nv), K: (n, nv, nv), accumulated in place.
+        pa, pb: closest points of the two spines of each pair [m], shape (n, P, 3), on the bodies
+            of joints ``joint_a``, ``joint_b`` (P,).
+        distance: their capsule clearance [m], shape (n, P); d0: region of influence of each
+            pair [m], shape (P,) (-inf: the pair does not repel).
+    """
+    idx = (np.ascontiguousarray(joint_a, np.int64), np.ascontiguousarray(joint_b, np.int64))
+    _self_repulsion_kernel(
+        _f64(J), _f64(support), _f64(pa), _f64(pb), _f64(distance), *idx, float(k_r), _f64(d0), torque, K
+    )
 
 
 def joint_displacement(M: np.ndarray, K: np.ndarray, torque: np.ndarray, step: float, max_step: float) -> np.ndarray:

@@ -257,7 +257,7 @@ class ElasticStrip:
         self._radius = sp.radius
         self._extra_joint, self._extra_local = _rotation_witnesses(robot)
         control_joint = np.concatenate([np.arange(1, model.njoints), self._extra_joint])
-        self._control_row_joint = np.repeat(control_joint, 3)  # 3 axis rows per control point
+        self._control_joint = control_joint  # the joint each control point is attached to
         self._motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self._lower, self._upper = robot.lower, robot.upper
         self._self = SelfCollision(robot)
@@ -588,56 +588,29 @@ class ElasticStrip:
         """Joint displacement of every configuration under all forces (§2.5-2.6), (n, nq).
 
         Every force is a row: an application point, a unit direction, a magnitude and a
-        stiffness; one batched product maps them all to torques (Eq. (3)) and stiffness.
+        stiffness; compiled loops map them all to torques (Eq. (3)) and stiffness.
         """
         Q, kin = ev.Q, ev.kin
         n = len(Q)
-        # Internal contraction forces at the joint frame origins (§2.5), one row per axis.
+        nv = kin.J.shape[2]
+        torque, K = np.zeros((n, nv)), np.zeros((n, nv, nv))
+        J, support = kin.J, self._support
+        # Internal contraction forces at the joint frame origins (§2.5).
         P = self._control_points(kin)
         F_int = forces.contraction_force(P, self._plan_spacing(u), p.k_c)
-        Jc = P.shape[1]
-        points = [np.repeat(P, 3, axis=1)]
-        dirs = [np.broadcast_to(np.tile(np.eye(3), (Jc, 1)), (n, 3 * Jc, 3))]
-        mags = [F_int.reshape(n, 3 * Jc)]
-        stiff = [np.full((n, 3 * Jc), p.k_c)]
-        joints = [self._control_row_joint]
+        forces.add_contraction(torque, K, J, support, P, self._control_joint, F_int, p.k_c)
         # External repulsive forces at each spine's closest point to each obstacle (§2.5).
-        # Only the (spine, obstacle) pairs within d0 in some configuration carry a row: the
-        # others have no force and no stiffness, and most pairs are far.
         if ev.clearance is not None:
-            M = ev.clearance.shape[2]
-            clearance = ev.clearance.reshape(n, -1)
-            cols = np.flatnonzero((clearance < p.d0).any(axis=0))
-            clearance = clearance[:, cols]
-            points.append(ev.point.reshape(n, -1, 3)[:, cols])
-            dirs.append(ev.normal.reshape(n, -1, 3)[:, cols])
-            mags.append(forces.repulsion_magnitude(clearance, p.k_r, p.d0))
-            stiff.append(np.where(clearance < p.d0, p.k_r, 0.0))
-            joints.append(np.repeat(self._spine_joint, M)[cols])
+            rows = (ev.point.reshape(n, -1, 3), ev.normal.reshape(n, -1, 3), ev.clearance.reshape(n, -1))
+            joints = np.repeat(self._spine_joint, ev.clearance.shape[2])
+            forces.add_repulsion(torque, K, J, support, *rows, joints, p.k_r, p.d0)
         # Link-link repulsion between the robot's own collision pairs, for the pairs whose
         # capsules are apart along the whole plan (the others touch by construction).
-        rp = np.flatnonzero(self._repel & (ev.self_d < p.d0_self).any(axis=0))  # pairs that can repel
-        if len(rp):
-            d_s = ev.self_d[:, rp]
-            diff = ev.self_pa[:, rp] - ev.self_pb[:, rp]
-            n_s = diff / np.maximum(np.linalg.norm(diff, axis=-1, keepdims=True), 1e-12)
-            d0 = np.minimum(p.d0_self, self._self_d0_cap[rp])
-            mag = np.where(d_s < d0, p.k_r * (d0 - d_s), 0.0)
-            a, b = self._self.pairs[rp, 0], self._self.pairs[rp, 1]
-            points += [ev.self_pa[:, rp], ev.self_pb[:, rp]]
-            dirs += [n_s, -n_s]
-            mags += [mag, mag]
-            stiff += [np.where(d_s < d0, p.k_r, 0.0)] * 2
-            joints += [self._spine_joint[a], self._spine_joint[b]]
-        G = forces.row_jacobians(
-            kin.J, np.concatenate(points, 1), np.concatenate(dirs, 1), np.concatenate(joints), self._support
-        )
-        f = np.concatenate(mags, 1)
-        w = np.concatenate(stiff, 1)
-        w[[0, -1]] = 0.0
-        torque = (f[:, None, :] @ G)[:, 0]  # sum_r f_r G_r, Eq. (3)
+        if self._self.count:
+            d0 = np.where(self._repel, np.minimum(p.d0_self, self._self_d0_cap), -np.inf)
+            a, b = self._spine_joint[self._self.pairs[:, 0]], self._spine_joint[self._self.pairs[:, 1]]
+            forces.add_self_repulsion(torque, K, J, support, ev.self_pa, ev.self_pb, ev.self_d, a, b, p.k_r, d0)
         torque += forces.joint_limit_torque(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
-        K = (G * w[..., None]).transpose(0, 2, 1) @ G  # sum_r w_r G_r^T G_r: batched BLAS, 8x einsum
         K += forces.joint_limit_stiffness(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
         ref = self._reference(u)
         if p.k_posture > 0:  # the posture potential of §2.7, V = k/2 |q_des - q|^2

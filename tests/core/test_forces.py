@@ -128,3 +128,58 @@ def test_joint_displacement_is_bounded_and_dynamic_for_small_steps():
     np.testing.assert_allclose(cos, 1.0)  # scaled, not clipped per joint
     stiff = F.joint_displacement(M, 1e6 * np.eye(4)[None].repeat(5, 0), tau, step=1.0, max_step=1.0)
     assert np.abs(stiff).max() < 1e-5  # a stiff spring resists, without oscillation
+
+
+def test_compiled_forces_are_the_sums_over_their_rows(mobile_ur5):
+    """Contraction, repulsion and link-link repulsion add sum_r f_r G_r to the torque and
+    sum_r w_r G_r^T G_r to the stiffness, G_r the (independently tested) point-Jacobian rows."""
+    robot = mobile_ur5
+    model = robot.model
+    rng = np.random.default_rng(5)
+    n, R = 6, 40
+    Q = np.stack([rng.uniform(np.maximum(robot.lower, -3), np.minimum(robot.upper, 3)) for _ in range(n)])
+    J = BatchKinematics(robot, n).compute(Q).J
+    support = support_matrix(model)
+    joints, joints_b = rng.integers(1, model.njoints, R), rng.integers(1, model.njoints, R)
+    points, points_b = rng.normal(size=(n, R, 3)), rng.normal(size=(n, R, 3))
+    units = rng.normal(size=(n, R, 3))
+    units /= np.linalg.norm(units, axis=-1, keepdims=True)
+    distance = rng.uniform(-0.05, 0.3, (n, R))
+    held = np.ones((n, 1))
+    held[[0, -1]] = 0.0  # the held ends get forces but no stiffness
+
+    def expected(rows):
+        torque, K = 0.0, 0.0
+        for pts, dirs, f, w, jnt in rows:
+            G = F.row_jacobians(J, pts, dirs, jnt, support)
+            torque = torque + np.einsum("nr,nrk->nk", f, G)
+            K = K + np.einsum("nr,nrk,nrl->nkl", w * held, G, G)
+        return torque, K
+
+    def compiled(add, *args):
+        torque, K = np.zeros((n, model.nv)), np.zeros((n, model.nv, model.nv))
+        add(torque, K, J, support, *args)
+        return torque, K
+
+    # Contraction: three axis rows per control point, stiffness k_c.
+    Fc = rng.normal(size=(n, R, 3))
+    axes = [np.broadcast_to(np.eye(3)[x], (n, R, 3)) for x in range(3)]
+    want = expected([(points, axes[x], Fc[..., x], np.full((n, R), 2.0), joints) for x in range(3)])
+    for got, ref in zip(compiled(F.add_contraction, points, joints, Fc, 2.0), want, strict=True):
+        np.testing.assert_allclose(got, ref, atol=1e-12)
+    # Repulsion from obstacles: rows inside d0 only.
+    k_r, d0 = 3.0, 0.1
+    active = distance < d0
+    want = expected([(points, units, F.repulsion_magnitude(distance, k_r, d0), k_r * active, joints)])
+    for got, ref in zip(compiled(F.add_repulsion, points, units, distance, joints, k_r, d0), want, strict=True):
+        np.testing.assert_allclose(got, ref, atol=1e-12)
+    # Link-link: both bodies pushed apart along the line between their closest points.
+    pair_d0 = np.where(rng.random(R) < 0.8, rng.uniform(0.05, 0.2, R), -np.inf)
+    apart = points - points_b
+    apart /= np.linalg.norm(apart, axis=-1, keepdims=True)
+    active = distance < pair_d0
+    mag = np.where(active, k_r * (pair_d0 - distance), 0.0)
+    want = expected([(points, apart, mag, k_r * active, joints), (points_b, -apart, mag, k_r * active, joints_b)])
+    args = (points, points_b, distance, joints, joints_b, k_r, pair_d0)
+    for got, ref in zip(compiled(F.add_self_repulsion, *args), want, strict=True):
+        np.testing.assert_allclose(got, ref, atol=1e-12)
