@@ -255,6 +255,40 @@ def joint_displacement(M: np.ndarray, K: np.ndarray, torque: np.ndarray, step: f
         step: the gain h [s^2].
         max_step: largest joint displacement per update [rad or m].
     """
-    dq = np.linalg.solve(M + step * K, step * torque[..., None])[..., 0]
+    A = np.ascontiguousarray(M + step * K, dtype=np.float64)
+    dq = step * np.ascontiguousarray(torque, dtype=np.float64)
+    if not _cholesky_solve(A, dq):  # not positive definite (a NaN, a singular A): LU decides
+        dq = np.linalg.solve(M + step * K, step * torque[..., None])[..., 0]
     peak = np.abs(dq).max(axis=-1, keepdims=True)
     return dq * np.minimum(1.0, max_step / np.maximum(peak, 1e-300))
+
+
+@jit
+def _cholesky_solve(A, b):
+    """Solve A x = b for each symmetric positive-definite A (n, k, k), in place (x into b, A
+    overwritten by its Cholesky factor). Returns False, leaving the rest undone, at the first
+    matrix that is not positive definite."""
+    k = A.shape[1]
+    for c in range(A.shape[0]):
+        for i in range(k):  # A = L L^T, L in the lower triangle
+            for j in range(i + 1):
+                s = A[c, i, j]
+                for m in range(j):
+                    s -= A[c, i, m] * A[c, j, m]
+                if i == j:
+                    if not s > 0.0:
+                        return False
+                    A[c, i, i] = math.sqrt(s)
+                else:
+                    A[c, i, j] = s / A[c, j, j]
+        for i in range(k):  # L y = b
+            s = b[c, i]
+            for m in range(i):
+                s -= A[c, i, m] * b[c, m]
+            b[c, i] = s / A[c, i, i]
+        for i in range(k - 1, -1, -1):  # L^T x = y
+            s = b[c, i]
+            for m in range(i + 1, k):
+                s -= A[c, m, i] * b[c, m]
+            b[c, i] = s / A[c, i, i]
+    return True

@@ -11,12 +11,14 @@ one view per joint (measured, mobile_ur5).
 from __future__ import annotations
 
 import ctypes
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
 from .errors import RobotError
+from .jit import jit
 from .robot import Robot
 
 
@@ -129,6 +131,35 @@ def root_prismatic(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(idx, dtype=int), J[:3, idx].reshape(3, len(idx))
 
 
+@jit
+def _mirror_upper(M):
+    """Copy the upper triangle of each (nv, nv) matrix onto its lower one, in place."""
+    for c in range(M.shape[0]):
+        for i in range(M.shape[1]):
+            for j in range(i):
+                M[c, i, j] = M[c, j, i]
+
+
+@jit
+def _deviation_kernel(C, root_idx, root_axes, moved_by_root, Q, X, i, j, out):
+    for p in range(i.shape[0]):
+        a, b = i[p], j[p]
+        shift2 = 0.0  # the root prismatic joints translate every point they move by exactly this
+        for x in range(3):
+            s = 0.0
+            for r in range(root_idx.shape[0]):
+                s += root_axes[x, r] * (Q[b, root_idx[r]] - Q[a, root_idx[r]])
+            shift2 += s * s
+        shift = math.sqrt(shift2)
+        for k in range(X.shape[1]):
+            L = shift if moved_by_root[k] else 0.0
+            for v in range(C.shape[1]):
+                if C[k, v] != 0.0:
+                    L += C[k, v] * abs(Q[b, v] - Q[a, v])
+            c2 = (X[b, k, 0] - X[a, k, 0]) ** 2 + (X[b, k, 1] - X[a, k, 1]) ** 2 + (X[b, k, 2] - X[a, k, 2]) ** 2
+            out[p, k] = 0.5 * math.sqrt(max(L * L - c2, 0.0))
+
+
 class MotionBound:
     """Upper bound on the path length of points under straight joint-space motions.
 
@@ -146,6 +177,33 @@ class MotionBound:
         self.root_idx, self.root_axes = root_prismatic(robot)
         self._moved_by_root = support_matrix(robot.model)[np.asarray(joint)][:, self.root_idx].any(axis=1)
         self.C[:, self.root_idx] = 0.0
+
+    def chord_deviation(self, Q: np.ndarray, X: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """How far each point's true path strays from its chord, for the motions Q[i] -> Q[j].
+
+        ``sqrt(L^2 - c^2) / 2`` (:func:`hulls.rotation_bound`) with L the :meth:`arc_length`
+        bound and c the chord between the point's positions ``X[i]`` and ``X[j]``.
+
+        Args:
+            Q: configurations, shape (n, nq); X: the points in them [m], shape (n, n_pts, 3).
+            i, j: the P motions' start and end configurations, shape (P,).
+
+        Returns:
+            shape (P, n_pts) [m].
+        """
+        out = np.empty((len(i), X.shape[1]))
+        _deviation_kernel(
+            self.C,
+            self.root_idx,
+            np.ascontiguousarray(self.root_axes, dtype=np.float64),
+            self._moved_by_root,
+            np.ascontiguousarray(Q, dtype=np.float64),
+            np.ascontiguousarray(X, dtype=np.float64),
+            np.ascontiguousarray(i, dtype=np.int64),
+            np.ascontiguousarray(j, dtype=np.int64),
+            out,
+        )
+        return out
 
     def arc_length(self, dQ: np.ndarray) -> np.ndarray:
         """Path-length bounds [m] for joint steps ``dQ`` (P, nv), shape (P, n_pts)."""
@@ -233,8 +291,9 @@ class BatchKinematics:
         model, datas = self.model, self._datas
         for i in range(n):
             pin.crba(model, datas[i], Q[i])
-        M = np.triu(np.array(self._M_views[:n]).reshape(n, model.nv, model.nv))
-        return M + np.triu(M, 1).transpose(0, 2, 1)  # crba fills the upper triangle only
+        M = np.array(self._M_views[:n]).reshape(n, model.nv, model.nv)
+        _mirror_upper(M)  # crba fills the upper triangle only (Pinocchio 3; 4 fills both)
+        return M
 
     def compute(self, Q: np.ndarray, jacobians: bool = True, inertia: bool = False) -> KinematicsBatch:
         """Kinematics of the configurations ``Q`` (n, nq)."""

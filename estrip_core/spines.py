@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import RobotError
+from .jit import jit
 
 #: Added to every fitted radius [m], so rounding in the kinematics never uncovers a vertex.
 ENCLOSURE_PADDING = 1e-6
@@ -144,3 +145,37 @@ def build_spines(collision_model: pin.GeometryModel) -> Spines:
         b=np.asarray(b_list),
         radius=np.asarray(radii),
     )
+
+
+@jit
+def _world_ends_kernel(joint_pos, joint_rot, joint, a, b, A, B):
+    for c in range(joint_pos.shape[0]):
+        for s in range(joint.shape[0]):
+            j = joint[s]
+            for x in range(3):
+                A[c, s, x] = joint_pos[c, j, x]
+                B[c, s, x] = joint_pos[c, j, x]
+                for y in range(3):
+                    A[c, s, x] += joint_rot[c, j, x, y] * a[s, y]
+                    B[c, s, x] += joint_rot[c, j, x, y] * b[s, y]
+
+
+def world_ends(spines: Spines, joint_pos: np.ndarray, joint_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Spine ends in the world for n configurations, shape (n, S, 3) each [m].
+
+    Args:
+        joint_pos: joint frame origins, shape (n, njoints, 3); joint_rot: their rotations,
+            shape (n, njoints, 3, 3) (a :class:`~estrip_core.kinematics.KinematicsBatch`'s).
+    """
+    n, S = len(joint_pos), spines.count
+    A, B = np.empty((n, S, 3)), np.empty((n, S, 3))
+    _world_ends_kernel(
+        np.ascontiguousarray(joint_pos, dtype=np.float64),
+        np.ascontiguousarray(joint_rot, dtype=np.float64),
+        np.ascontiguousarray(spines.joint, dtype=np.int64),
+        np.ascontiguousarray(spines.a, dtype=np.float64),
+        np.ascontiguousarray(spines.b, dtype=np.float64),
+        A,
+        B,
+    )
+    return A, B

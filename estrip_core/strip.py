@@ -18,12 +18,13 @@ from . import planner as planning
 from . import task as tasks
 from .distance import segment_distances
 from .errors import SceneError
-from .hulls import MAX_LEVEL, Bubbles, ProtectiveHulls, rotation_bound
+from .hulls import MAX_LEVEL, Bubbles, ProtectiveHulls
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, support_matrix
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import BASE_JOINT_NAMES, Robot
 from .selfcollision import SelfCollision, SelfDistances
+from .spines import world_ends
 from .task import Task
 
 VALID, INVALID, REPLANNING, TASK_SUSPENDED = "valid", "invalid", "replanning", "task_suspended"
@@ -407,11 +408,7 @@ class ElasticStrip:
     # -- batched geometry -------------------------------------------------------------------
     def _spine_ends(self, kin: KinematicsBatch) -> tuple[np.ndarray, np.ndarray]:
         """Spine ends in the world, shape (n, S, 3) each."""
-        sp = self.robot.spines
-        R = kin.joint_rot[:, sp.joint]  # (n, S, 3, 3)
-        t = kin.joint_pos[:, sp.joint]
-        AB = R @ self._spine_ab  # both ends in one stacked product, (n, S, 3, 2)
-        return AB[..., 0] + t, AB[..., 1] + t
+        return world_ends(self.robot.spines, kin.joint_pos, kin.joint_rot)
 
     def _control_points(self, kin: KinematicsBatch) -> np.ndarray:
         """Control points of §2.5: joint frame origins, plus witnesses of rotations that move
@@ -422,10 +419,8 @@ class ElasticStrip:
     def _delta(self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Rotation bound of each spine for each pair (i, j), shape (P, S) [m]."""
         S = A.shape[1]
-        L = self._motion.arc_length(Q[j] - Q[i])  # (P, 2S) path-length bounds of the spine ends
-        chord_a = np.linalg.norm(A[j] - A[i], axis=-1)
-        chord_b = np.linalg.norm(B[j] - B[i], axis=-1)
-        return np.maximum(rotation_bound(L[:, :S], chord_a), rotation_bound(L[:, S:], chord_b))
+        dev = self._motion.chord_deviation(Q, np.concatenate([A, B], axis=1), i, j)  # (P, 2S): both ends
+        return np.maximum(dev[:, :S], dev[:, S:])
 
     def _evaluate(
         self,

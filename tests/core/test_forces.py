@@ -183,3 +183,17 @@ def test_compiled_forces_are_the_sums_over_their_rows(mobile_ur5):
     args = (points, points_b, distance, joints, joints_b, k_r, pair_d0)
     for got, ref in zip(compiled(F.add_self_repulsion, *args), want, strict=True):
         np.testing.assert_allclose(got, ref, atol=1e-12)
+
+
+def test_joint_displacement_solves_spd_systems_and_falls_back_otherwise():
+    rng = np.random.default_rng(7)
+    X = rng.normal(size=(8, 9, 9))
+    M = X @ X.transpose(0, 2, 1) + 0.1 * np.eye(9)
+    K = np.zeros((8, 9, 9))
+    tau = rng.normal(size=(8, 9))
+    got = F.joint_displacement(M, K, tau, step=0.01, max_step=np.inf)
+    np.testing.assert_allclose(got, np.linalg.solve(M, 0.01 * tau[..., None])[..., 0], rtol=1e-9, atol=1e-12)
+    indefinite = M.copy()
+    indefinite[3] = np.diag(np.linspace(-1.0, 1.0, 9) + 0.05)  # not positive definite: LU instead
+    got = F.joint_displacement(indefinite, K, tau, step=0.01, max_step=np.inf)
+    np.testing.assert_allclose(got, np.linalg.solve(indefinite, 0.01 * tau[..., None])[..., 0], rtol=1e-9)

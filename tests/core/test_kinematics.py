@@ -30,3 +30,24 @@ def test_strided_placements_match_pinocchio_and_the_fallback(monkeypatch):
             again = slow.compute(Q, jacobians=False)
         np.testing.assert_array_equal(again.joint_pos, kin.joint_pos)
         np.testing.assert_array_equal(again.joint_rot, kin.joint_rot)
+
+
+def test_chord_deviation_and_spine_ends_match_their_array_formulas(mobile_ur5):
+    from estrip_core.hulls import rotation_bound
+    from estrip_core.kinematics import MotionBound
+    from estrip_core.spines import world_ends
+
+    robot = mobile_ur5
+    sp = robot.spines
+    rng = np.random.default_rng(4)
+    Q = rng.uniform(np.maximum(robot.lower, -3), np.minimum(robot.upper, 3), (7, robot.nq))
+    kin = BatchKinematics(robot, 7).compute(Q, jacobians=False)
+    A, B = world_ends(sp, kin.joint_pos, kin.joint_rot)
+    R, t = kin.joint_rot[:, sp.joint], kin.joint_pos[:, sp.joint]
+    np.testing.assert_allclose(A, np.einsum("nsij,sj->nsi", R, sp.a) + t, atol=1e-14)
+    np.testing.assert_allclose(B, np.einsum("nsij,sj->nsi", R, sp.b) + t, atol=1e-14)
+    bound = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
+    X = np.concatenate([A, B], axis=1)
+    i, j = rng.integers(0, 7, 20), rng.integers(0, 7, 20)
+    want = rotation_bound(bound.arc_length(Q[j] - Q[i]), np.linalg.norm(X[j] - X[i], axis=-1))
+    np.testing.assert_allclose(bound.chord_deviation(Q, X, i, j), want, atol=1e-12)
