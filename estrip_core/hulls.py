@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import clearance
-from .jit import jit, jit_inline
+from .distance import _axpy, _sub, clearance
+from .jit import jit
 from .obstacles import ObstacleSet
 
 #: Finest bubble level: 2**MAX_LEVEL bubbles per spine.
@@ -71,28 +71,23 @@ def _offset(L: int) -> int:
     return 2**L - 1
 
 
-@jit_inline
-def _bubble_radii(A, B, obs, c, s, L, store, level):
-    """Compute (once) the level-L bubble radii of spine s in configuration c into ``store``."""
-    level[c, s] = max(level[c, s], L)
-    first = 2**L - 1
-    if not math.isnan(store[c, s, first]):
-        return
-    cells = 2**L
+@jit
+def _radii(A, B, obs, c, s, L, store):
+    """Store the level-L bubble radii of spine s in configuration c (kernels not in the hot
+    loop; :func:`_connected_kernel` does the same inline: an array-passing call costs ~30 ns)."""
+    a, b = (A[c, s, 0], A[c, s, 1], A[c, s, 2]), (B[c, s, 0], B[c, s, 1], B[c, s, 2])
+    cells = 1 << L
     for k in range(cells):
-        tau = (k + 0.5) / cells
-        p = (
-            A[c, s, 0] + tau * (B[c, s, 0] - A[c, s, 0]),
-            A[c, s, 1] + tau * (B[c, s, 1] - A[c, s, 1]),
-            A[c, s, 2] + tau * (B[c, s, 2] - A[c, s, 2]),
-        )
-        store[c, s, first + k] = clearance(obs, p)
+        store[c, s, cells - 1 + k] = clearance(obs, _axpy((k + 0.5) / cells, _sub(b, a), a))
 
 
 @jit
 def _radii_kernel(A, B, obs, ci, si, L, store, level):
     for k in range(ci.shape[0]):
-        _bubble_radii(A, B, obs, ci[k], si[k], L, store, level)
+        c, s = ci[k], si[k]
+        level[c, s] = max(level[c, s], L)
+        if math.isnan(store[c, s, (1 << L) - 1]):
+            _radii(A, B, obs, c, s, L, store)
 
 
 @jit
@@ -110,8 +105,10 @@ def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, stor
                 first = cells - 1
                 for c in (ci, cj):
                     level[c, s] = max(level[c, s], L)
-                    if math.isnan(store[c, s, first]):
-                        _bubble_radii(A, B, obs, c, s, L, store, level)
+                    if math.isnan(store[c, s, first]):  # computed once, when first needed
+                        a, b = (A[c, s, 0], A[c, s, 1], A[c, s, 2]), (B[c, s, 0], B[c, s, 1], B[c, s, 2])
+                        for k in range(cells):
+                            store[c, s, first + k] = clearance(obs, _axpy((k + 0.5) / cells, _sub(b, a), a))
                 need = 2.0 * (r[s] + delta[p, s] + length[s] / 2 ** (L + 1) + margin)
                 ok = True
                 for k in range(cells):
@@ -140,7 +137,7 @@ def _bubbles_kernel(A, B, obs, max_level, store, level, centre, radius, config, 
                 if level[c, s] != L:
                     continue
                 if math.isnan(store[c, s, cells - 1]):
-                    _bubble_radii(A, B, obs, c, s, L, store, level)
+                    _radii(A, B, obs, c, s, L, store)
                 for k in range(cells):
                     tau = (k + 0.5) / cells
                     for x in range(3):
