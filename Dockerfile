@@ -28,8 +28,14 @@ COPY pyproject.toml README.md /tmp/estrip/
 COPY estrip_core /tmp/estrip/estrip_core
 COPY app /tmp/estrip/app
 COPY static /tmp/estrip/static
+# The strip's kernels (numba) are compiled here, once, into a cache the app's user owns: a
+# container's first update does not wait ~7 s for them (a host with another CPU recompiles
+# them there, once; the directory stays writable for that).
+ENV NUMBA_CACHE_DIR=/home/estrip/.cache/numba
 RUN python -m pip install --no-cache-dir /tmp/estrip \
-    && rm -rf /tmp/estrip
+    && rm -rf /tmp/estrip \
+    && estrip bench --quick > /dev/null \
+    && chown -R estrip:estrip /home/estrip/.cache
 
 USER 10001:10001
 WORKDIR /home/estrip

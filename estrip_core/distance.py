@@ -23,6 +23,7 @@ import numpy as np
 
 from .jit import jit
 from .obstacles import _BOUND, _HALF, _HALF_LENGTH, _KIND, _RADIUS, BOX, CAPSULE, SPHERE, ObstacleSet
+from .vec3 import axpy, clip01, dot, row, sub, unit
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section iterations: the bracket shrinks to 0.618**40 ~ 4e-9 of the segment length.
@@ -46,41 +47,6 @@ class Distances:
     normal: np.ndarray
     t: np.ndarray | None = None
     point: np.ndarray | None = None
-
-
-# -- 3-vectors as tuples (registers, no allocation) ---------------------------------------------
-@jit
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-@jit
-def _sub(a, b):
-    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
-
-
-@jit
-def _axpy(s, a, b):
-    """s a + b."""
-    return (s * a[0] + b[0], s * a[1] + b[1], s * a[2] + b[2])
-
-
-@jit
-def _clip01(x):
-    return min(max(x, 0.0), 1.0)
-
-
-@jit
-def _unit(v, fallback):
-    n = math.sqrt(_dot(v, v))
-    if n > 1e-12:
-        return (v[0] / n, v[1] / n, v[2] / n)
-    return fallback
-
-
-@jit
-def _row(A, k):
-    return (A[k, 0], A[k, 1], A[k, 2])
 
 
 @jit
@@ -126,33 +92,33 @@ def _rotate(ob, v):
 
 # -- closest points of two segments ---------------------------------------------------------
 @jit
-def _segment_segment(a, b, c, d):
+def segment_segment(a, b, c, d):
     """Parameters (s on [a, b], t on [c, d]) of the closest pair (Ericson 5.1.9)."""
-    d1, d2, r = _sub(b, a), _sub(d, c), _sub(a, c)
-    A, E, F = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    d1, d2, r = sub(b, a), sub(d, c), sub(a, c)
+    A, E, F = dot(d1, d1), dot(d2, d2), dot(d2, r)
     eps = 1e-15
     if A <= eps and E <= eps:
         return 0.0, 0.0
     if A <= eps:  # a point: the closest point of the other segment to it
-        return 0.0, _clip01(F / E)
-    C = _dot(d1, r)
+        return 0.0, clip01(F / E)
+    C = dot(d1, r)
     if E <= eps:
-        return _clip01(-C / A), 0.0
-    B = _dot(d1, d2)
+        return clip01(-C / A), 0.0
+    B = dot(d1, d2)
     denom = A * E - B * B
-    s = _clip01((B * F - C * E) / denom) if denom > eps * max(A * E, eps) else 0.0
+    s = clip01((B * F - C * E) / denom) if denom > eps * max(A * E, eps) else 0.0
     t = (B * s + F) / E
     if t < 0.0:
-        return _clip01(-C / A), 0.0
+        return clip01(-C / A), 0.0
     if t > 1.0:
-        return _clip01((B - C) / A), 1.0
+        return clip01((B - C) / A), 1.0
     return s, t
 
 
 @jit
 def _segment_segment_kernel(a, b, c, d, s, t):
     for k in range(a.shape[0]):
-        s[k], t[k] = _segment_segment(_row(a, k), _row(b, k), _row(c, k), _row(d, k))
+        s[k], t[k] = segment_segment(row(a, k), row(b, k), row(c, k), row(d, k))
 
 
 def segment_segment_params(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -176,7 +142,7 @@ def _sdf(ob, q):
     kind = int(ob[_KIND])
     r, hl = ob[_RADIUS], ob[_HALF_LENGTH]
     if kind == SPHERE:
-        return math.sqrt(_dot(q, q)) - r
+        return math.sqrt(dot(q, q)) - r
     if kind == CAPSULE:
         z = min(max(q[2], -hl), hl)
         return math.sqrt(q[0] * q[0] + q[1] * q[1] + (q[2] - z) ** 2) - r
@@ -204,8 +170,8 @@ def _sdf_full(ob, q):
     if kind == SPHERE or kind == CAPSULE:
         z = min(max(q[2], -hl), hl) if kind == CAPSULE else 0.0
         v = (q[0], q[1], q[2] - z)
-        u = _unit(v, ex)
-        return math.sqrt(_dot(v, v)) - r, u, (r * u[0], r * u[1], z + r * u[2])
+        u = unit(v, ex)
+        return math.sqrt(dot(v, v)) - r, u, (r * u[0], r * u[1], z + r * u[2])
     if kind == BOX:
         h = (ob[_HALF], ob[_HALF + 1], ob[_HALF + 2])
         e = (abs(q[0]) - h[0], abs(q[1]) - h[1], abs(q[2]) - h[2])
@@ -226,9 +192,9 @@ def _sdf_full(ob, q):
             return e_max, normal, closest
         o = (max(e[0], 0.0), max(e[1], 0.0), max(e[2], 0.0))
         face_n = (sgn[0] if face == 0 else 0.0, sgn[1] if face == 1 else 0.0, sgn[2] if face == 2 else 0.0)
-        normal = _unit((sgn[0] * o[0], sgn[1] * o[1], sgn[2] * o[2]), face_n)
+        normal = unit((sgn[0] * o[0], sgn[1] * o[1], sgn[2] * o[2]), face_n)
         closest = (min(max(q[0], -h[0]), h[0]), min(max(q[1], -h[1]), h[1]), min(max(q[2], -h[2]), h[2]))
-        return math.sqrt(_dot(o, o)), normal, closest
+        return math.sqrt(dot(o, o)), normal, closest
     # cylinder
     rho = math.hypot(q[0], q[1])
     e1, e2 = rho - r, abs(q[2]) - hl
@@ -242,7 +208,7 @@ def _sdf_full(ob, q):
             return e_max, face_n, (r * er[0], r * er[1], q[2])
         return e_max, face_n, (q[0], q[1], hl * ez[2])
     o1, o2 = max(e1, 0.0), max(e2, 0.0)
-    normal = _unit((o1 * er[0], o1 * er[1], o2 * ez[2]), face_n)
+    normal = unit((o1 * er[0], o1 * er[1], o2 * ez[2]), face_n)
     radial = min(rho, r)
     return math.hypot(o1, o2), normal, (radial * er[0], radial * er[1], min(max(q[2], -hl), hl))
 
@@ -261,8 +227,8 @@ def _box_edge(axis, s1, s2, h, end):
 @jit
 def _better(ob, qa, ab, t, best_t, best_d):
     """The better of the best parameter so far and the candidate t (clipped to [0, 1])."""
-    t = _clip01(t)
-    d = _sdf(ob, _axpy(t, ab, qa))
+    t = clip01(t)
+    d = _sdf(ob, axpy(t, ab, qa))
     return (t, d) if d < best_d else (best_t, best_d)
 
 
@@ -289,17 +255,17 @@ def _box_segment_t(ob, qa, ab):
                 den = si * ab[i] - sj * ab[j]
                 num = h[i] - h[j] - si * qa[i] + sj * qa[j]
                 t, d = _better(ob, qa, ab, num / (den if abs(den) > 1e-15 else 1e-15), t, d)
-    L2 = max(_dot(ab, ab), 1e-18)
+    L2 = max(dot(ab, ab), 1e-18)
     for sx in (-1.0, 1.0):  # vertices
         for sy in (-1.0, 1.0):
             for sz in (-1.0, 1.0):
-                t, d = _better(ob, qa, ab, _dot(_sub((sx * h[0], sy * h[1], sz * h[2]), qa), ab) / L2, t, d)
-    qb = _axpy(1.0, ab, qa)
+                t, d = _better(ob, qa, ab, dot(sub((sx * h[0], sy * h[1], sz * h[2]), qa), ab) / L2, t, d)
+    qb = axpy(1.0, ab, qa)
     for axis in range(3):  # the 4 edges along each axis
         for s1 in (-1.0, 1.0):
             for s2 in (-1.0, 1.0):
                 e0, e1 = _box_edge(axis, s1, s2, h, -1.0), _box_edge(axis, s1, s2, h, 1.0)
-                t, d = _better(ob, qa, ab, _segment_segment(qa, qb, e0, e1)[0], t, d)
+                t, d = _better(ob, qa, ab, segment_segment(qa, qb, e0, e1)[0], t, d)
     return t
 
 
@@ -311,23 +277,23 @@ def _golden_segment_t(ob, qa, ab, iterations):
     """
     lo, hi = 0.0, 1.0
     x1, x2 = hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo)
-    f1, f2 = _sdf(ob, _axpy(x1, ab, qa)), _sdf(ob, _axpy(x2, ab, qa))
+    f1, f2 = _sdf(ob, axpy(x1, ab, qa)), _sdf(ob, axpy(x2, ab, qa))
     for _ in range(iterations):
         if f1 < f2:  # the minimum lies in [lo, x2]
             hi, x2, f2 = x2, x1, f1
             x1 = hi - _GOLDEN * (hi - lo)
-            f1 = _sdf(ob, _axpy(x1, ab, qa))
+            f1 = _sdf(ob, axpy(x1, ab, qa))
         else:
             lo, x1, f1 = x1, x2, f2
             x2 = lo + _GOLDEN * (hi - lo)
-            f2 = _sdf(ob, _axpy(x2, ab, qa))
+            f2 = _sdf(ob, axpy(x2, ab, qa))
     t = 0.5 * (lo + hi)
-    f = _sdf(ob, _axpy(t, ab, qa))
+    f = _sdf(ob, axpy(t, ab, qa))
     # The ends are candidates too (a convex minimum may sit exactly on a boundary).
     f0 = _sdf(ob, qa)
     if f0 <= f:
         t, f = 0.0, f0
-    if _sdf(ob, _axpy(1.0, ab, qa)) < f:
+    if _sdf(ob, axpy(1.0, ab, qa)) < f:
         t = 1.0
     return t
 
@@ -337,11 +303,11 @@ def _segment_t(ob, qa, ab, iterations):
     """Segment parameter of the closest point of [qa, qa + ab] (local frame) to the obstacle."""
     kind = int(ob[_KIND])
     if kind == SPHERE:
-        L2 = _dot(ab, ab)
-        return _clip01(-_dot(qa, ab) / L2) if L2 > 1e-18 else 0.0
+        L2 = dot(ab, ab)
+        return clip01(-dot(qa, ab) / L2) if L2 > 1e-18 else 0.0
     if kind == CAPSULE:
         hl = ob[_HALF_LENGTH]
-        return _segment_segment(qa, _axpy(1.0, ab, qa), (0.0, 0.0, -hl), (0.0, 0.0, hl))[0]
+        return segment_segment(qa, axpy(1.0, ab, qa), (0.0, 0.0, -hl), (0.0, 0.0, hl))[0]
     if kind == BOX:
         return _box_segment_t(ob, qa, ab)
     return _golden_segment_t(ob, qa, ab, iterations)
@@ -352,27 +318,27 @@ def _segment_t(ob, qa, ab, iterations):
 def _segment_kernel(Pa, Pb, obs, cutoff, iterations, dist, closest, normal, t_out, point):
     """Fill the (N, M) outputs of :func:`segment_distances`."""
     for n in range(Pa.shape[0]):
-        a = _row(Pa, n)
-        ab = _sub(_row(Pb, n), a)
-        L2 = max(_dot(ab, ab), 1e-18)
+        a = row(Pa, n)
+        ab = sub(row(Pb, n), a)
+        L2 = max(dot(ab, ab), 1e-18)
         for m in range(obs.shape[0]):
             ob = _obstacle(obs, m)
             c = (ob[0], ob[1], ob[2])
             # Closest point of the segment to the obstacle centre: the bounding-sphere bound.
-            t = _clip01(_dot(_sub(c, a), ab) / L2)
-            p = _axpy(t, ab, a)
-            away = _sub(p, c)
-            lower = math.sqrt(_dot(away, away)) - ob[_BOUND]
+            t = clip01(dot(sub(c, a), ab) / L2)
+            p = axpy(t, ab, a)
+            away = sub(p, c)
+            lower = math.sqrt(dot(away, away)) - ob[_BOUND]
             if lower > cutoff:
-                d, nrm = lower, _unit(away, (1.0, 0.0, 0.0))
-                cl = _axpy(-lower, nrm, p)
+                d, nrm = lower, unit(away, (1.0, 0.0, 0.0))
+                cl = axpy(-lower, nrm, p)
             else:
                 qa, qab = _to_local(ob, a), _to_local_dir(ob, ab)
                 t = _segment_t(ob, qa, qab, iterations)
-                p = _axpy(t, ab, a)
-                d, nl, cl_local = _sdf_full(ob, _axpy(t, qab, qa))
+                p = axpy(t, ab, a)
+                d, nl, cl_local = _sdf_full(ob, axpy(t, qab, qa))
                 nrm = _rotate(ob, nl)
-                cl = _axpy(1.0, _rotate(ob, cl_local), c)
+                cl = axpy(1.0, _rotate(ob, cl_local), c)
             dist[n, m], t_out[n, m] = d, t
             for i in range(3):
                 normal[n, m, i], closest[n, m, i], point[n, m, i] = nrm[i], cl[i], p[i]
@@ -397,7 +363,7 @@ def clearance(obs, p):
 @jit
 def _clearance_kernel(P, obs, out):
     for n in range(P.shape[0]):
-        out[n] = clearance(obs, _row(P, n))
+        out[n] = clearance(obs, row(P, n))
 
 
 def _points(P: np.ndarray) -> np.ndarray:

@@ -31,9 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import _axpy, _sub, clearance
+from .distance import clearance
 from .jit import jit
 from .obstacles import ObstacleSet
+from .vec3 import at, axpy, sub
 
 #: Finest bubble level: 2**MAX_LEVEL bubbles per spine.
 MAX_LEVEL = 4
@@ -75,10 +76,10 @@ def _offset(L: int) -> int:
 def _radii(A, B, obs, c, s, L, store):
     """Store the level-L bubble radii of spine s in configuration c (kernels not in the hot
     loop; :func:`_connected_kernel` does the same inline: an array-passing call costs ~30 ns)."""
-    a, b = (A[c, s, 0], A[c, s, 1], A[c, s, 2]), (B[c, s, 0], B[c, s, 1], B[c, s, 2])
+    a, b = at(A, c, s), at(B, c, s)
     cells = 1 << L
     for k in range(cells):
-        store[c, s, cells - 1 + k] = clearance(obs, _axpy((k + 0.5) / cells, _sub(b, a), a))
+        store[c, s, cells - 1 + k] = clearance(obs, axpy((k + 0.5) / cells, sub(b, a), a))
 
 
 @jit
@@ -106,9 +107,9 @@ def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, stor
                 for c in (ci, cj):
                     level[c, s] = max(level[c, s], L)
                     if math.isnan(store[c, s, first]):  # computed once, when first needed
-                        a, b = (A[c, s, 0], A[c, s, 1], A[c, s, 2]), (B[c, s, 0], B[c, s, 1], B[c, s, 2])
+                        a, b = at(A, c, s), at(B, c, s)
                         for k in range(cells):
-                            store[c, s, first + k] = clearance(obs, _axpy((k + 0.5) / cells, _sub(b, a), a))
+                            store[c, s, first + k] = clearance(obs, axpy((k + 0.5) / cells, sub(b, a), a))
                 need = 2.0 * (r[s] + delta[p, s] + length[s] / 2 ** (L + 1) + margin)
                 ok = True
                 for k in range(cells):

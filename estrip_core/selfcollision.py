@@ -27,10 +27,11 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from .distance import _segment_segment
+from .distance import segment_segment
 from .jit import jit
 from .kinematics import BatchKinematics, joint_kinds, motion_bound_coefficients, support_matrix
 from .robot import Robot
+from .vec3 import at
 
 #: Exact distances kept per pair for the Lipschitz bound (a ring buffer).
 SAMPLES = 128
@@ -61,11 +62,8 @@ def _capsule_kernel(A, B, pairs, radius, d, pa, pb):
     for c in range(A.shape[0]):
         for k in range(pairs.shape[0]):
             a, b = pairs[k, 0], pairs[k, 1]
-            a0 = (A[c, a, 0], A[c, a, 1], A[c, a, 2])
-            a1 = (B[c, a, 0], B[c, a, 1], B[c, a, 2])
-            b0 = (A[c, b, 0], A[c, b, 1], A[c, b, 2])
-            b1 = (B[c, b, 0], B[c, b, 1], B[c, b, 2])
-            s, t = _segment_segment(a0, a1, b0, b1)
+            a0, a1, b0, b1 = at(A, c, a), at(B, c, a), at(A, c, b), at(B, c, b)
+            s, t = segment_segment(a0, a1, b0, b1)
             dist2 = 0.0
             for x in range(3):
                 pa[c, k, x] = a0[x] + s * (a1[x] - a0[x])

@@ -20,3 +20,12 @@ def ur5():
 @pytest.fixture(scope="session")
 def panda():
     return load_robot("panda")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """Compile (or load from numba's cache) every strip kernel before any test runs, so that no
+    test's time limit, and no server a test starts, pays the first compilation (~7 s)."""
+    from estrip_core.bench import Case, run_bench
+
+    run_bench([Case("mobile_ur5", 16, 4, mode) for mode in ("free", "end_effector")], updates=3)
