@@ -216,6 +216,9 @@ class _Evaluation:
     self_d: np.ndarray  # (n, P) capsule clearance of the self-collision pairs [m]
     self_pa: np.ndarray  # (n, P, 3) closest points on the first spine of each pair
     self_pb: np.ndarray  # (n, P, 3) ... and on the second
+    # (u, task Jacobian (n, m, nv), task error (n, m)) against the plan at the parameters u:
+    # the report of one update computes them, the forces of the next one reuse them.
+    task_terms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def min_clearance(self) -> float:
@@ -645,6 +648,12 @@ class ElasticStrip:
         q[:, self._arm] = self.task.posture[self._arm]
         return q
 
+    def _task_terms(self, ev: _Evaluation, u: np.ndarray, ref: _Reference) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_task_jacobian_error` of the evaluated strip, computed once per (evaluation, u)."""
+        if ev.task_terms is None or ev.task_terms[0] is not u:
+            ev.task_terms = (u, *self._task_jacobian_error(ev.kin, ev.Q, ref))
+        return ev.task_terms[1], ev.task_terms[2]
+
     def _task_jacobian_error(self, kin: KinematicsBatch, Q: np.ndarray, ref: _Reference):
         """Task Jacobian (n, m, nv) and task error (n, m) against the planned task (§3)."""
         if self.task.mode == "base":
@@ -663,7 +672,7 @@ class ElasticStrip:
         ``Jbar``; e is the error to the planned task pose. Where the task is suspended the
         configuration moves freely (``dq_0``); on resumption the servo's weight ramps back up.
         """
-        Jt, e = self._task_jacobian_error(ev.kin, ev.Q, ref)
+        Jt, e = self._task_terms(ev, u, ref)
         Jbar, _ = tasks.dynamically_consistent_inverse(Jt, ev.kin.M)
         N = tasks.null_space_projector(Jt, Jbar)
         actual = None if ev.clearance is None else ev.clearance.min(axis=(1, 2))
@@ -715,7 +724,7 @@ class ElasticStrip:
         if self.task.mode == "free":
             return None, None, np.zeros(n, dtype=bool)
         ref = self._reference(u)
-        _, e = self._task_jacobian_error(ev.kin, ev.Q, ref)
+        _, e = self._task_terms(ev, u, ref)
         if self.task.mode == "base":
             e_pos = np.linalg.norm(e[:, :2], axis=1)
             e_rot = np.abs(e[:, 2])

@@ -125,9 +125,13 @@ def frame_jacobian(J: np.ndarray, support: np.ndarray, joint: int, p: np.ndarray
         J: WORLD joint Jacobians, (n, 6, nv); support: (njoints, nv) (``support_matrix``);
         p: the frame origins [m], (n, 3).
     """
-    Jv, Jw = J[:, :3], J[:, 3:]
-    lin = Jv + np.cross(Jw, p[:, None, :], axisa=1, axisb=2, axisc=1)
-    return np.concatenate([lin, Jw], axis=1) * support[joint][None, None, :]
+    out = J * support[joint][None, None, :]  # rows (J_v, J_w), then J_v += J_w x p
+    w0, w1, w2 = out[:, 3], out[:, 4], out[:, 5]
+    p0, p1, p2 = p[:, 0:1], p[:, 1:2], p[:, 2:3]
+    out[:, 0] += w1 * p2 - w2 * p1
+    out[:, 1] += w2 * p0 - w0 * p2
+    out[:, 2] += w0 * p1 - w1 * p0
+    return out
 
 
 def log3(R: np.ndarray) -> np.ndarray:
