@@ -847,11 +847,8 @@ class ElasticStrip:
         # Removal is local (the merged pair is certified), so it runs on invalid strips too and
         # keeps the configurations inserted around a blocked spot from piling up.
         self._updates += 1
-        born = np.where(
-            np.isin(cert.u, self._u),
-            self._born[np.searchsorted(self._u, cert.u).clip(0, len(self._u) - 1)],
-            self._updates,
-        )
+        old = np.searchsorted(self._u, cert.u).clip(0, len(self._u) - 1)  # both increasing
+        born = np.where(self._u[old] == cert.u, self._born[old], self._updates)
         kept = self._remove_redundant(cert, born, p)
         removals = len(born) - len(kept)
         self._born = born[kept]
