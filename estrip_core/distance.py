@@ -3,7 +3,7 @@
 Every query is resolved against every obstacle in each obstacle's frame by compiled kernels
 (numba, see :mod:`estrip_core.jit`): a strip update asks for a few thousand pairs, and numpy's
 per-call overhead over the handful of shape cases cost more than the arithmetic (measured:
-0.28 ms per update for 32 configurations x 8 obstacles in numpy, ~0.02 ms compiled).
+~0.3 ms per update for 32 configurations x 8 obstacles in numpy, ~0.03 ms compiled).
 Distances are *signed*: negative inside an obstacle (then the magnitude is the penetration depth
 of a point). ``normal`` is the unit gradient of the distance, pointing from the obstacle towards
 the query, and ``closest`` the nearest obstacle surface point.
