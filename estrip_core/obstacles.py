@@ -142,27 +142,28 @@ class ObstacleSet:
 
     @property
     def bounding_radius(self) -> np.ndarray:
-        """Radius of the smallest centred sphere containing each obstacle [m], shape (M,)."""
-        r = np.where(self.kind == SPHERE, self.radius, 0.0)
-        r = np.where(self.kind == BOX, np.linalg.norm(self.half, axis=1), r)
-        r = np.where(self.kind == CAPSULE, self.radius + self.half_length, r)
-        return np.where(self.kind == CYLINDER, np.hypot(self.radius, self.half_length), r)
+        """Radius of the smallest centred sphere containing each obstacle [m], shape (M,).
+
+        Sphere r, box |half|, capsule r + l/2, cylinder hypot(r, l/2); the unused dimensions of
+        each shape are 0, so one expression covers them all.
+        """
+        ends = np.where(self.kind == CAPSULE, self.radius + self.half_length, np.hypot(self.radius, self.half_length))
+        return np.linalg.norm(self.half, axis=1) + ends
 
     @cached_property
     def packed(self) -> np.ndarray:
         """The world as one C-contiguous float array for the compiled distance kernels, shape
         (M, PACKED_COLUMNS) (layout: the ``_CENTRE``... column offsets). Built once per set."""
         M = self.count
-        columns = [
-            self.centre.reshape(M, 3),
-            self.rot.reshape(M, 9),
-            self.radius.reshape(M, 1),
-            self.half.reshape(M, 3),
-            self.half_length.reshape(M, 1),
-            self.bounding_radius.reshape(M, 1),
-            self.kind.reshape(M, 1),
-        ]
-        return np.ascontiguousarray(np.concatenate(columns, axis=1, dtype=np.float64))
+        out = np.empty((M, PACKED_COLUMNS))
+        out[:, _CENTRE:_ROT] = self.centre
+        out[:, _ROT:_RADIUS] = self.rot.reshape(M, 9)
+        out[:, _RADIUS] = self.radius
+        out[:, _HALF:_HALF_LENGTH] = self.half
+        out[:, _HALF_LENGTH] = self.half_length
+        out[:, _BOUND] = self.bounding_radius
+        out[:, _KIND] = self.kind
+        return out
 
     @staticmethod
     def from_obstacles(obstacles: list[Obstacle] | tuple[Obstacle, ...], t: float = 0.0) -> ObstacleSet:

@@ -167,8 +167,7 @@ def _rotation_witnesses(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _finite_world(world: ObstacleSet) -> bool:
-    arrays = (world.centre, world.rot, world.radius, world.half, world.half_length)
-    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+    return bool(np.isfinite(world.packed).all())  # every pose and dimension, in one array
 
 
 @dataclass(frozen=True)
