@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -27,6 +28,28 @@ class _Progress:
         self.stream.flush()
 
 
+def write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that ``path`` is either its old self or the whole new file.
+
+    The text goes to a temporary file beside it, which then replaces it (one rename): an
+    interrupted run (Ctrl-C, a full disk, a kill) never leaves a truncated result file.
+
+    Raises:
+        EstripError: naming the file, when it cannot be written.
+    """
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise EstripError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def _cmd_robots(_: argparse.Namespace) -> int:
     from .robot import robot_names
 
@@ -42,10 +65,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     result = run_scene(scene, progress=_Progress())
     if args.out:
-        try:
-            Path(args.out).write_text(json.dumps(result))
-        except OSError as exc:
-            raise EstripError(f"cannot write {args.out!r}: {exc.strerror or exc}") from None
+        write_atomically(Path(args.out), json.dumps(result))
     s = result["summary"]
     clearance = "none" if s["min_clearance"] is None else f"{s['min_clearance']:.3f} m"
     print(

@@ -200,3 +200,46 @@ def test_importing_the_library_does_not_import_viser():
 def test_readme_quick_start_names_real_commands():
     readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     assert "estrip run static/scenes/crossing.json" in readme
+
+
+def test_a_result_write_that_fails_midway_leaves_the_old_file_whole(tmp_path, monkeypatch):
+    """The result goes to a temporary file that replaces the old one: a write that dies
+    part-way (here: the disk fills after 100 bytes) keeps the previous result intact."""
+    import builtins
+
+    from estrip_core import cli
+    from estrip_core.errors import EstripError
+
+    target = tmp_path / "r.json"
+    target.write_text('{"previous": true}')
+    real_open = builtins.open
+
+    class FullDisk:
+        def __init__(self, f):
+            self.f = f
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.f.close()
+
+        def write(self, text):
+            self.f.write(text[:100])
+            raise OSError(28, "No space left on device")
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+    def failing_open(path, mode="r", *args, **kwargs):
+        f = real_open(path, mode, *args, **kwargs)
+        return FullDisk(f) if "w" in mode else f
+
+    monkeypatch.setattr(builtins, "open", failing_open)
+    with pytest.raises(EstripError, match="No space left"):
+        cli.write_atomically(target, json.dumps({"steps": list(range(1000))}))
+    monkeypatch.undo()
+    assert json.loads(target.read_text()) == {"previous": True}
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]  # no temporary file left behind
+    cli.write_atomically(target, '{"new": 1}')
+    assert json.loads(target.read_text()) == {"new": 1} and [p.name for p in tmp_path.iterdir()] == ["r.json"]
