@@ -349,14 +349,19 @@ def clearance(obs, p):
     """rho(p) of §2.3: the smallest signed distance of the point p to any obstacle [m].
 
     An obstacle whose bounding sphere is no nearer than the best distance so far cannot be
-    nearer itself, so its exact distance is skipped.
+    nearer itself, so its exact distance is skipped. NaN in, NaN out: a NaN is never skipped
+    (every comparison with it is false) and ends the search, so it cannot pass for "far".
     """
     best = np.inf
     for m in range(obs.shape[0]):
         ob = _obstacle(obs, m)
         dx, dy, dz = p[0] - ob[0], p[1] - ob[1], p[2] - ob[2]
-        if math.sqrt(dx * dx + dy * dy + dz * dz) - ob[_BOUND] < best:
-            best = min(best, _sdf(ob, _to_local(ob, p)))
+        if math.sqrt(dx * dx + dy * dy + dz * dz) - ob[_BOUND] >= best:
+            continue
+        d = _sdf(ob, _to_local(ob, p))
+        if math.isnan(d):
+            return d
+        best = min(best, d)
     return best
 
 

@@ -197,3 +197,25 @@ def test_cutoff_is_exact_inside_and_a_lower_bound_outside():
     assert np.all(cut.distance[~inside] <= exact.distance[~inside] + 1e-12)
     assert np.all(exact.distance[~inside] > 0.3)
     assert inside.sum() > 50 and (~inside).sum() > 100
+
+
+def test_nan_obstacles_give_nan_never_a_large_distance():
+    """A NaN in what defines an obstacle must not read as "far" (a clearance of inf would certify)."""
+    near = {
+        "box": Obstacle(name="near", shape="box", size=[0.2, 0.2, 0.2], position=[0.0, 0.0, 0.0]),
+        "sphere": Obstacle(name="near", shape="sphere", radius=0.1, position=[0.0, 0.0, 0.0]),
+        "cylinder": Obstacle(name="near", shape="cylinder", radius=0.1, length=0.3, position=[0.0, 0.0, 0.0]),
+    }
+    cases = [("box", "centre"), ("box", "rot"), ("box", "half"), ("sphere", "radius"), ("cylinder", "half_length")]
+    for shape, field in cases:
+        far = Obstacle(name="far", shape="sphere", radius=0.1, position=[5.0, 0.0, 0.0])
+        world = ObstacleSet.from_obstacles([far, near[shape]])
+        arrays = {
+            k: np.array(getattr(world, k), dtype=float) for k in ("centre", "rot", "radius", "half", "half_length")
+        }
+        arrays[field][1] = np.nan
+        bad = ObstacleSet(world.names, world.kind, **arrays)
+        P = np.array([[0.5, 0.0, 0.0], [-3.0, 1.0, 0.0]])
+        assert np.isnan(point_clearance(P, bad)).all(), (shape, field)
+        seg = segment_distances(P, P + 0.1, bad)  # (beyond a cutoff, the bounding sphere's bound
+        assert np.isnan(seg.distance[:, 1]).all(), (shape, field)  # ignores a NaN rotation, soundly)
