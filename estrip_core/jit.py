@@ -7,9 +7,13 @@ update was 2.2 ms for 32 configurations x 8 obstacles, ~1300 Python-level calls 
 a flat profile. Compiled loops over the pairs do the same arithmetic without that overhead.
 
 - ``cache=True``: compiled code is kept on disk, so only the first run on a machine pays the
-  compilation (~7 s for all kernels on the 2-core CI machine), not every process. numba refuses
-  to import a cached function when it has no writable directory for it (a read-only install
-  run by a user without a home, as in a container), so :func:`_cache_dir` finds one first.
+  compilation (~7 s for all kernels on the 2-core CI machine), not every process. Two numba
+  behaviours need care, both handled by :func:`_cache_dir`: it refuses to import a cached
+  function that has no writable directory (a read-only install run by a user without a home,
+  as in a container), and it notices a change to the file of a cached function only, not to
+  the compiled helpers it calls from other files (an edited ``distance.clearance`` would leave
+  the hull kernel running the old one). So the cache lives in a directory named after a hash
+  of every source file of this package: any edit starts a fresh cache.
 - ``nogil=True``: the kernels release the GIL, so the app's server thread runs meanwhile.
 - ``error_model="numpy"``: a division by zero gives inf/nan as in numpy instead of raising;
   every kernel guards its divisions, and a NaN input yields NaN distances, never an exception.
@@ -22,6 +26,7 @@ clearance kernel), which neither LLVM nor ``inline="always"`` removed.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -38,23 +43,53 @@ def _writable(directory: Path) -> bool:
     return True
 
 
-def _cache_dir() -> bool:
-    """Make sure numba has a writable cache directory; False when there is none at all.
+def _private(directory: Path) -> bool:
+    """A directory only this user can write: a shared one (a fixed name under /tmp) could be
+    planted by another user, and numba unpickles its cache index."""
+    try:
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = directory.stat()
+    except OSError:
+        return False
+    if hasattr(os, "getuid") and (st.st_uid != os.getuid() or st.st_mode & 0o022):
+        return False
+    return _writable(directory)
 
-    numba uses ``NUMBA_CACHE_DIR`` when set, else the ``__pycache__`` beside the sources. When
-    that is not writable (an installed package), the kernels go to the user's cache directory,
-    or to a per-user directory under the system's temporary directory.
+
+def sources_hash() -> str:
+    """A short hash of every Python source of this package (what the compiled code depends on)."""
+    digest = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def _cache_dir() -> bool:
+    """Point numba's cache at ``<base>/estrip-<sources_hash()>``; False when no base is writable.
+
+    The base: ``NUMBA_CACHE_DIR`` when set, else the ``__pycache__`` beside the sources, else
+    the user's cache directory, else a private per-user directory under the temporary
+    directory. Sets ``numba.config.CACHE_DIR`` for the process (numba has no per-function
+    setting): other numba code compiled after this import caches there too, harmlessly.
     """
-    if numba.config.CACHE_DIR or _writable(Path(__file__).parent / "__pycache__"):
-        return True
-    user = "estrip-numba-" + str(os.getuid() if hasattr(os, "getuid") else "user")
-    candidates = [Path(tempfile.gettempdir()) / user]
+    candidates: list[tuple[Path, bool]] = []  # (base, must be private)
+    if numba.config.CACHE_DIR:
+        candidates.append((Path(numba.config.CACHE_DIR), False))
+    candidates.append((Path(__file__).parent / "__pycache__", False))
     cache_home = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
     if os.path.isabs(cache_home):
-        candidates.insert(0, Path(cache_home) / "estrip" / "numba")
-    for directory in candidates:
-        if _writable(directory):
-            numba.config.CACHE_DIR = str(directory)
+        candidates.append((Path(cache_home) / "estrip" / "numba", False))
+    try:
+        user = str(os.getuid()) if hasattr(os, "getuid") else "user"
+        candidates.append((Path(tempfile.gettempdir()) / f"estrip-numba-{user}", True))
+    except OSError:  # no usable temporary directory
+        pass
+    name = f"estrip-{sources_hash()}"
+    for base, private in candidates:
+        if private and not _private(base):
+            continue
+        if _writable(base / name):
+            numba.config.CACHE_DIR = str(base / name)
             return True
     return False  # compile in every process: slower to start, the same results
 

@@ -224,7 +224,7 @@ def placement_view(data: pin.Data) -> np.ndarray | None:
 
     The layout is checked, not assumed: every joint's rotation and translation must sit at the
     offsets and with the strides this view reads; otherwise None (read one view per joint
-    then). The view does not own its memory: ``data`` must outlive it.
+    then). The view keeps ``data`` alive; ``data.oMi`` is never resized, so its memory stays put.
     """
     rots = [data.oMi[j].rotation for j in range(len(data.oMi))]
     trans = [data.oMi[j].translation for j in range(len(data.oMi))]
@@ -242,7 +242,9 @@ def placement_view(data: pin.Data) -> np.ndarray | None:
     if step < 8 * _SE3_DOUBLES or step % 8:
         return None
     count = (len(rots) - 1) * step // 8 + _SE3_DOUBLES
-    flat = np.ctypeslib.as_array((ctypes.c_double * count).from_address(base))
+    buffer = (ctypes.c_double * count).from_address(base)
+    buffer._owner = data  # the view keeps the buffer alive, and the buffer the Data
+    flat = np.ctypeslib.as_array(buffer)
     return np.lib.stride_tricks.as_strided(flat, shape=(len(rots), _SE3_DOUBLES), strides=(step, 8))
 
 

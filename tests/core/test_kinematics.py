@@ -51,3 +51,19 @@ def test_chord_deviation_and_spine_ends_match_their_array_formulas(mobile_ur5):
     i, j = rng.integers(0, 7, 20), rng.integers(0, 7, 20)
     want = rotation_bound(bound.arc_length(Q[j] - Q[i]), np.linalg.norm(X[j] - X[i], axis=-1))
     np.testing.assert_allclose(bound.chord_deviation(Q, X, i, j), want, atol=1e-12)
+
+
+def test_a_placement_view_keeps_its_data_alive(mobile_ur5):
+    import gc
+
+    model = mobile_ur5.model
+    data = model.createData()
+    q = mobile_ur5.q_nominal + 0.2
+    pin.forwardKinematics(model, data, q)
+    want = np.array(data.oMi[4].translation)
+    view = kinematics.placement_view(data)
+    del data
+    gc.collect()
+    for _ in range(50):  # reuse the freed memory if it were freed
+        model.createData()
+    np.testing.assert_array_equal(view[4, 9:], want)
