@@ -45,7 +45,7 @@ def test_a_read_only_install_caches_in_the_users_cache_directory(cache_dir):
 
 
 def test_without_a_home_a_private_temporary_directory_is_used(cache_dir):
-    _only_writable(cache_dir, [tempfile.gettempdir()])
+    _only_writable(cache_dir, [f"{tempfile.gettempdir()}/estrip-numba-"])  # (the sources may be under /tmp too)
     assert jit._cache_dir()
     assert numba.config.CACHE_DIR == f"{tempfile.gettempdir()}/estrip-numba-{os.getuid()}/{NAME}"
 
