@@ -112,6 +112,10 @@ def row_jacobians(
     ``u^T J_p = J^T (u, p x u)`` restricted to those columns. Then Eq. (3) is
     ``Gamma = sum_r f_r G_r`` for a force of magnitude f_r along u_r.
 
+    The array form of the rows, for analysis and as the reference of the compiled
+    :func:`add_contraction`, :func:`add_repulsion` and :func:`add_self_repulsion` (which the
+    strip uses, and which the tests hold equal to the sums over these rows).
+
     Args:
         J: joint Jacobians, shape (n, 6, nv).
         points: application points in the world [m], shape (n, R, 3).

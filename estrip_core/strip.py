@@ -256,7 +256,6 @@ class ElasticStrip:
         self._support = support_matrix(model)
         sp = robot.spines
         self._spine_joint = sp.joint
-        self._spine_ab = np.stack([sp.a, sp.b], axis=-1)  # (S, 3, 2) spine ends in their joint frames
         self._radius = sp.radius
         self._extra_joint, self._extra_local = _rotation_witnesses(robot)
         control_joint = np.concatenate([np.arange(1, model.njoints), self._extra_joint])
