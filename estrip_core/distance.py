@@ -60,24 +60,19 @@ def _obstacle(obs, m):
 
 
 @jit
-def _to_local(ob, x):
-    """R^T (x - c) for the obstacle ``ob`` (a row of :attr:`ObstacleSet.packed`, see :func:`_obstacle`)."""
-    d = (x[0] - ob[0], x[1] - ob[1], x[2] - ob[2])
-    return (
-        ob[3] * d[0] + ob[6] * d[1] + ob[9] * d[2],
-        ob[4] * d[0] + ob[7] * d[1] + ob[10] * d[2],
-        ob[5] * d[0] + ob[8] * d[1] + ob[11] * d[2],
-    )
-
-
-@jit
 def _to_local_dir(ob, v):
-    """R^T v."""
+    """R^T v for the obstacle ``ob`` (a row of :attr:`ObstacleSet.packed`, see :func:`_obstacle`)."""
     return (
         ob[3] * v[0] + ob[6] * v[1] + ob[9] * v[2],
         ob[4] * v[0] + ob[7] * v[1] + ob[10] * v[2],
         ob[5] * v[0] + ob[8] * v[1] + ob[11] * v[2],
     )
+
+
+@jit
+def _to_local(ob, x):
+    """R^T (x - c): the point x in the obstacle's frame."""
+    return _to_local_dir(ob, (x[0] - ob[0], x[1] - ob[1], x[2] - ob[2]))
 
 
 @jit
