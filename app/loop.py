@@ -16,8 +16,18 @@ import time
 from concurrent.futures import Future
 from dataclasses import dataclass, replace
 
-from estrip_core import ElasticStrip, Obstacle, ObstacleSet, Robot, Scene, StripParams, StripState, load_robot
-from estrip_core.scene import default_plan
+from estrip_core import (
+    ElasticStrip,
+    Obstacle,
+    ObstacleSet,
+    Robot,
+    Scene,
+    StripParams,
+    StripState,
+    TaskSpec,
+    default_plan,
+    load_robot,
+)
 
 from .inbox import BuildRequest, Controls, Inbox
 
@@ -47,8 +57,7 @@ def build_setup(scene: Scene) -> Setup:
         EstripError: the robot does not load or the plan does not fit it.
     """
     robot = load_robot(scene.robot)
-    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
-    return Setup(scene=scene, robot=robot, strip=strip)
+    return Setup(scene=scene, robot=robot, strip=scene.make_strip(robot))
 
 
 def scene_for_robot(name: str, scene: Scene, obstacles: tuple[Obstacle, ...], params: StripParams) -> Scene:
@@ -61,7 +70,7 @@ def scene_for_robot(name: str, scene: Scene, obstacles: tuple[Obstacle, ...], pa
         robot=name,
         path=default_plan(robot),
         n_configs=max(scene.n_configs, 16),
-        task={"mode": "free"},
+        task=TaskSpec(),
         obstacles=obstacles,
         params=params,
         name=f"{scene.name}-{name}",

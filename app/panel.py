@@ -105,7 +105,7 @@ def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, rem
             f"**insertions / removals** {insertions} / {removals} · **update** {state.update_ms:.2f} ms"
         )
         if state.task_error is not None:
-            mode = snap.scene.task.get("mode", "free")
+            mode = snap.scene.task.mode
             body += f"  \n**task** {mode}: error {state.task_error * 1e3:.2f} mm"
             if state.task_error_rot is not None:
                 body += f", {state.task_error_rot * 1e3:.2f} mrad"
@@ -182,7 +182,7 @@ class Panel:
                 "robot", options=names, initial_value=snap.scene.robot if snap.scene.robot in names else names[0]
             )
             self.robot.on_update(self._on_robot)
-            mode = snap.scene.task.get("mode", "free")
+            mode = snap.scene.task.mode
             self.task_mode = gui.add_dropdown(
                 "task mode",
                 options=list(TASK_MODES),
@@ -312,15 +312,15 @@ class Panel:
     def _on_task_mode(self, event: viser.GuiEvent) -> None:
         mode = event.target.value
         snap = self.latest()
-        running = snap.scene.task.get("mode", "free")
+        running = snap.scene.task.mode
         if mode == running and (event.client is None or self.inbox.snapshot().build is None):
             return
         if mode not in TASK_MODES:
             self.tell(event.client, "unknown task mode", f"{shown(mode)} is not one of {', '.join(TASK_MODES)}")
-            event.target.value = snap.scene.task.get("mode", "free")
+            event.target.value = snap.scene.task.mode
             return
         c = self.inbox.snapshot()
-        scene = replace(snap.scene, task={**snap.scene.task, "mode": mode}, obstacles=c.obstacles, params=c.params)
+        scene = replace(snap.scene, task=replace(snap.scene.task, mode=mode), obstacles=c.obstacles, params=c.params)
         self.inbox.request_build(f"task mode {mode}", lambda: build_setup(scene), keep_world=True)
 
     def _on_play(self, event: viser.GuiEvent) -> None:
@@ -401,7 +401,7 @@ class Panel:
         if c.build is None:  # a switch being built shows its target meanwhile
             wanted["robot"] = (self.robot, snap.scene.robot)
             wanted["preset"] = (self.preset, self._preset)
-            mode = snap.scene.task.get("mode", "free")
+            mode = snap.scene.task.mode
             if mode in TASK_MODES:
                 wanted["task mode"] = (self.task_mode, mode)
         if self.selected.value not in self.selected.options:
@@ -423,7 +423,7 @@ class Panel:
         """After a new setup: show its robot, task mode and gains (programmatic, no client)."""
         if self.robot.value != snap.scene.robot:
             self.robot.value = snap.scene.robot
-        mode = snap.scene.task.get("mode", "free")
+        mode = snap.scene.task.mode
         if mode in TASK_MODES and self.task_mode.value != mode:
             self.task_mode.value = mode
         # Only gains that changed by something other than their slider (a preset) are shown;

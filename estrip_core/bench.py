@@ -22,8 +22,7 @@ import pinocchio as pin
 
 from .obstacles import Obstacle, ObstacleSet, wxyz_to_matrix
 from .params import StripParams
-from .robot import Robot, load_robot
-from .scene import default_plan
+from .robot import Robot, default_plan, load_robot
 from .strip import ElasticStrip
 
 #: The paper's rate (9-DOF strip on an SGI Indigo2), for reference [Hz].
@@ -54,7 +53,7 @@ def standard_cases() -> list[Case]:
 
 def _obstacles(robot: Robot, plan: np.ndarray, n: int, rng: np.random.Generator) -> list[Obstacle]:
     """``n`` spheres and boxes beside the planned sweep, within the influence distance of it."""
-    mobile = robot.joint_names[:2] == ["base_x", "base_y"]
+    mobile = robot.mobile
     out = []
     for k in range(n):
         side = 1.0 if k % 2 == 0 else -1.0

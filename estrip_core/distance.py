@@ -415,3 +415,42 @@ def segment_distances(
     limit = np.inf if cutoff is None else float(cutoff)
     _segment_kernel(Pa, Pb, obs.packed, limit, int(iterations), dist, closest, normal, t, point)
     return Distances(dist, closest, normal, t, point)
+
+
+@dataclass(frozen=True)
+class SpineDistances:
+    """Clearance of the spine capsules of n configurations to each of M obstacles.
+
+    Attributes:
+        clearance: capsule surface to obstacle [m] (negative: penetration), shape (n, S, M).
+            Exact within the cutoff it was computed with; beyond, a lower bound above it.
+        normal: unit direction from the obstacle towards the spine, shape (n, S, M, 3).
+        point: closest point on each spine [m], shape (n, S, M, 3).
+    """
+
+    clearance: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+
+    def nearest(self) -> np.ndarray:
+        """Each configuration's smallest clearance [m] (+inf without obstacles), shape (n,)."""
+        n = self.clearance.shape[0]
+        return self.clearance.reshape(n, -1).min(axis=1) if self.clearance.size else np.full(n, np.inf)
+
+
+def spine_distances(
+    A: np.ndarray, B: np.ndarray, radius: np.ndarray, obs: ObstacleSet, margin: float = np.inf
+) -> SpineDistances:
+    """Capsule clearance of every spine [A, B] (radius ``radius``) to every obstacle (paper §2.3).
+
+    Args:
+        A, B: spine ends in the world [m], shape (n, S, 3) each.
+        radius: capsule radii [m], shape (S,).
+        margin: clearances up to this are exact [m]; farther pairs get a cheap lower bound.
+    """
+    n, S = A.shape[:2]
+    M = obs.count
+    cutoff = margin + float(np.max(radius)) if S else margin
+    seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), obs, cutoff=cutoff)
+    clearance = seg.distance.reshape(n, S, M) - np.asarray(radius)[None, :, None]
+    return SpineDistances(clearance, seg.normal.reshape(n, S, M, 3), seg.point.reshape(n, S, M, 3))

@@ -21,13 +21,15 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from .distance import segment_distances
+from .distance import spine_distances
 from .kinematics import BatchKinematics, MotionBound
 from .obstacles import SHAPES, ObstacleSet
 from .robot import BASE_JOINT_NAMES, Robot
 from .selfcollision import SelfCollision
+from .spines import world_ends
+from .status import SearchStatus
 
-PLANNING, FOUND, FAILED = "planning", "found", "failed"
+PLANNING, FOUND, FAILED = SearchStatus.PLANNING, SearchStatus.FOUND, SearchStatus.FAILED
 
 #: Finest edge sampling [m of spine motion], used when the margin is (nearly) zero.
 MIN_RESOLUTION = 0.005
@@ -72,19 +74,16 @@ class ConfigurationChecker:
         self._motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.checks = 0  # configurations checked so far
 
+    def _spine_ends(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        kin = self._kin.compute(Q, jacobians=False)
+        return world_ends(self.robot.spines, kin.joint_pos, kin.joint_rot)
+
     def clearance(self, Q: np.ndarray) -> np.ndarray:
         """Smallest spine-obstacle clearance of each configuration [m], shape (k,)."""
-        kin = self._kin.compute(Q, jacobians=False)
-        sp = self.robot.spines
-        R, t = kin.joint_rot[:, sp.joint], kin.joint_pos[:, sp.joint]
-        A = np.einsum("nsij,sj->nsi", R, sp.a) + t
-        B = np.einsum("nsij,sj->nsi", R, sp.b) + t
         if self.world.count == 0:
             return np.full(len(Q), np.inf)
-        n, S = A.shape[:2]
-        seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), self.world, cutoff=self.margin + sp.radius.max())
-        d = seg.distance.reshape(n, S, self.world.count) - sp.radius[None, :, None]
-        return d.min(axis=(1, 2))
+        A, B = self._spine_ends(Q)
+        return spine_distances(A, B, self.robot.spines.radius, self.world, self.margin).nearest()
 
     def free(self, Q: np.ndarray) -> np.ndarray:
         """Whether each configuration of ``Q`` (k, nq) is free, shape (k,)."""
@@ -93,11 +92,7 @@ class ConfigurationChecker:
         ok = self.clearance(Q) >= self.margin
         idx = np.flatnonzero(ok)
         if len(idx) and self._self.count:
-            kin = self._kin.compute(Q[idx], jacobians=False)
-            sp = self.robot.spines
-            R, t = kin.joint_rot[:, sp.joint], kin.joint_pos[:, sp.joint]
-            A = np.einsum("nsij,sj->nsi", R, sp.a) + t
-            B = np.einsum("nsij,sj->nsi", R, sp.b) + t
+            A, B = self._spine_ends(Q[idx])
             ok[idx] = self._self.distances(Q[idx], self._kin, A, B).free()
         for i in np.flatnonzero(ok):  # the real collision geometry, with coal
             ok[i] = not pin.computeCollisions(self.model, self.data, self.gm, self.gd, Q[i], True)
@@ -194,7 +189,7 @@ class RRTConnect:
             "waypoints": None if self.path is None else len(self.path),
         }
 
-    def advance(self, budget: float) -> str:
+    def advance(self, budget: float) -> SearchStatus:
         """Plan for about ``budget`` seconds; returns ``"planning"``, ``"found"`` or ``"failed"``."""
         t0 = self._slice_start = time.perf_counter()
         if not self._ends_checked and self.status == PLANNING:

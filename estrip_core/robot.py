@@ -96,6 +96,25 @@ class Robot:
         """Upper joint limits [m or rad], shape (nq,)."""
         return np.asarray(self.model.upperPositionLimit, dtype=float).copy()
 
+    @property
+    def mobile(self) -> bool:
+        """True when the robot stands on the holonomic base (its first joints are the base's)."""
+        return tuple(self.joint_names[: len(BASE_JOINT_NAMES)]) == BASE_JOINT_NAMES
+
+
+def default_plan(robot: Robot, drive: float = 3.0, sweep: float = 1.0) -> np.ndarray:
+    """A plan for a robot that has no scene, shape (2, nq): a mobile base drives ``drive`` [m]
+    along x with the arm at its nominal posture; a fixed arm sweeps its first joint through
+    ``2 sweep`` [rad] around it (inside its limits)."""
+    q0 = robot.q_nominal.copy()
+    q1 = q0.copy()
+    if robot.mobile:
+        q1[0] += drive
+    else:
+        q0[0] = max(robot.lower[0] + 0.05, q0[0] - sweep)
+        q1[0] = min(robot.upper[0] - 0.05, q1[0] + sweep)
+    return np.stack([q0, q1])
+
 
 def _load_erd(name: str):
     try:

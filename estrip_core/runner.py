@@ -11,7 +11,8 @@ import numpy as np
 from .obstacles import ObstacleSet
 from .robot import load_robot
 from .scene import Scene
-from .strip import ElasticStrip, StripState
+from .status import Status
+from .strip import StripState
 
 
 def _num(x: float) -> float | None:
@@ -21,7 +22,7 @@ def _num(x: float) -> float | None:
 
 def _task_max(steps: list[dict[str, Any]], key: str = "task_error") -> float | None:
     """The largest task (or base) error over the valid, unsuspended steps, or None without one."""
-    errs = [s[key] for s in steps if s.get(key) is not None and s["status"] == "valid"]
+    errs = [s[key] for s in steps if s.get(key) is not None and s["status"] == Status.VALID]
     return max(errs) if errs else None
 
 
@@ -37,8 +38,8 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
         progress: called as ``progress(done_steps, total_steps)`` after each step.
     """
     robot = load_robot(scene.robot)
-    mode = scene.task.get("mode", "free")
-    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
+    mode = scene.task.mode
+    strip = scene.make_strip(robot)
     n_steps = max(1, int(round(scene.duration / scene.dt)))
     steps: list[dict[str, Any]] = []
     update_ms: list[float] = []
@@ -104,7 +105,7 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
             "replanning": strip.plan_log,
             "task_error_max": _task_max(steps),
             "base_error_max": _task_max(steps, "base_error"),
-            "task_suspended_steps": sum(s["status"] == "task_suspended" for s in steps),
+            "task_suspended_steps": sum(s["status"] == Status.TASK_SUSPENDED for s in steps),
             "reached_goal": reached if scene.execute_speed > 0 else None,
         },
     }

@@ -13,9 +13,10 @@ import numpy as np
 from .errors import EstripError, SceneError, shown
 from .obstacles import SHAPES, Obstacle
 from .params import StripParams
+from .plan import check_path
 from .robot import DEFAULT_ROBOT, Robot, load_robot
-from .strip import check_path
-from .task import TASK_MODES, Task
+from .strip import ElasticStrip
+from .task import TaskSpec
 
 _TOP_KEYS = {
     "robot",
@@ -67,7 +68,7 @@ class Scene:
         robot: robot name (``load_robot``).
         path: joint-space waypoints of the planned path, shape (K, nq).
         n_configs: initial number of strip configurations.
-        task: task description, ``{"mode": ...}`` plus mode options.
+        task: what the strip keeps while it deforms (mode, frame, posture).
         params: strip gains and limits (the file's ``gains``, validated).
         execute_speed: execution speed along the strip [joint-space units/s]; 0 deforms in place.
         obstacles: the obstacles, with their keyframed motion.
@@ -80,7 +81,7 @@ class Scene:
     robot: str
     path: np.ndarray
     n_configs: int = 24
-    task: dict = field(default_factory=lambda: {"mode": "free"})
+    task: TaskSpec = field(default_factory=TaskSpec)
     params: StripParams = field(default_factory=StripParams)
     execute_speed: float = 0.0
     obstacles: tuple[Obstacle, ...] = ()
@@ -90,12 +91,14 @@ class Scene:
     name: str = "scene"
     description: str = ""
 
-    def build_task(self, robot: Robot) -> Task:
-        """The scene's task for ``robot`` (``task.mode``, ``task.frame``, ``task.posture``)."""
-        posture = self.task.get("posture", "plan")
-        return Task.build(
-            robot, self.task.get("mode", "free"), self.task.get("frame"), None if posture == "plan" else posture
-        )
+    def make_strip(self, robot: Robot | None = None) -> ElasticStrip:
+        """The scene's strip: its plan sampled with ``n_configs`` configurations, its gains and task.
+
+        Args:
+            robot: the scene's robot, already loaded (None: ``load_robot(self.robot)``).
+        """
+        robot = robot if robot is not None else load_robot(self.robot)
+        return ElasticStrip(robot, self.path, self.n_configs, self.params, task=self.task.build(robot))
 
     def to_dict(self) -> dict[str, Any]:
         """The scene as a JSON-ready dict in the file format (round-trips through ``parse_scene``)."""
@@ -120,7 +123,7 @@ class Scene:
             "robot": self.robot,
             "path": self.path.tolist(),
             "n_configs": self.n_configs,
-            "task": dict(self.task),
+            "task": self.task.to_dict(),
             "gains": gains,
             "execute": {"speed": self.execute_speed},
             "obstacles": obstacles,
@@ -218,6 +221,21 @@ def _obstacle(i: int, d: Any) -> Obstacle:
     return Obstacle(**kwargs)
 
 
+def _task(task: dict, robot: Robot) -> TaskSpec:
+    """``task`` of a scene file, checked against ``robot`` (its frame, its posture's length and limits)."""
+    _unknown("in task: ", task, {"mode", "frame", "posture"})
+    posture = task.get("posture", "plan")
+    if isinstance(posture, list):
+        posture = tuple(_vector("task.posture", posture, robot.nq))
+    elif not isinstance(posture, str) or posture not in ("plan", "nominal"):
+        raise SceneError(
+            f"task.posture must be 'plan', 'nominal' or a list of {robot.nq} numbers, got {shown(posture)}"
+        )
+    spec = TaskSpec(mode=task.get("mode", "free"), frame=task.get("frame"), posture=posture)
+    spec.build(robot)  # the frame exists, the posture fits, a base task has a base
+    return spec
+
+
 def parse_scene(data: Any, name: str = "scene") -> Scene:
     """Validate a scene given as parsed JSON. Raises SceneError naming the bad key."""
     data = _object("scene", data)
@@ -243,21 +261,7 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
     path_arr = check_path(robot, path)
 
     n_configs = _integer("n_configs", data.get("n_configs", 24), 2, MAX_CONFIGS)
-    task = _object("task", data.get("task", {"mode": "free"}))
-    _unknown("in task: ", task, {"mode", "frame", "posture"})
-    mode = task.get("mode", "free")
-    if mode not in TASK_MODES:
-        raise SceneError(f"task.mode must be one of {', '.join(TASK_MODES)}, got {shown(mode)}")
-    if "frame" in task and not isinstance(task["frame"], str):
-        raise SceneError(f"task.frame must be a string, got {type(task['frame']).__name__}")
-    posture = task.get("posture", "plan")
-    if isinstance(posture, list):
-        posture = _vector("task.posture", posture, robot.nq)
-    elif posture not in ("plan", "nominal"):
-        raise SceneError(
-            f"task.posture must be 'plan', 'nominal' or a list of {robot.nq} numbers, got {shown(posture)}"
-        )
-    Task.build(robot, mode, task.get("frame"), None if isinstance(posture, str) and posture == "plan" else posture)
+    task = _task(_object("task", data.get("task", {"mode": "free"})), robot)
     gains = _object("gains", data.get("gains", {}))
     _unknown("in gains: ", gains, set(StripParams.names()))
     for k, v in gains.items():
@@ -300,11 +304,7 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
         robot=robot_name,
         path=path_arr,
         n_configs=n_configs,
-        task={
-            "mode": mode,
-            **({"frame": task["frame"]} if "frame" in task else {}),
-            **({"posture": task["posture"]} if "posture" in task else {}),
-        },
+        task=task,
         params=params,
         execute_speed=speed,
         obstacles=obstacles,
@@ -352,17 +352,3 @@ def shipped_scenes_dir() -> Path:
 def shipped_scenes() -> dict[str, Path]:
     """The scene presets shipped in ``static/scenes`` (found by :func:`shipped_scenes_dir`), by name."""
     return {p.stem: p for p in sorted(shipped_scenes_dir().glob("*.json"))}
-
-
-def default_plan(robot: Robot, drive: float = 3.0, sweep: float = 1.0) -> np.ndarray:
-    """A plan for a robot that has no scene, shape (2, nq): a mobile base drives ``drive`` [m]
-    along x with the arm at its nominal posture; a fixed arm sweeps its first joint through
-    ``2 sweep`` [rad] around it (inside its limits)."""
-    q0 = robot.q_nominal.copy()
-    q1 = q0.copy()
-    if robot.joint_names[:2] == ["base_x", "base_y"]:
-        q1[0] += drive
-    else:
-        q0[0] = max(robot.lower[0] + 0.05, q0[0] - sweep)
-        q1[0] = min(robot.upper[0] - 0.05, q1[0] + sweep)
-    return np.stack([q0, q1])

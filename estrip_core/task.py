@@ -15,14 +15,24 @@ through the dynamic model, and ``J N = 0``: the task frame does not move to firs
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, Literal, get_args
 
 import numpy as np
 import pinocchio as pin
 
+from .distance import spine_distances
 from .errors import SceneError, shown
+from .kinematics import BatchKinematics, KinematicsBatch, support_matrix
+from .obstacles import ObstacleSet
+from .params import StripParams
+from .plan import PlannedPath
 from .robot import BASE_JOINT_NAMES, Robot
+from .spines import Spines, world_ends
 
-TASK_MODES = ("free", "end_effector", "base")
+#: What a task keeps: nothing (``free``, Eq. (3)), the task frame's planned pose
+#: (``end_effector``, Eqs. (6)-(7)) or the planned base motion (``base``).
+TaskMode = Literal["free", "end_effector", "base"]
+TASK_MODES: tuple[str, ...] = get_args(TaskMode)
 
 #: Relative damping of the task-space inertia inverse: eigenvalues of ``J A^-1 J^T`` below
 #: ``DAMPING * largest`` are damped (a singular direction gets a bounded, not infinite, gain).
@@ -30,8 +40,49 @@ DAMPING = 1e-8
 
 
 @dataclass(frozen=True)
+class TaskSpec:
+    """The task as a scene file states it (DESIGN ``task``), before it meets a robot.
+
+    Attributes:
+        mode: one of :data:`TASK_MODES`.
+        frame: the task frame's name (end_effector mode; None: the robot's tool frame).
+        posture: the desired posture of §2.7: ``"plan"`` (the planned configuration), ``"nominal"``
+            (the robot's comfortable posture) or nq joint values [rad or m].
+    """
+
+    mode: TaskMode = "free"
+    frame: str | None = None
+    posture: str | tuple[float, ...] = "plan"
+
+    def __post_init__(self) -> None:
+        if self.mode not in TASK_MODES:
+            raise SceneError(f"task.mode must be one of {', '.join(TASK_MODES)}, got {shown(self.mode)}")
+        if self.frame is not None and not isinstance(self.frame, str):
+            raise SceneError(f"task.frame must be a string, got {type(self.frame).__name__}")
+        if isinstance(self.posture, str):
+            if self.posture not in ("plan", "nominal"):
+                raise SceneError(f"task.posture must be 'plan', 'nominal' or joint values, got {shown(self.posture)}")
+        else:
+            object.__setattr__(self, "posture", tuple(float(x) for x in self.posture))
+
+    def build(self, robot: Robot) -> Task:
+        """The task for ``robot``. Raises SceneError naming ``task.frame``/``task.posture``/``task.mode``."""
+        posture = None if self.posture == "plan" else self.posture
+        return Task.build(robot, self.mode, self.frame, posture)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scene-file form: ``mode``, and ``frame`` and ``posture`` where they are not the defaults."""
+        d: dict[str, Any] = {"mode": self.mode}
+        if self.frame is not None:
+            d["frame"] = self.frame
+        if self.posture != "plan":
+            d["posture"] = self.posture if isinstance(self.posture, str) else list(self.posture)
+        return d
+
+
+@dataclass(frozen=True)
 class Task:
-    """What the strip must keep while it deforms (DESIGN ``task``).
+    """What the strip must keep while it deforms: a :class:`TaskSpec` resolved for one robot.
 
     Attributes:
         mode: ``"free"``, ``"end_effector"`` or ``"base"``.
@@ -187,3 +238,268 @@ def null_space_projector(J: np.ndarray, Jbar: np.ndarray) -> np.ndarray:
     """N = I - Jbar J, shape (n, nv, nv): displacements N dq leave the task frame still (J N = 0)."""
     nv = J.shape[2]
     return np.eye(nv)[None] - Jbar @ J
+
+
+# -- the task servo: task-consistent modification of the strip (§3) -------------------------------
+
+#: Largest task-frame error [m] of an inserted midpoint that is corrected onto the task.
+MIDPOINT_CORRECTION = 0.01
+
+
+@dataclass(frozen=True)
+class TaskReference:
+    """The planned task at the strip's path parameters (n of them).
+
+    Attributes:
+        q: planned configurations, shape (n, nq).
+        frame_pos, frame_rot: planned task-frame poses [m], shapes (n, 3) and (n, 3, 3)
+            (end_effector mode; empty otherwise).
+        body_a, body_b: planned spine ends of the task bodies (those rigidly attached to the task
+            frame, or the base body) [m], shape (n, T, 3) each.
+    """
+
+    q: np.ndarray
+    frame_pos: np.ndarray
+    frame_rot: np.ndarray
+    body_a: np.ndarray
+    body_b: np.ndarray
+
+
+@dataclass(frozen=True)
+class TaskReport:
+    """How well a strip keeps its task.
+
+    Attributes:
+        error: largest task position error over the strip [m] (base mode: the base's), or None (free).
+        error_rot: largest orientation error [rad] (base mode: heading), or None (free).
+        suspended: per configuration, its task is suspended or not met within tolerance, shape (n,).
+    """
+
+    error: float | None
+    error_rot: float | None
+    suspended: np.ndarray
+
+
+class Suspension:
+    """Which configurations have their task suspended, with hysteresis, along the path parameter.
+
+    The state lives at the parameters ``u`` where it was last set; a strip whose configurations
+    were inserted or removed meanwhile reads it by interpolation.
+    """
+
+    def __init__(self, u: np.ndarray):
+        self.reset(u)
+
+    def reset(self, u: np.ndarray) -> None:
+        self.u = np.array(u, dtype=float)
+        self.weight = np.ones(len(self.u))  # servo weight per configuration, in [0, 1]
+        self.off = np.zeros(len(self.u), dtype=bool)  # suspended
+
+    def weights(self, u: np.ndarray) -> np.ndarray:
+        """Servo weights at parameters ``u``, shape (len(u),)."""
+        return np.interp(u, self.u, self.weight)
+
+    def suspended(self, u: np.ndarray) -> np.ndarray:
+        """Suspended at parameters ``u``, shape (len(u),) bool."""
+        return np.interp(u, self.u, self.off.astype(float)) > 0.5
+
+    def update(self, u: np.ndarray, planned: np.ndarray, actual: np.ndarray | None, params: StripParams) -> np.ndarray:
+        """Suspend or resume each configuration at ``u``; returns the servo weights, shape (n,).
+
+        Args:
+            planned: clearance of the task bodies at their planned pose [m], shape (n,). The task
+                is infeasible below ``task_suspend`` (no null-space motion moves those bodies) and
+                resumes above ``task_resume``.
+            actual: each configuration's own clearance [m], shape (n,), or None without
+                obstacles: below ``task_yield`` the null space did not keep it clear, so it yields
+                until its clearance exceeds ``task_resume``.
+        """
+        was_off = self.suspended(u)
+        w = self.weights(u)
+        off = (planned < params.task_suspend) | (was_off & (planned < params.task_resume))
+        if actual is not None:
+            off |= (actual < params.task_yield) | (was_off & (actual < params.task_resume))
+        w = np.where(off, 0.0, np.minimum(1.0, w + params.task_ramp))
+        self.u, self.weight, self.off = np.array(u, dtype=float), w, off
+        return w
+
+
+class TaskServo:
+    """Keeps the task while the strip deforms. This base is the *free* servo: it keeps nothing
+    (forces map through Eq. (3) alone) and applies only the task's desired posture (§2.7).
+
+    Args:
+        robot: the robot.
+        task: its task.
+        plan: the planned path, the task's reference.
+    """
+
+    def __init__(self, robot: Robot, task: Task, plan: PlannedPath):
+        self.robot, self.task, self.plan = robot, task, plan
+        self.lower, self.upper = robot.lower, robot.upper
+        model = robot.model
+        self._arm = np.ones(robot.nq, dtype=bool)  # joints a posture vector applies to
+        for b in BASE_JOINT_NAMES:
+            if model.existJointName(b):
+                self._arm[model.joints[model.getJointId(b)].idx_q] = False
+        self.suspension = Suspension(np.zeros(2))
+
+    def reset(self, u: np.ndarray) -> None:
+        """A new strip at parameters ``u``: every task active."""
+        self.suspension.reset(u)
+
+    def desired_posture(self, q_plan: np.ndarray) -> np.ndarray:
+        """The posture of §2.7 for configurations planned at ``q_plan`` (n, nq): the planned
+        configuration, with the arm joints replaced by the task's posture when it gives one."""
+        if self.task.posture is None:
+            return q_plan
+        q = q_plan.copy()
+        q[:, self._arm] = self.task.posture[self._arm]
+        return q
+
+    def reference(self, q_plan: np.ndarray, kin_plan: KinematicsBatch) -> TaskReference:
+        """The planned task at configurations ``q_plan`` (n, nq), whose kinematics is ``kin_plan``."""
+        none = np.zeros((len(q_plan), 0, 3))
+        return TaskReference(q_plan, np.zeros((len(q_plan), 0)), np.zeros((len(q_plan), 0, 0)), none, none)
+
+    def project(
+        self,
+        kin: KinematicsBatch,
+        Q: np.ndarray,
+        u: np.ndarray,
+        ref: TaskReference,
+        dQ: np.ndarray,
+        world: ObstacleSet,
+        clearance: np.ndarray | None,
+        params: StripParams,
+    ) -> np.ndarray:
+        """The task-consistent displacement (n, nv) of the free-space displacement ``dQ`` (§3).
+
+        Args:
+            kin: kinematics of ``Q`` with Jacobians and inertia; ``ref`` the task at ``u``.
+            clearance: each configuration's smallest spine clearance [m], shape (n,), or None.
+        """
+        return dQ
+
+    def onto_task(self, Q: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Configurations ``Q`` (k, nq) at parameters ``u`` moved onto their planned task."""
+        return Q
+
+    def report(self, kin: KinematicsBatch, Q: np.ndarray, u: np.ndarray, ref: TaskReference, params: StripParams):
+        """The :class:`TaskReport` of configurations ``Q`` at ``u``."""
+        return TaskReport(None, None, np.zeros(len(Q), dtype=bool))
+
+
+class _NullSpaceServo(TaskServo):
+    """A task servo of Eqs. (6)-(7): forces in the task's null space plus a pull onto the task.
+
+    ``dq = N dq_0 + Jbar k_task e`` with ``N = I - Jbar J`` and the dynamically consistent
+    ``Jbar``; e is the error to the planned task. Where the task is suspended a configuration
+    moves freely (``dq_0``); on resumption the servo's weight ramps back up.
+    """
+
+    def __init__(self, robot: Robot, task: Task, plan: PlannedPath):
+        super().__init__(robot, task, plan)
+        sp = robot.spines
+        self.support = support_matrix(robot.model)
+        # Spines rigidly attached to the task frame (or the base body): the null space cannot
+        # move them, so an obstacle near their planned pose suspends the task.
+        bodies = np.flatnonzero(sp.joint == task.joint)
+        self._bodies = Spines(
+            tuple(sp.names[k] for k in bodies), sp.joint[bodies], sp.a[bodies], sp.b[bodies], sp.radius[bodies]
+        )
+        self._aux = BatchKinematics(robot, capacity=16)  # midpoints moved onto the task
+        self._plan_aux = BatchKinematics(robot, capacity=16)
+        self._terms: tuple[KinematicsBatch, TaskReference, np.ndarray, np.ndarray] | None = None
+
+    def jacobian_error(self, kin: KinematicsBatch, Q: np.ndarray, ref: TaskReference):
+        """Task Jacobian (n, m, nv) and task error (n, m) of ``Q`` against the planned task ``ref``."""
+        raise NotImplementedError
+
+    def errors(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Position [m] and orientation [rad] error norms of task errors ``e`` (n, m), each (n,)."""
+        return np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1)
+
+    def reference(self, q_plan: np.ndarray, kin_plan: KinematicsBatch) -> TaskReference:
+        pos, rot = frame_poses(kin_plan.joint_pos, kin_plan.joint_rot, self.task)
+        A, B = world_ends(self._bodies, kin_plan.joint_pos, kin_plan.joint_rot)
+        return TaskReference(q_plan, pos, rot, A, B)
+
+    def _terms_of(self, kin: KinematicsBatch, Q: np.ndarray, ref: TaskReference):
+        """:meth:`jacobian_error`, computed once per (kinematics, reference): the report of one
+        update computes it, the forces of the next one reuse it."""
+        if self._terms is None or self._terms[0] is not kin or self._terms[1] is not ref:
+            self._terms = (kin, ref, *self.jacobian_error(kin, Q, ref))
+        return self._terms[2], self._terms[3]
+
+    def planned_clearance(self, ref: TaskReference, world: ObstacleSet, params: StripParams) -> np.ndarray:
+        """Clearance of the task bodies at their planned pose, (n,) [m] (exact up to ``task_resume``)."""
+        n = len(ref.q)
+        if world.count == 0 or self._bodies.count == 0:
+            return np.full(n, np.inf)
+        return spine_distances(ref.body_a, ref.body_b, self._bodies.radius, world, params.task_resume).nearest()
+
+    def project(self, kin, Q, u, ref, dQ, world, clearance, params):
+        Jt, e = self._terms_of(kin, Q, ref)
+        Jbar, _ = dynamically_consistent_inverse(Jt, kin.M)
+        N = null_space_projector(Jt, Jbar)
+        w = self.suspension.update(u, self.planned_clearance(ref, world, params), clearance, params)
+        dq_task = np.einsum("nkl,nl->nk", N, dQ) + np.einsum("nkm,nm->nk", Jbar, params.k_task * e)
+        dq = w[:, None] * dq_task + (1.0 - w[:, None]) * dQ
+        peak = np.abs(dq).max(axis=-1, keepdims=True)
+        return dq * np.minimum(1.0, params.max_step / np.maximum(peak, 1e-300))
+
+    def onto_task(self, Q, u):
+        """One servo step for midpoints inserted between task-consistent neighbours: only their
+        chord error is corrected (position error below ``MIDPOINT_CORRECTION``), weighted by the
+        servo weight there: not at all where the task is suspended or still returning."""
+        if len(Q) == 0:
+            return Q
+        w = self.suspension.weights(u)
+        if not w.any():
+            return Q
+        kin = self._aux.compute(Q, jacobians=True, inertia=True)
+        q_plan = self.plan.at(u)
+        ref = self.reference(q_plan, self._plan_aux.compute(q_plan, jacobians=False))
+        Jt, e = self.jacobian_error(kin, Q, ref)
+        w = np.where(np.linalg.norm(e[:, :3], axis=1) < MIDPOINT_CORRECTION, w, 0.0)
+        Jbar, _ = dynamically_consistent_inverse(Jt, kin.M)
+        return np.clip(Q + w[:, None] * np.einsum("nkm,nm->nk", Jbar, e), self.lower, self.upper)
+
+    def report(self, kin, Q, u, ref, params):
+        _, e = self._terms_of(kin, Q, ref)
+        e_pos, e_rot = self.errors(e)
+        blocked = (e_pos > params.task_tolerance) | (e_rot > params.task_tolerance_rot)
+        return TaskReport(float(e_pos.max()), float(e_rot.max()), self.suspension.suspended(u) | blocked)
+
+
+class FrameServo(_NullSpaceServo):
+    """``end_effector``: the task frame keeps its planned pose (position and orientation)."""
+
+    def jacobian_error(self, kin, Q, ref):
+        pos, rot = frame_poses(kin.joint_pos, kin.joint_rot, self.task)
+        Jt = frame_jacobian(kin.J, self.support, self.task.joint, pos)
+        return Jt, pose_error(pos, rot, ref.frame_pos, ref.frame_rot)
+
+
+class BaseServo(_NullSpaceServo):
+    """``base``: the base joints follow their plan; the arm avoids in the null space."""
+
+    def __init__(self, robot: Robot, task: Task, plan: PlannedPath):
+        super().__init__(robot, task, plan)
+        S = np.zeros((task.dim, robot.model.nv))
+        S[np.arange(task.dim), task.base_dofs] = 1.0
+        self._S = S
+
+    def jacobian_error(self, kin, Q, ref):
+        d = self.task.base_dofs
+        return np.broadcast_to(self._S, (len(Q), *self._S.shape)), ref.q[:, d] - Q[:, d]
+
+    def errors(self, e):
+        return np.linalg.norm(e[:, :2], axis=1), np.abs(e[:, 2])
+
+
+def make_servo(robot: Robot, task: Task, plan: PlannedPath) -> TaskServo:
+    """The servo of ``task.mode``."""
+    kinds: dict[str, type[TaskServo]] = {"free": TaskServo, "end_effector": FrameServo, "base": BaseServo}
+    return kinds[task.mode](robot, task, plan)

@@ -338,7 +338,7 @@ def test_save_scene_downloads_a_file_estrip_run_accepts(app, client):
 def test_task_mode_from_the_dropdown(app, client):
     client.set_gui("task mode", "end_effector")
     wait_until(
-        lambda: app.loop.latest.scene.task["mode"] == "end_effector" and app.loop.latest.state is not None, timeout=30
+        lambda: app.loop.latest.scene.task.mode == "end_effector" and app.loop.latest.state is not None, timeout=30
     )
     state = wait_until(lambda: (s := app.loop.latest.state) is not None and s.task_error is not None and s)
     assert state.task_error < 1e-3

@@ -4,8 +4,8 @@ import coal
 import numpy as np
 import pytest
 
-from estrip_core import Obstacle, ObstacleSet, point_clearance, point_distances, segment_distances
-from estrip_core.distance import segment_segment_params
+from estrip_core import Obstacle, ObstacleSet
+from estrip_core.distance import point_clearance, point_distances, segment_distances, segment_segment_params
 from estrip_core.obstacles import SHAPES, wxyz_to_matrix
 
 from .judge import coal_shape

@@ -4,8 +4,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from estrip_core import Obstacle, ObstacleSet, point_distances
+from estrip_core import Obstacle, ObstacleSet
 from estrip_core import forces as F
+from estrip_core.distance import point_distances
 from estrip_core.kinematics import BatchKinematics, support_matrix
 
 

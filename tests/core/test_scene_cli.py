@@ -155,8 +155,8 @@ def test_progress_bar_on_a_terminal(tmp_path):
 
 def test_task_modes_and_execution_are_accepted():
     scene = parse_scene(_with(task={"mode": "end_effector", "frame": "tool0"}, execute={"speed": 0.5}))
-    assert scene.task["mode"] == "end_effector" and scene.execute_speed == 0.5
-    assert parse_scene(_with(task={"mode": "base", "posture": "nominal"})).task["posture"] == "nominal"
+    assert scene.task.mode == "end_effector" and scene.execute_speed == 0.5
+    assert parse_scene(_with(task={"mode": "base", "posture": "nominal"})).task.posture == "nominal"
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from estrip_core import ElasticStrip, ObstacleSet, load_robot, load_scene, run_scene
+from estrip_core import ObstacleSet, load_robot, load_scene, run_scene
 from estrip_core.scene import parse_scene, shipped_scenes
 
 from .judge import Judge, joint_points
@@ -17,7 +17,7 @@ def run(scene_name, every: int = 1, check=None):
     of every ``every``-th step. ``check(t, strip)`` runs after each step."""
     scene = load_scene(shipped_scenes()[scene_name]) if isinstance(scene_name, str) else scene_name
     robot = load_robot(scene.robot)
-    strip = ElasticStrip(robot, scene.path, scene.n_configs, scene.params, task=scene.build_task(robot))
+    strip = scene.make_strip(robot)
     out = []
     for k in range(int(round(scene.duration / scene.dt))):
         t = (k + 1) * scene.dt
@@ -76,7 +76,7 @@ def ee_run():
 
 def test_end_effector_keeps_the_tool_on_its_plan_while_the_elbow_gives_way(ee_run):
     scene, robot, _, states = ee_run
-    frame = scene.task["frame"]
+    frame = scene.task.frame
     assert all(s.valid and s.status == "valid" for _, s in states), "the strip must stay valid"
     worst_p = worst_r = 0.0
     for _, s in states[::2]:
@@ -141,7 +141,7 @@ def test_panda_end_effector_task_with_joints_held_inside_their_limits(panda):
     range lies inside the joint-limit margin, so forces push at a limit all along: the clamp
     holds them on it, never beyond."""
     scene = load_scene(shipped_scenes()["ee_panda"])
-    strip = ElasticStrip(panda, scene.path, scene.n_configs, scene.params, task=scene.build_task(panda))
+    strip = scene.make_strip(panda)
     at_limit = False
     for k in range(100):
         world = ObstacleSet.from_obstacles(scene.obstacles, (k + 1) * scene.dt)
@@ -152,7 +152,7 @@ def test_panda_end_effector_task_with_joints_held_inside_their_limits(panda):
         at_limit |= bool(np.any((Q == panda.lower) | (Q == panda.upper)))
         assert s.status == "valid" and s.task_error <= 1e-3 and s.task_error_rot <= 1e-2
     assert at_limit, "a joint must sit on its limit"
-    ep, er = frame_errors(panda, scene.task["frame"], s.configurations, planned(scene, s.path_parameter))
+    ep, er = frame_errors(panda, scene.task.frame, s.configurations, planned(scene, s.path_parameter))
     assert ep.max() <= 1e-3 and er.max() <= 1e-2
     assert_limits_and_collisions(scene, panda, [(2.0, s)])
 
@@ -179,11 +179,11 @@ def test_task_suspended_while_a_joint_limit_blocks_it_and_resumed_after(panda):
     j7 = panda.joint_names.index("panda_joint7")
 
     def no_obstacle_on_the_task_path(t, strip):
-        assert not strip._task_off.any(), f"t={t}: no obstacle is on the task path"
+        assert not strip.servo.suspension.off.any(), f"t={t}: no obstacle is on the task path"
 
     _, _, _, states = run(scene, check=no_obstacle_on_the_task_path)
     assert all(s.valid for _, s in states), "suspended or not, the strip stays certified"
-    frame = scene.task["frame"]
+    frame = scene.task.frame
     blocked = [(t, s) for t, s in states if 0.5 <= t <= 2.5]
     worst_rot = 0.0
     for t, s in blocked:

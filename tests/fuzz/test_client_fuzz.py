@@ -205,7 +205,7 @@ def check_healthy(app: EstripApp, observer: ViserClient, base: Baseline) -> None
         lambda: (
             panel.robot.value == base.robot
             and panel.preset.value == base.scene
-            and panel.task_mode.value == snap.scene.task.get("mode", "free")
+            and panel.task_mode.value == snap.scene.task.mode
             and panel.selected.value in panel.selected.options
             and panel.animate.value == app.inbox.snapshot().animate
         ),

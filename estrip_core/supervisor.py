@@ -1,0 +1,117 @@
+"""When the strip falls back on the global planner (paper §1), and what comes of it.
+
+The supervisor watches the strip's certificate: after ``replan_after`` uncertified updates it
+starts a search, gives it ``replan_slice`` of time in each later update (the library stays
+thread-free: the planner is incremental), and hands the strip the path it finds. A search that
+finds nothing within ``replan_budget`` is reported ``failed`` and the next one waits
+``REPLAN_BACKOFF`` times longer; one that is no longer needed (the strip was certified again)
+is cancelled, unless the user asked for it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+
+from .obstacles import ObstacleSet
+from .params import StripParams
+from .status import PlannerStatus, SearchStatus
+
+#: After a failed replanning attempt, the next starts after this many times ``replan_after``.
+REPLAN_BACKOFF = 10
+
+
+class Search(Protocol):
+    """An incremental planner search (:class:`~estrip_core.planner.RRTConnect`)."""
+
+    path: np.ndarray | None
+
+    def advance(self, budget: float) -> SearchStatus: ...
+
+    def summary(self) -> dict: ...
+
+
+#: Starts a search: ``(world, start (nq,), goal (nq,), params, seed) -> Search``.
+SearchFactory = Callable[[ObstacleSet, np.ndarray, np.ndarray, StripParams, int], Search]
+
+
+class ReplanSupervisor:
+    """The replanning state machine of one strip.
+
+    Args:
+        start_search: makes a search (a new planner for the current world).
+    """
+
+    def __init__(self, start_search: SearchFactory):
+        self._start_search = start_search
+        self.reset()
+
+    def reset(self) -> None:
+        self.replans = 0
+        """Paths handed to the strip so far."""
+        self.failures = 0
+        """Searches that found nothing within their budget."""
+        self.log: list[dict] = []
+        """One summary per finished search (timings)."""
+        self.last: Search | None = None
+        """The last finished search."""
+        self.search: Search | None = None
+        """The running search, if any."""
+        self.status = PlannerStatus.IDLE
+        self.requested = False  # the running search was asked for (replan()), not started by the fallback
+        self._uncertified = 0  # consecutive uncertified updates (negative: backing off after a failure)
+
+    @property
+    def running(self) -> bool:
+        return self.search is not None
+
+    def advance(self, params: StripParams) -> np.ndarray | None:
+        """Give the running search its slice; returns the path it found (status ``replanned``), or None."""
+        if self.search is None:
+            if self.status == PlannerStatus.REPLANNED:
+                self.status = PlannerStatus.IDLE
+            return None
+        status = self.search.advance(params.replan_slice)
+        if status == SearchStatus.PLANNING:
+            return None
+        self.log.append(self.search.summary())
+        self.requested = False
+        self.last, search, self.search = self.search, self.search, None
+        if status == SearchStatus.FOUND:
+            self.replans += 1
+            self.status = PlannerStatus.REPLANNED
+            return search.path
+        self.failures += 1
+        self.status = PlannerStatus.FAILED
+        self._uncertified = -REPLAN_BACKOFF * max(params.replan_after, 1)  # retry later
+        return None
+
+    def watch(
+        self, certified: bool, world: ObstacleSet, start: np.ndarray, goal: np.ndarray, params: StripParams
+    ) -> None:
+        """After an update: start a search after ``replan_after`` uncertified updates; cancel
+        one on recovery (unless it was requested)."""
+        if certified:
+            self._uncertified = 0
+            if not self.requested and (self.search is not None or self.status == PlannerStatus.FAILED):
+                self.search, self.status = None, PlannerStatus.IDLE
+            return
+        self._uncertified += 1
+        if params.replan_after > 0 and self.search is None and self._uncertified >= params.replan_after:
+            self._start(world, start, goal, params, requested=False)
+
+    def request(self, world: ObstacleSet, start: np.ndarray, goal: np.ndarray, params: StripParams) -> bool:
+        """Start a search now, at the user's request; False (nothing changes) when one runs already."""
+        if self.search is not None:
+            return False
+        self._start(world, start, goal, params, requested=True)
+        return True
+
+    def _start(
+        self, world: ObstacleSet, start: np.ndarray, goal: np.ndarray, params: StripParams, requested: bool
+    ) -> None:
+        self.search = self._start_search(world, start, goal, params, self.replans + self.failures)
+        self.status = PlannerStatus.PLANNING
+        self.requested = requested
