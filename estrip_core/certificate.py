@@ -24,7 +24,7 @@ from .kinematics import BatchKinematics, KinematicsBatch, MotionBound
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import Robot
-from .selfcollision import SelfCollision, SelfDistances
+from .selfcollision import Anchors, SelfCollision, SelfDistances
 from .spines import world_ends
 
 #: Moves inserted midpoints (k, nq) at parameters (k,) onto the task before they are certified.
@@ -93,6 +93,7 @@ class Certifier:
         sp = robot.spines
         self.robot = robot
         self.kin = BatchKinematics(robot, capacity=capacity)
+        self._mid_kin = BatchKinematics(robot, capacity=16)  # inserted midpoints
         self.radius = sp.radius
         self.motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.self_collision = SelfCollision(robot)
@@ -101,12 +102,36 @@ class Certifier:
         """Spine ends in the world, shape (n, S, 3) each [m]."""
         return world_ends(self.robot.spines, kin.joint_pos, kin.joint_rot)
 
-    def delta(self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    def delta(
+        self, Q: np.ndarray, J: np.ndarray, A: np.ndarray, B: np.ndarray, i: np.ndarray, j: np.ndarray
+    ) -> np.ndarray:
         """Rotation bound of each spine for each motion Q[i] -> Q[j], shape (P, S) [m]: how far
-        the body strays from the straight interpolation of its spine (§2.4)."""
+        the body strays from the straight interpolation of its spine (§2.4). ``J``: the
+        configurations' joint Jacobians (n, 6, nv), which make the bound tight."""
         S = A.shape[1]
-        dev = self.motion.chord_deviation(Q, np.concatenate([A, B], axis=1), i, j)  # (P, 2S): both ends
+        dev = self.motion.chord_deviation(Q, np.concatenate([A, B], axis=1), i, j, J)  # (P, 2S): both ends
         return np.maximum(dev[:, :S], dev[:, S:])
+
+    def _pairs(
+        self,
+        Q: np.ndarray,
+        kin: KinematicsBatch,
+        A: np.ndarray,
+        B: np.ndarray,
+        hulls: ProtectiveHulls,
+        self_d: SelfDistances,
+        i: np.ndarray,
+        j: np.ndarray,
+        margin: float = 0.0,
+    ) -> np.ndarray:
+        """Connectedness of the motions Q[i] -> Q[j] (hulls and self-collision), shape (P,)."""
+        ok, _ = hulls.connected(i, j, self.delta(Q, kin.J, A, B, i, j), margin)
+        return ok & self_d.connected(i, j, margin)
+
+    def _free(self, hulls: ProtectiveHulls, self_d: SelfDistances, rows: np.ndarray) -> np.ndarray:
+        """Is each configuration of ``rows`` free by itself (hulls and self-collision)? shape (len(rows),)."""
+        free, _ = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])))
+        return free & self_d.free(rows)
 
     def certify(
         self,
@@ -115,47 +140,81 @@ class Certifier:
         world: ObstacleSet,
         params: StripParams,
         onto_task: OntoTask | None = None,
+        prior: Certificate | None = None,
     ) -> Certificate:
         """Hulls and connectivity of ``Q`` in ``world``, inserting midpoints where hulls are
         disconnected (``params.insert_rounds`` rounds, up to ``params.max_configs``).
 
-        The kinematics of the result stay valid until the next call (they live in ``self.kin``).
+        Each round computes only what is new: the inserted midpoints' kinematics, hulls and
+        self-collision bounds, and the two pairs that replace each split one. ``prior``: an
+        earlier certificate of (mostly) the same configurations, matched by path parameter, whose
+        exact self-collision distances anchor this one's bounds (so coal is rarely called).
         """
+        Q = np.asarray(Q, dtype=float)
+        kin = self.kin.compute(Q, jacobians=True)  # Jacobians too: the strip's evaluation reuses them
+        A, B = self.spine_ends(kin)
+        hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL)
+        self_d = self.self_collision.distances(Q, A, B, _inherit(prior, Q, u))
+        i = np.arange(len(Q) - 1)
+        connected = self._pairs(Q, kin, A, B, hulls, self_d, i, i + 1)
         inserted = 0
-        for round_ in range(params.insert_rounds + 1):
-            kin = self.kin.compute(Q, jacobians=True)  # Jacobians too: the strip's evaluation reuses them
-            A, B = self.spine_ends(kin)
-            hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL)
-            i = np.arange(len(Q) - 1)
-            connected, _ = hulls.connected(i, i + 1, self.delta(Q, A, B, i, i + 1))
-            self_d = self.self_collision.distances(Q, self.kin, A, B)
-            connected &= self_d.connected(i, i + 1)
+        for _ in range(params.insert_rounds):
             room = params.max_configs - len(Q)
-            if connected.all() or round_ == params.insert_rounds or room <= 0:
+            if connected.all() or room <= 0:
                 break
+            bad = np.flatnonzero(~connected)
             # Insertion refines a certificate; it cannot help where a configuration itself
             # collides, so only pairs of individually free configurations are split.
-            every = np.arange(len(Q))
-            free, _ = hulls.connected(every, every, np.zeros((len(Q), A.shape[1])))
-            free &= self_d.free()
-            bad = np.flatnonzero(~connected & free[:-1] & free[1:])[:room]
+            rows = np.unique(np.concatenate([bad, bad + 1]))
+            free = np.zeros(len(Q), dtype=bool)
+            free[rows] = self._free(hulls, self_d, rows)
+            bad = bad[free[bad] & free[bad + 1]][:room]
             if len(bad) == 0:
                 break
             # The joint-space midpoint lies on the straight motion between its neighbours, so
             # inserting it refines the certificate without changing the trajectory. With a task,
-            # it is moved onto the task (one servo step); the next round certifies it afresh.
+            # it is moved onto the task (one servo step); it is certified afresh below.
             u_mid = 0.5 * (u[bad] + u[bad + 1])
             mid = 0.5 * (Q[bad] + Q[bad + 1])
             if onto_task is not None:
                 mid = onto_task(mid, u_mid)
-            Q = np.insert(Q, bad + 1, mid, axis=0)
-            u = np.insert(u, bad + 1, u_mid)
+            kin_mid = self._mid_kin.compute(mid, jacobians=True)
+            A_mid, B_mid = self.spine_ends(kin_mid)
+            near = np.where(
+                np.linalg.norm(mid - Q[bad], axis=1) <= np.linalg.norm(mid - Q[bad + 1], axis=1), bad, bad + 1
+            )
+            self_mid = self.self_collision.distances(mid, A_mid, B_mid, self_d.anchors.take(near))
+            at = bad + 1
+            Q = np.insert(Q, at, mid, axis=0)
+            u = np.insert(u, at, u_mid)
+            kin = kin.insert(at, kin_mid)
+            A, B = np.insert(A, at, A_mid, axis=0), np.insert(B, at, B_mid, axis=0)
+            hulls = hulls.insert(at, A_mid, B_mid)
+            self_d = self_d.insert(at, Q, self_mid)
+            # Pair k of the old sequence is pair k + (splits before k) of the new one; a split
+            # pair becomes two, both checked now; every other pair keeps its answer.
+            first = bad + np.arange(len(bad))
+            connected = np.insert(connected, at, False)
+            check = np.concatenate([first, first + 1])
+            connected[check] = self._pairs(Q, kin, A, B, hulls, self_d, check, check + 1)
             inserted += len(bad)
-        self_d.freeze()  # the next kinematics call overwrites what refinement reads
         return Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d)
 
     def connected(self, cert: Certificate, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Are configurations i[p] and j[p] of ``cert`` connected, with ``margin`` [m] to spare?
         Shape (P,). For pairs that are not consecutive (a removal, a shortcut)."""
-        ok, _ = cert.hulls.connected(i, j, self.delta(cert.Q, cert.A, cert.B, i, j), margin)
-        return ok & cert.self_distance.connected(i, j, margin)
+        return self._pairs(cert.Q, cert.kin, cert.A, cert.B, cert.hulls, cert.self_distance, i, j, margin)
+
+
+def _inherit(prior: Certificate | None, Q: np.ndarray, u: np.ndarray) -> Anchors | None:
+    """The anchors of ``prior``'s configurations for the configurations ``Q`` at parameters ``u``:
+    those of the same parameter, else the nearer (in joint space) of the two around it."""
+    if prior is None or len(prior.u) == 0:
+        return None
+    pu = prior.u
+    hi = np.searchsorted(pu, u).clip(0, len(pu) - 1)
+    lo = (hi - 1).clip(0, len(pu) - 1)
+    same = pu[hi] == u
+    nearer_lo = np.linalg.norm(prior.Q[lo] - Q, axis=1) < np.linalg.norm(prior.Q[hi] - Q, axis=1)
+    rows = np.where(same | ~nearer_lo, hi, lo)
+    return prior.self_distance.anchors.take(rows)

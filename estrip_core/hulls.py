@@ -174,6 +174,16 @@ class ProtectiveHulls:
         out.level = self.level[idx]
         return out
 
+    def insert(self, at: np.ndarray, A: np.ndarray, B: np.ndarray) -> ProtectiveHulls:
+        """These hulls with those of configurations with spine ends ``A``, ``B`` (k, S, 3) inserted
+        before indices ``at`` (``np.insert`` semantics); the bubbles computed so far are kept."""
+        out = ProtectiveHulls(
+            np.insert(self.A, at, A, axis=0), np.insert(self.B, at, B, axis=0), self.r, self.obstacles, self.max_level
+        )
+        out._store = np.insert(self._store, at, np.nan, axis=0)
+        out.level = np.insert(self.level, at, 0, axis=0)
+        return out
+
     @staticmethod
     def _tau(L: int) -> np.ndarray:
         return (np.arange(2**L) + 0.5) / 2**L

@@ -48,6 +48,20 @@ class KinematicsBatch:
             None if self.M is None else self.M[idx],
         )
 
+    def insert(self, at: np.ndarray, other: KinematicsBatch) -> KinematicsBatch:
+        """These configurations with ``other``'s inserted before indices ``at`` (``np.insert``
+        semantics); a field either lacks is dropped."""
+
+        def ins(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None or b is None else np.insert(a, at, b, axis=0)
+
+        return KinematicsBatch(
+            np.insert(self.joint_pos, at, other.joint_pos, axis=0),
+            np.insert(self.joint_rot, at, other.joint_rot, axis=0),
+            ins(self.J, other.J),
+            ins(self.M, other.M),
+        )
+
 
 def support_matrix(model: pin.Model) -> np.ndarray:
     """``S[j, k]`` is 1 when velocity index k moves joint j's frame, shape (njoints, nv)."""
@@ -141,21 +155,50 @@ def _mirror_upper(M):
 
 
 @jit
-def _deviation_kernel(C, root_idx, root_axes, moved_by_root, Q, X, i, j, out):
-    for p in range(i.shape[0]):
-        a, b = i[p], j[p]
-        shift2 = 0.0  # the root prismatic joints translate every point they move by exactly this
+def _arc_length(C, root_idx, root_axes, moved_by_root, J, Q, X, a, b, k):
+    """Path-length bound [m] of point k under the straight motion Q[a] -> Q[b] (see MotionBound).
+
+    With Jacobians (``J.shape[0] > 0``) each revolute joint's lever is the point's distance from
+    the joint's axis at the two ends, ``|J_lin + J_ang x p|``, widened by what the joints between
+    that axis and the point can change it along the motion; without, the chain length ``C``.
+    """
+    shift2 = 0.0  # the root prismatic joints translate every point they move by exactly this
+    if moved_by_root[k]:
         for x in range(3):
             s = 0.0
             for r in range(root_idx.shape[0]):
                 s += root_axes[x, r] * (Q[b, root_idx[r]] - Q[a, root_idx[r]])
             shift2 += s * s
-        shift = math.sqrt(shift2)
+    L = math.sqrt(shift2)
+    levers = J.shape[0] > 0
+    downstream = 0.0  # sum over the joints after v (towards the point) of C |dq|
+    for v in range(C.shape[1] - 1, -1, -1):
+        c = C[k, v]
+        if c == 0.0:
+            continue
+        dq = abs(Q[b, v] - Q[a, v])
+        lever = c
+        if levers and dq > 0.0:
+            ends = 0.0
+            for e in (a, b):
+                w0, w1, w2 = J[e, 3, v], J[e, 4, v], J[e, 5, v]
+                p0, p1, p2 = X[e, k, 0], X[e, k, 1], X[e, k, 2]
+                u0 = J[e, 0, v] + w1 * p2 - w2 * p1
+                u1 = J[e, 1, v] + w2 * p0 - w0 * p2
+                u2 = J[e, 2, v] + w0 * p1 - w1 * p0
+                ends += math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+            lever = min(c, 0.5 * (ends + downstream))
+        L += lever * dq
+        downstream += c * dq
+    return L
+
+
+@jit
+def _deviation_kernel(C, root_idx, root_axes, moved_by_root, J, Q, X, i, j, out):
+    for p in range(i.shape[0]):
+        a, b = i[p], j[p]
         for k in range(X.shape[1]):
-            L = shift if moved_by_root[k] else 0.0
-            for v in range(C.shape[1]):
-                if C[k, v] != 0.0:
-                    L += C[k, v] * abs(Q[b, v] - Q[a, v])
+            L = _arc_length(C, root_idx, root_axes, moved_by_root, J, Q, X, a, b, k)
             c2 = (X[b, k, 0] - X[a, k, 0]) ** 2 + (X[b, k, 1] - X[a, k, 1]) ** 2 + (X[b, k, 2] - X[a, k, 2]) ** 2
             out[p, k] = 0.5 * math.sqrt(max(L * L - c2, 0.0))
 
@@ -163,8 +206,17 @@ def _deviation_kernel(C, root_idx, root_axes, moved_by_root, Q, X, i, j, out):
 class MotionBound:
     """Upper bound on the path length of points under straight joint-space motions.
 
-    ``L = |axes @ dq_root| + C' @ |dq|``: the root prismatic joints (a holonomic base) as one
-    translation, every other joint by :func:`motion_bound_coefficients`.
+    ``L = |axes @ dq_root| + sum_v lever_v |dq_v|``: the root prismatic joints (a holonomic base)
+    as one translation, every other prismatic joint at unit speed, and each revolute joint v by
+    the point's *lever*, its distance from v's axis. The lever is bounded by the chain length
+    from v to the point (:func:`motion_bound_coefficients`, the same for every configuration),
+    and, given the Jacobians of the motion's two end configurations, more tightly: it depends only
+    on the joints between v and the point (v's own rotation and everything before v move axis and
+    point together), which change it by at most ``R_v = sum_{m after v} C_m |dq_m|`` over the
+    motion, so along it the lever stays below ``min(l_a + s R_v, l_b + (1 - s) R_v) <=
+    (l_a + l_b + R_v) / 2`` with l_a, l_b its values at the ends (``|J_lin,v + J_ang,v x p|``
+    from the WORLD Jacobian). Between nearby configurations that is the real lever, not the arm's
+    reach, and it decides how tight the rotation bound of the hulls (§2.4) is.
 
     Args:
         robot: the robot.
@@ -177,16 +229,21 @@ class MotionBound:
         self.root_idx, self.root_axes = root_prismatic(robot)
         self._moved_by_root = support_matrix(robot.model)[np.asarray(joint)][:, self.root_idx].any(axis=1)
         self.C[:, self.root_idx] = 0.0
+        self._nv = robot.model.nv
 
-    def chord_deviation(self, Q: np.ndarray, X: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    def chord_deviation(
+        self, Q: np.ndarray, X: np.ndarray, i: np.ndarray, j: np.ndarray, J: np.ndarray | None = None
+    ) -> np.ndarray:
         """How far each point's true path strays from its chord, for the motions Q[i] -> Q[j].
 
-        ``sqrt(L^2 - c^2) / 2`` (:func:`hulls.rotation_bound`) with L the :meth:`arc_length`
-        bound and c the chord between the point's positions ``X[i]`` and ``X[j]``.
+        ``sqrt(L^2 - c^2) / 2`` (:func:`hulls.rotation_bound`) with L the path-length bound and c
+        the chord between the point's positions ``X[i]`` and ``X[j]``.
 
         Args:
             Q: configurations, shape (n, nq); X: the points in them [m], shape (n, n_pts, 3).
             i, j: the P motions' start and end configurations, shape (P,).
+            J: the configurations' WORLD joint Jacobians, shape (n, 6, nv), for the tight levers
+                (None: the chain lengths, :meth:`arc_length`).
 
         Returns:
             shape (P, n_pts) [m].
@@ -197,6 +254,7 @@ class MotionBound:
             self.root_idx,
             np.ascontiguousarray(self.root_axes, dtype=np.float64),
             self._moved_by_root,
+            np.zeros((0, 6, self._nv)) if J is None else np.ascontiguousarray(J, dtype=np.float64),
             np.ascontiguousarray(Q, dtype=np.float64),
             np.ascontiguousarray(X, dtype=np.float64),
             np.ascontiguousarray(i, dtype=np.int64),
@@ -206,7 +264,8 @@ class MotionBound:
         return out
 
     def arc_length(self, dQ: np.ndarray) -> np.ndarray:
-        """Path-length bounds [m] for joint steps ``dQ`` (P, nv), shape (P, n_pts)."""
+        """Path-length bounds [m] for joint steps ``dQ`` (P, nv) from the chain lengths alone
+        (valid from any configuration), shape (P, n_pts)."""
         L = np.abs(dQ) @ self.C.T
         if len(self.root_idx):
             shift = np.linalg.norm(dQ[:, self.root_idx] @ self.root_axes.T, axis=1)

@@ -93,7 +93,7 @@ class ConfigurationChecker:
         idx = np.flatnonzero(ok)
         if len(idx) and self._self.count:
             A, B = self._spine_ends(Q[idx])
-            ok[idx] = self._self.distances(Q[idx], self._kin, A, B).free()
+            ok[idx] = self._self.distances(Q[idx], A, B).free()
         for i in np.flatnonzero(ok):  # the real collision geometry, with coal
             ok[i] = not pin.computeCollisions(self.model, self.data, self.gm, self.gd, Q[i], True)
         return ok

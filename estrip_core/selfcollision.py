@@ -15,26 +15,26 @@ motion by L_a + L_b. The distance along the straight joint-space motion then sta
 
 The same bound makes every exact distance reusable: a pair's distance changes by at most
 ``rel . |q - q'|`` between any two configurations (``rel`` its relative-motion coefficients), so
-``d(q') - rel . |q - q'|`` is a lower bound at q. Each pair keeps its recent exact distances
-(:data:`SAMPLES` of them); a strip moves little per update, so most refinements are certified
-from the previous update's samples without calling coal.
+``d(q') - rel . |q - q'|`` is a lower bound at q. Every (configuration, pair) entry keeps its
+last exact distance and where it was computed (its *anchor*), and the next update's certificate
+inherits the anchors of the configurations it keeps (a strip moves little per update), so most
+entries are certified from their anchors without calling coal.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
 from .distance import segment_segment
 from .jit import jit
-from .kinematics import BatchKinematics, joint_kinds, motion_bound_coefficients, support_matrix
+from .kinematics import joint_kinds, motion_bound_coefficients, support_matrix
 from .robot import Robot
 from .vec3 import at
 
-#: Exact distances kept per pair for the Lipschitz bound (a ring buffer).
-SAMPLES = 128
 #: Subtracted from coal's GJK distances [m]: they are accurate to about 1e-6 m, and a lower
 #: bound must stay one.
 GJK_TOLERANCE = 1e-5
@@ -73,22 +73,21 @@ def _capsule_kernel(A, B, pairs, radius, d, pa, pb):
 
 
 @jit
-def _sampled_bound(Q, ci, pi, rel_joint, rel, sample_q, sample_d, out):
-    """Best Lipschitz lower bound ``d_k - rel . |q - q_k|`` over each pair's samples (-inf: none)."""
-    for n in range(ci.shape[0]):
-        c, p = ci[n], pi[n]
-        best = -np.inf
-        for k in range(sample_d.shape[1]):
-            bound = sample_d[p, k]
-            if bound <= best:  # -inf: an empty slot; and the bound only decreases below
+def _anchored_bound(Q, rel_joint, rel, anchor_q, anchor_d, out):
+    """``out = max(out, anchor_d - rel . |q - anchor_q|)`` over the relative joints of each pair,
+    for every configuration and pair (anchor_d = -inf: no anchor)."""
+    for c in range(Q.shape[0]):
+        for p in range(rel_joint.shape[0]):
+            bound = anchor_d[c, p]
+            if bound <= out[c, p]:
                 continue
             for r in range(rel_joint.shape[1]):
                 v = rel_joint[p, r]
                 if v < 0:
                     break
-                bound -= rel[p, v] * abs(Q[c, v] - sample_q[p, k, r])
-            best = max(best, bound)
-        out[n] = best
+                bound -= rel[p, v] * abs(Q[c, v] - anchor_q[c, p, r])
+            if bound > out[c, p]:
+                out[c, p] = bound
 
 
 class SelfCollision:
@@ -134,15 +133,13 @@ class SelfCollision:
         self._rel_joints = [self._rel_joints[k] for k in keep]
         self.count = len(keep)
         self._hulls = _hull_model(gm, self.pairs)
-        # Exact distances for the Lipschitz bound: per pair, the values of its relative joints
-        # (rel_joint, padded with -1) at up to SAMPLES configurations and the distance there.
+        # The joints each pair's distance depends on (rel_joint, padded with -1): an anchor keeps
+        # their values where its exact distance was computed.
         width = max((len(r) for r in self._rel_joints), default=0)
         self._rel_joint = np.full((self.count, max(width, 1)), -1, dtype=np.int64)
         for k, r in enumerate(self._rel_joints):
             self._rel_joint[k, : len(r)] = r
-        self._sample_q = np.zeros((self.count, SAMPLES, self._rel_joint.shape[1]))
-        self._sample_d = np.full((self.count, SAMPLES), -np.inf)
-        self._sample_next = np.zeros(self.count, dtype=np.int64)
+        self._data = model.createData()
 
     def _never_collide(self, robot: Robot, k: int, max_samples: int = 5000) -> bool:
         """Certify pair k free over the whole range of its single relative joint, if it has one.
@@ -199,129 +196,147 @@ class SelfCollision:
         _capsule_kernel(A, B, self.pairs, self._sp.radius, d, pa, pb)
         return d, pa, pb
 
-    def distances(self, Q: np.ndarray, kin: BatchKinematics, A: np.ndarray, B: np.ndarray) -> SelfDistances:
+    def distances(
+        self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, anchors: Anchors | None = None
+    ) -> SelfDistances:
         """Lower bounds on the distance of every collision pair in every configuration.
 
-        Capsule distances at first; the certificate refines them to convex-hull distances
-        only where it needs to. ``kin`` must hold the kinematics of ``Q`` (its last
-        ``compute``) until :meth:`SelfDistances.freeze` is called.
+        Capsule distances and, where given, the Lipschitz bounds of the configurations' anchors
+        (exact distances from an earlier certificate); the certificate refines them to
+        convex-hull distances only where it needs to.
         """
         capsule = self.capsule_distances(A, B)
-        return SelfDistances(self, Q, kin, capsule[0].copy(), capsule)
+        if anchors is None:
+            anchors = Anchors.none(len(Q), self.count, self._rel_joint.shape[1])
+        d = capsule[0].copy()
+        if self.count:
+            _anchored_bound(Q, self._rel_joint, self._rel, anchors.q, anchors.d, d)
+        return SelfDistances(self, Q, d, capsule, anchors)
 
     def relative_motion(self, dQ: np.ndarray) -> np.ndarray:
         """Bound on how far the two bodies of each pair move relative to each other, (P', P) [m]."""
         return np.abs(dQ) @ self._rel.T
 
-    def _exact(self, Q: np.ndarray, kin: BatchKinematics, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
-        """Convex-hull distances of pairs pi in configurations ci, whose kinematics ``kin`` holds."""
+    def exact(self, Q: np.ndarray, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
+        """Convex-hull distances [m] (lower bounds of the real meshes' distance) of pairs pi in
+        configurations Q[ci], shape (len(ci),); the entries should be grouped by configuration."""
         out = np.empty(len(ci))
         placed = -1
         if self._geom_data is None:  # made on first use: the hull model's pairs are complete by then
             self._geom_data = pin.GeometryData(self._hulls)
-        gd = self._geom_data
+        gd, data = self._geom_data, self._data
         for k, (c, p) in enumerate(zip(ci.tolist(), pi.tolist(), strict=True)):
             if placed != c:
-                pin.updateGeometryPlacements(self._model, kin.data(c), self._hulls, gd)
+                pin.forwardKinematics(self._model, data, Q[c])
+                pin.updateGeometryPlacements(self._model, data, self._hulls, gd)
                 placed = c
             out[k] = pin.computeDistance(self._hulls, gd, p).min_distance - GJK_TOLERANCE
-            self._record(Q[c], p, out[k])
         return out
 
-    def _record(self, q: np.ndarray, p: int, d: float) -> None:
-        """Keep the exact distance d of pair p at configuration q for :meth:`sampled_bound`."""
-        slot = self._sample_next[p] % SAMPLES
-        joints = self._rel_joints[p]
-        self._sample_q[p, slot, : len(joints)] = q[joints]
-        self._sample_d[p, slot] = d
-        self._sample_next[p] += 1
+    def anchor_joints(self, Q: np.ndarray, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
+        """The values of each entry's relative joints at Q[ci] (padded), shape (len(ci), R)."""
+        idx = self._rel_joint[pi]  # (k, R), -1 padded
+        return np.where(idx >= 0, Q[ci[:, None], np.maximum(idx, 0)], 0.0)
 
-    def sampled_bound(self, Q: np.ndarray, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
-        """Lower bounds on the distance of pairs pi in configurations Q[ci] from the recorded
-        exact distances (-inf where a pair has none), shape (len(ci),) [m]."""
-        out = np.empty(len(ci))
-        _sampled_bound(
-            np.ascontiguousarray(Q, dtype=np.float64),
-            np.ascontiguousarray(ci, dtype=np.int64),
-            np.ascontiguousarray(pi, dtype=np.int64),
-            self._rel_joint,
-            self._rel,
-            self._sample_q,
-            self._sample_d,
-            out,
-        )
-        return out
+
+@dataclass
+class Anchors:
+    """Where the exact distances of n configurations' self-collision pairs were last computed.
+
+    Attributes:
+        q: the relative joints' values there, shape (n, P, R) (R: the most relative joints of a pair).
+        d: the exact distance there [m] (-inf: none), shape (n, P).
+    """
+
+    q: np.ndarray
+    d: np.ndarray
+
+    @staticmethod
+    def none(n: int, P: int, R: int) -> Anchors:
+        return Anchors(np.zeros((n, P, R)), np.full((n, P), -np.inf))
+
+    def take(self, idx: np.ndarray) -> Anchors:
+        """The anchors of rows ``idx`` (any order, repeats allowed)."""
+        return Anchors(self.q[idx], self.d[idx])
 
 
 class SelfDistances:
     """Distance lower bounds of the self-collision pairs for n configurations, shape (n, P).
 
-    Starts from capsule distances and is refined, entry by entry, to the exact distance of the
-    convex hulls (also a lower bound, and a much tighter one) where a certificate fails.
+    Starts from capsule distances and the anchors' Lipschitz bounds and is refined, entry by
+    entry, to the exact distance of the convex hulls (also a lower bound, and a much tighter one)
+    where a certificate fails; each refined entry becomes that configuration's new anchor.
     """
 
     def __init__(
         self,
         owner: SelfCollision,
         Q: np.ndarray,
-        kin: BatchKinematics | None,
         d: np.ndarray,
-        capsule: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        capsule: tuple[np.ndarray, np.ndarray, np.ndarray],
+        anchors: Anchors,
     ):
-        self._owner, self.Q, self._kin = owner, Q, kin
+        self._owner, self.Q = owner, Q
         self.d = d
         self.exact = np.zeros(d.shape, dtype=bool)
         #: The unrefined capsule terms (d (n, P), pa, pb (n, P, 3)), for link-link repulsion.
         self.capsule = capsule
-
-    def freeze(self) -> None:
-        """Stop refining: the kinematics this was built from may now be overwritten."""
-        self._kin = None
+        self.anchors = anchors
 
     def take(self, idx: np.ndarray) -> SelfDistances:
-        """The rows of configurations ``idx``, frozen."""
-        capsule = None if self.capsule is None else tuple(x[idx] for x in self.capsule)
-        out = SelfDistances(self._owner, self.Q[idx], None, self.d[idx], capsule)
+        """The rows of configurations ``idx``."""
+        out = SelfDistances(
+            self._owner, self.Q[idx], self.d[idx], tuple(x[idx] for x in self.capsule), self.anchors.take(idx)
+        )
         out.exact = self.exact[idx]
         return out
 
-    def _bound(self, ci: np.ndarray, pi: np.ndarray) -> None:
-        """Tighten entries (ci, pi) with the pairs' recorded exact distances (no coal call)."""
-        self.d[ci, pi] = np.maximum(self.d[ci, pi], self._owner.sampled_bound(self.Q, ci, pi))
+    def insert(self, at: np.ndarray, Q: np.ndarray, other: SelfDistances) -> SelfDistances:
+        """These rows with the rows of ``other`` (configurations ``other.Q``) inserted before
+        indices ``at`` (``np.insert`` semantics); ``Q`` is the merged sequence."""
+        ins = lambda a, b: np.insert(a, at, b, axis=0)  # noqa: E731
+        capsule = tuple(ins(a, b) for a, b in zip(self.capsule, other.capsule, strict=True))
+        anchors = Anchors(ins(self.anchors.q, other.anchors.q), ins(self.anchors.d, other.anchors.d))
+        out = SelfDistances(self._owner, Q, ins(self.d, other.d), capsule, anchors)
+        out.exact = ins(self.exact, other.exact)
+        return out
 
     def _refine(self, ci: np.ndarray, pi: np.ndarray) -> None:
-        """Entries (ci, pi) to the exact convex-hull distance (coal), each computed once."""
+        """Entries (ci, pi) to the exact convex-hull distance (coal), each computed once; they
+        become their configurations' anchors."""
         todo = ~self.exact[ci, pi]
-        if self._kin is None or not todo.any():
+        if not todo.any():
             return
         key = np.unique(ci[todo] * self.d.shape[1] + pi[todo])
         c, p = np.divmod(key, self.d.shape[1])
-        self.d[c, p] = np.maximum(self.d[c, p], self._owner._exact(self.Q, self._kin, c, p))
+        exact = self._owner.exact(self.Q, c, p)
+        self.d[c, p] = np.maximum(self.d[c, p], exact)
         self.exact[c, p] = True
+        self.anchors.q[c, p] = self._owner.anchor_joints(self.Q, c, p)
+        self.anchors.d[c, p] = exact
 
-    def free(self) -> np.ndarray:
-        """Is each configuration free of self-collision? shape (n,)."""
-        for tighten in (self._bound, self._refine):
-            ci, pi = np.nonzero(self.d <= 0.0)
-            if len(ci):
-                tighten(ci, pi)
-        return np.all(self.d > 0.0, axis=1)
+    def free(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """Is each configuration (of ``rows``; all by default) free of self-collision? shape (len(rows),)."""
+        d = self.d if rows is None else self.d[rows]
+        ci, pi = np.nonzero(d <= 0.0)
+        if len(ci):
+            self._refine(ci if rows is None else rows[ci], pi)
+            d = self.d if rows is None else self.d[rows]
+        return np.all(d > 0.0, axis=1)
 
     def connected(self, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Is the straight motion from Q[i] to Q[j] free of self-collision? shape (len(i),).
 
         Certified when ``d_i + d_j > L_a + L_b`` for every pair (module docstring), with
         ``margin`` [m] of extra clearance demanded on each side. Where the current bounds do
-        not certify, they are tightened: from recorded exact distances first, then by coal.
+        not certify, they are refined by coal.
         """
         if self.d.shape[1] == 0:
             return np.ones(len(i), dtype=bool)
         L = self._owner.relative_motion(self.Q[j] - self.Q[i])
         ok = self.d[i] + self.d[j] - 2.0 * margin > L
-        for tighten in (self._bound, self._refine):
-            bad_k, bad_p = np.nonzero(~ok)
-            if len(bad_k) == 0:
-                break
-            tighten(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]))
+        bad_k, bad_p = np.nonzero(~ok)
+        if len(bad_k):
+            self._refine(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]))
             ok[bad_k, bad_p] = self.d[i[bad_k], bad_p] + self.d[j[bad_k], bad_p] - 2.0 * margin > L[bad_k, bad_p]
         return ok.all(axis=1)

@@ -279,6 +279,7 @@ class ElasticStrip:
         self._updates = 0
         self._Q = self.plan.at(self._u)
         self._eval = None
+        self._cert: Certificate | None = None  # the last adopted certificate (its exact distances anchor the next)
         self._valid = False  # whether the current strip was certified by the last update
         self.servo.reset(self._u)
 
@@ -443,13 +444,13 @@ class ElasticStrip:
         return cert, False
 
     def _certify(self, Q: np.ndarray, u: np.ndarray, world: ObstacleSet, p: StripParams) -> Certificate:
-        return self.certifier.certify(Q, u, world, p, onto_task=self.servo.onto_task)
+        return self.certifier.certify(Q, u, world, p, onto_task=self.servo.onto_task, prior=self._cert)
 
     def _report(
         self, cert: Certificate, held: bool, removals: int, world: ObstacleSet, p: StripParams, t0: float
     ) -> StripState:
         """Adopt ``cert``'s strip, evaluate it for the next update's forces, and say how it stands."""
-        self._Q, self._u = cert.Q, cert.u
+        self._Q, self._u, self._cert = cert.Q, cert.u, cert
         self._eval = self._evaluate(self._Q, world, p, kin=cert.kin, self_terms=cert.self_distance.capsule)
         bubbles = cert.hulls.bubbles()
         valid = cert.valid

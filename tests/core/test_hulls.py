@@ -42,6 +42,47 @@ def test_spine_ends_stay_within_the_rotation_bound(robot_name, request):
         assert np.all(deviation <= rotation_bound(L, chord) + 1e-9)
 
 
+@pytest.mark.parametrize("robot_name", ["mobile_ur5", "panda", "ur5"])
+def test_the_lever_bound_holds_and_is_tighter_than_the_chain_lengths(robot_name, request):
+    """chord_deviation with the end configurations' Jacobians (each joint's real lever) bounds
+    every spine end's true deviation from its chord, and is never looser than the chain lengths."""
+    from estrip_core.kinematics import BatchKinematics
+    from estrip_core.spines import world_ends
+
+    robot = request.getfixturevalue(robot_name)
+    model, sp = robot.model, robot.spines
+    data = model.createData()
+    rng = np.random.default_rng(7)
+    bound = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
+    batch = BatchKinematics(robot, 2)
+    lo, hi = np.maximum(robot.lower, -3), np.minimum(robot.upper, 3)
+    tighter = []
+    for _ in range(60):
+        q0 = rng.uniform(lo, hi)
+        q1 = np.clip(q0 + rng.normal(size=model.nq) * rng.choice([0.02, 0.1, 0.3, 1.0]), lo, hi)
+        Q = np.stack([q0, q1])
+        kin = batch.compute(Q, jacobians=True)
+        A, B = world_ends(sp, kin.joint_pos, kin.joint_rot)
+        X = np.concatenate([A, B], axis=1)
+        tight = bound.chord_deviation(Q, X, np.array([0]), np.array([1]), kin.J)[0]
+        loose = bound.chord_deviation(Q, X, np.array([0]), np.array([1]))[0]
+        s = np.linspace(0, 1, 301)
+        path = []
+        for si in s:
+            pin.forwardKinematics(model, data, q0 + si * (q1 - q0))
+            path.append(
+                [data.oMi[int(j)].act(x) for j, x in zip(np.r_[sp.joint, sp.joint], np.r_[sp.a, sp.b], strict=True)]
+            )
+        path = np.array(path)
+        lin = path[0][None] + s[:, None, None] * (path[-1] - path[0])[None]
+        deviation = np.linalg.norm(path - lin, axis=-1).max(axis=0)
+        assert np.all(deviation <= tight + 1e-9), np.max(deviation - tight)
+        assert np.all(tight <= loose + 1e-12)
+        moved = loose > 1e-4
+        tighter.append(np.median(tight[moved] / loose[moved]) if moved.any() else 1.0)
+    assert np.median(tighter) < 0.8, "the levers must be a real improvement on the chain lengths"
+
+
 def test_rotation_bound_is_zero_for_pure_translation(mobile_ur5):
     q0 = mobile_ur5.q_nominal.copy()
     q1 = q0.copy()

@@ -95,10 +95,13 @@ def test_rim_of_a_body_whose_spine_starts_at_its_joint_is_bounded(n_joints):
 
 
 @pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
-def test_bounds_from_recorded_distances_stay_below_the_real_distance(name):
-    """d(q') - rel . |q - q'| (the reuse of exact distances) never exceeds coal's distance between
-    the real meshes at q, and near q' it is nearly as tight as a fresh computation."""
+def test_anchored_bounds_stay_below_the_real_distance(name):
+    """d(q') - rel . |q - q'| (an anchor's exact distance reused at a nearby configuration) never
+    exceeds coal's distance between the real meshes at q, and near q' it is nearly as tight as a
+    fresh computation."""
     from estrip_core.kinematics import BatchKinematics
+    from estrip_core.selfcollision import Anchors
+    from estrip_core.spines import world_ends
 
     robot = load_robot(name)
     sc = SelfCollision(robot)
@@ -108,15 +111,17 @@ def test_bounds_from_recorded_distances_stay_below_the_real_distance(name):
     rng = np.random.default_rng(3)
     lo, hi = np.maximum(robot.lower, -3.0), np.minimum(robot.upper, 3.0)
     kin = BatchKinematics(robot, 8)
-    every = np.arange(sc.count)
+    every, row = np.arange(sc.count), np.zeros(sc.count, dtype=int)
     tight, checked = 0, 0
     for _ in range(25):
         q0 = rng.uniform(lo, hi)[None]
-        kin.compute(q0, jacobians=False)
-        exact0 = sc._exact(q0, kin, np.zeros(sc.count, dtype=int), every)  # recorded as samples
+        exact0 = sc.exact(q0, row, every)
+        anchors = Anchors(sc.anchor_joints(q0, row, every)[None], exact0[None])
         for scale in (0.002, 0.02, 0.2, 1.0):
             q = np.clip(q0 + rng.normal(size=q0.shape) * scale, lo, hi)
-            bound = sc.sampled_bound(q, np.zeros(sc.count, dtype=int), every)
+            k = kin.compute(q, jacobians=False)
+            A, B = world_ends(robot.spines, k.joint_pos, k.joint_rot)
+            bound = sc.distances(q, A, B, anchors).d[0]
             pin.forwardKinematics(model, data, q[0])
             pin.updateGeometryPlacements(model, data, gm, gd)
             real = np.array([pin.computeDistance(gm, gd, k).min_distance for k in index])

@@ -148,3 +148,26 @@ def test_spacing_is_rederived_from_the_plan_after_insertion(mobile_ur5):
     expected_pts = joint_points(mobile_ur5, strip.plan_at(u))
     d = strip._plan_spacing(u)
     np.testing.assert_allclose(d[:, : expected_pts.shape[1]], forces.plan_spacing(expected_pts), atol=1e-12)
+
+
+def test_incremental_insertion_certifies_what_a_fresh_certificate_does(mobile_ur5):
+    """Midpoints inserted round by round (only their kinematics, hulls and bounds computed) give
+    the connectedness a certificate of the final sequence computed from scratch gives."""
+    from estrip_core.certificate import Certifier
+
+    robot = mobile_ur5
+    q0 = robot.q_nominal.copy()
+    q1 = q0.copy()
+    q1[0] += 2.0
+    q1[3] += 1.2
+    ball = Obstacle(name="ball", shape="sphere", radius=0.25, position=np.array([1.0, 0.55, 0.6]))
+    world = ObstacleSet.from_obstacles([ball])
+    u = np.linspace(0, 1, 6)
+    Q = q0 + u[:, None] * (q1 - q0)
+    certifier = Certifier(robot)
+    grown = certifier.certify(Q, u, world, StripParams(min_configs=2, insert_rounds=4))
+    assert grown.insertions > 0, "the case must insert"
+    fresh = Certifier(robot).certify(grown.Q, grown.u, world, StripParams(min_configs=2, insert_rounds=0))
+    np.testing.assert_array_equal(grown.connected, fresh.connected)
+    np.testing.assert_allclose(grown.A, fresh.A, atol=1e-12)
+    np.testing.assert_allclose(grown.kin.J, fresh.kin.J, atol=1e-12)

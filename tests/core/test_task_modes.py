@@ -184,7 +184,7 @@ def test_task_suspended_while_a_joint_limit_blocks_it_and_resumed_after(panda):
     _, _, _, states = run(scene, check=no_obstacle_on_the_task_path)
     assert all(s.valid for _, s in states), "suspended or not, the strip stays certified"
     frame = scene.task.frame
-    blocked = [(t, s) for t, s in states if 0.5 <= t <= 2.5]
+    blocked = [(t, s) for t, s in states if 0.5 <= t <= 2.2]  # the ball presses until 2.2 s
     worst_rot = 0.0
     for t, s in blocked:
         assert s.status == "task_suspended", f"t={t}: the blocked task must be reported"

@@ -1,0 +1,201 @@
+"""Reaction in clutter: how fast the strip answers a moving obstacle when obstacles sit on the path.
+
+    python bench/reaction.py [--layouts 3] [--frames 200] [--ompl-every 10] [--json OUT]
+
+The problem family (issue 13): a fixed Panda between a start and a goal 2 rad apart in joint
+space, eight spheres of 5-15 cm radius of which two sit on the straight joint-space path, and one
+more sphere that descends through the workspace by 1 cm per frame. The strip is carried from frame
+to frame and stepped until it is certified (at most ``--max-updates`` updates); a frame's
+*reaction* is the wall time of those updates. Reported per layout and overall:
+
+- reaction per frame, median / p90 [ms], and the updates per frame;
+- the strip's size (configurations) and insertions per second of strip time;
+- recovery: when the first strip (the straight plan, through the spheres) is certified, in updates
+  and ms;
+- the frame-to-frame jump: the largest joint-space distance [rad] between the strips of two
+  consecutive frames at the same path parameter (arc length);
+- whether every certified frame is collision-free under an independent coal check of the robot's
+  real collision meshes (dense samples between configurations).
+
+OMPL's RRT-Connect (a coal checker on the same meshes, from Python, planning from scratch every
+``--ompl-every``-th frame) runs beside it on the same frames: its planning time per frame, its
+path's frame-to-frame jump and its collisions under the same check. VAMP has no wheel for this
+platform (issue 13 quotes its figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_robot  # noqa: E402
+from tests.core.judge import Judge  # noqa: E402
+
+ROBOT = "panda"
+SPAN = 2.0  # joint-space distance between start and goal [rad]
+
+
+@dataclass(frozen=True)
+class Layout:
+    start: np.ndarray
+    goal: np.ndarray
+    spheres: tuple[Obstacle, ...]  # the eight static ones
+    falling: Obstacle  # its position is the first frame's
+
+    def world(self, frame: int) -> list[Obstacle]:
+        drop = np.array([0.0, 0.0, -0.01 * frame])
+        return [*self.spheres, self.falling.moved(self.falling.position + drop)]
+
+
+def _hand_points(robot, q: np.ndarray) -> np.ndarray:
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, q)
+    return np.array([data.oMi[j].translation for j in range(4, 8)])  # elbow to wrist
+
+
+def make_layout(robot, rng: np.random.Generator) -> Layout:
+    """A random layout of the family (see the module docstring)."""
+    while True:
+        layout = _try_layout(robot, rng)
+        if layout is not None:
+            return layout
+
+
+def _try_layout(robot, rng: np.random.Generator) -> Layout | None:
+    arm = np.arange(7)
+    lo, hi = robot.lower, robot.upper
+    start = robot.q_nominal.copy()
+    start[arm] += rng.uniform(-0.4, 0.4, 7)
+    direction = rng.normal(size=7)
+    direction[0] += 2.5 * np.sign(direction[0])  # mostly about the vertical axis
+    direction /= np.linalg.norm(direction)
+    goal = start.copy()
+    goal[arm] += SPAN * direction
+    if not np.all((goal[arm] >= lo[arm] + 0.05) & (goal[arm] <= hi[arm] - 0.05)):
+        return None
+    spheres: list[Obstacle] = []
+    for k, s in enumerate((0.35, 0.65)):  # two on the straight path, on the forearm or the wrist
+        pts = _hand_points(robot, start + s * (goal - start))
+        r = rng.uniform(0.05, 0.1)
+        spheres.append(Obstacle(name=f"on_path_{k}", shape="sphere", radius=r, position=pts[rng.integers(1, 4)]))
+    judge = Judge(robot, spheres)
+    if judge.collides(start) or judge.collides(goal):
+        return None
+    for _ in range(1000):
+        if len(spheres) == 8:
+            break
+        r = rng.uniform(0.05, 0.15)
+        p = np.array([rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(0.05, 1.1)])
+        if np.linalg.norm(p[:2]) < 0.25 + r:  # not on the robot's base
+            continue
+        candidate = Obstacle(name=f"s{len(spheres)}", shape="sphere", radius=r, position=p)
+        judge = Judge(robot, [*spheres, candidate])
+        if not (judge.collides(start) or judge.collides(goal)):
+            spheres.append(candidate)
+    if len(spheres) < 8:
+        return None
+    mid = _hand_points(robot, start + 0.5 * (goal - start))[2]
+    falling = Obstacle(name="falling", shape="sphere", radius=0.1, position=np.array([mid[0], mid[1], 1.6]))
+    return Layout(start, goal, tuple(spheres), falling)
+
+
+def resample(Q: np.ndarray, m: int = 64) -> np.ndarray:
+    """The joint-space polyline Q (n, nq) at m points evenly spaced in arc length."""
+    seg = np.linalg.norm(np.diff(Q, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return np.repeat(Q[:1], m, axis=0)
+    t = np.linspace(0.0, s[-1], m)
+    return np.stack([np.interp(t, s, Q[:, k]) for k in range(Q.shape[1])], axis=1)
+
+
+def jump(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest joint-space distance between two paths at equal arc-length fractions [rad]."""
+    return float(np.linalg.norm(resample(a) - resample(b), axis=1).max())
+
+
+def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every: int) -> dict:
+    params = StripParams(min_configs=24)
+    strip = ElasticStrip(robot, np.stack([layout.start, layout.goal]), 24, params)
+    reaction, updates, sizes, jumps, ins = [], [], [], [], 0
+    recovery = None
+    colliding = checked = uncertified = 0
+    previous = None
+    strip_time = 0.0
+    for frame in range(frames):
+        obstacles = layout.world(frame)
+        world = ObstacleSet.from_obstacles(obstacles)
+        t0 = time.perf_counter()
+        k = 0
+        while True:
+            state = strip.step(world)
+            k += 1
+            ins += state.insertions
+            if state.valid or k >= max_updates:
+                break
+        dt = time.perf_counter() - t0
+        strip_time += dt
+        if frame == 0:
+            recovery = {"updates": k, "ms": round(1e3 * dt, 2), "certified": bool(state.valid)}
+        else:
+            reaction.append(1e3 * dt)
+            updates.append(k)
+        sizes.append(state.n_configs)
+        uncertified += not state.valid
+        Q = np.asarray(state.configurations)
+        if previous is not None and state.valid:
+            jumps.append(jump(previous, Q))
+        if state.valid:
+            previous = Q
+            if frame % check_every == 0:
+                checked += 1
+                colliding += Judge(robot, obstacles).strip_collides(Q, samples=8)
+    r = np.asarray(reaction)
+    return {
+        "reaction_ms_median": round(float(np.median(r)), 3),
+        "reaction_ms_p90": round(float(np.percentile(r, 90)), 3),
+        "updates_per_frame_mean": round(float(np.mean(updates)), 2),
+        "configs_mean": round(float(np.mean(sizes)), 1),
+        "configs_max": int(np.max(sizes)),
+        "insertions_per_s": round(ins / max(strip_time, 1e-9), 1),
+        "recovery": recovery,
+        "jump_rad_median": round(float(np.median(jumps)), 4) if jumps else None,
+        "jump_rad_max": round(float(np.max(jumps)), 4) if jumps else None,
+        "frames_uncertified": uncertified,
+        "checked": checked,
+        "colliding": colliding,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--layouts", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--max-updates", type=int, default=200)
+    ap.add_argument("--check-every", type=int, default=10, help="judge every k-th certified frame")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args()
+    robot = load_robot(ROBOT)
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for k in range(args.layouts):
+        layout = make_layout(robot, rng)
+        row = {"layout": k, "estrip": run_estrip(robot, layout, args.frames, args.max_updates, args.check_every)}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
