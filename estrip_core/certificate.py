@@ -19,8 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .exact import ExactClearance
 from .hulls import MAX_LEVEL, ProtectiveHulls
-from .kinematics import BatchKinematics, KinematicsBatch, MotionBound
+from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, joint_kinds, support_matrix
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import Robot
@@ -44,6 +45,7 @@ class Certificate:
         connected: whether pair (i, i+1) is connected, shape (n-1,).
         insertions: midpoints inserted.
         self_distance: lower bounds of the self-collision pairs' distances, shape (n, P).
+        edges: which consecutive pairs are motions (see :meth:`Certifier.certify`), shape (n-1,).
     """
 
     Q: np.ndarray
@@ -55,6 +57,7 @@ class Certificate:
     connected: np.ndarray
     insertions: int
     self_distance: SelfDistances
+    edges: np.ndarray | None = None
 
     @property
     def valid(self) -> bool:
@@ -97,20 +100,14 @@ class Certifier:
         self.radius = sp.radius
         self.motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.self_collision = SelfCollision(robot)
+        self.exact = ExactClearance(robot, self.self_collision.hull_model)
+        # Revolute joints (velocity index) moving each body: their rates bound its angular speed.
+        revolute = np.array([kind == "revolute" for kind in joint_kinds(robot.model)])
+        self._turns = (support_matrix(robot.model)[sp.joint] > 0) & revolute[None, :]  # (S, nv)
 
     def spine_ends(self, kin: KinematicsBatch) -> tuple[np.ndarray, np.ndarray]:
         """Spine ends in the world, shape (n, S, 3) each [m]."""
         return world_ends(self.robot.spines, kin.joint_pos, kin.joint_rot)
-
-    def delta(
-        self, Q: np.ndarray, J: np.ndarray, A: np.ndarray, B: np.ndarray, i: np.ndarray, j: np.ndarray
-    ) -> np.ndarray:
-        """Rotation bound of each spine for each motion Q[i] -> Q[j], shape (P, S) [m]: how far
-        the body strays from the straight interpolation of its spine (§2.4). ``J``: the
-        configurations' joint Jacobians (n, 6, nv), which make the bound tight."""
-        S = A.shape[1]
-        dev = self.motion.chord_deviation(Q, np.concatenate([A, B], axis=1), i, j, J)  # (P, 2S): both ends
-        return np.maximum(dev[:, :S], dev[:, S:])
 
     def _pairs(
         self,
@@ -124,13 +121,42 @@ class Certifier:
         j: np.ndarray,
         margin: float = 0.0,
     ) -> np.ndarray:
-        """Connectedness of the motions Q[i] -> Q[j] (hulls and self-collision), shape (P,)."""
-        ok, _ = hulls.connected(i, j, self.delta(Q, kin.J, A, B, i, j), margin)
+        """Connectedness of the motions Q[i] -> Q[j] (hulls and self-collision), shape (P,).
+
+        A spine whose bubbles do not certify the motion gets the exact test of
+        :mod:`estrip_core.exact`, ``d_i + d_j - 2 margin > L``, with the body's exact clearances.
+        """
+        S = A.shape[1]
+        dev, arc = self.motion.bounds(Q, np.concatenate([A, B], axis=1), i, j, kin.J)
+        ok, level = hulls.connected(i, j, np.maximum(dev[:, :S], dev[:, S:]), margin)
+        if not ok.all():
+            p, s = np.nonzero(level < 0)
+            d_i = self._exact(Q, hulls, i[p], s)
+            d_j = self._exact(Q, hulls, j[p], s)
+            turn = np.einsum("ks,ks->k", np.abs(Q[j[p]] - Q[i[p]]), self._turns[s].astype(float))
+            L = np.maximum(arc[p, s], arc[p, S + s]) + self.radius[s] * turn
+            passed = d_i + d_j - 2.0 * margin > L
+            level[p[passed], s[passed]] = hulls.max_level + 1  # certified by the exact distances
+            ok = (level >= 0).all(axis=1)
         return ok & self_d.connected(i, j, margin)
+
+    def _exact(self, Q: np.ndarray, hulls: ProtectiveHulls, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
+        """The bodies' exact clearances (:mod:`estrip_core.exact`), computed once per entry."""
+        todo = np.isnan(hulls.exact[ci, si])
+        if todo.any():
+            key = np.unique(ci[todo] * hulls.exact.shape[1] + si[todo])
+            c, s = np.divmod(key, hulls.exact.shape[1])
+            hulls.exact[c, s] = self.exact.distances(Q, hulls.A, hulls.B, c, s, hulls.obstacles)
+        return hulls.exact[ci, si]
 
     def _free(self, hulls: ProtectiveHulls, self_d: SelfDistances, rows: np.ndarray) -> np.ndarray:
         """Is each configuration of ``rows`` free by itself (hulls and self-collision)? shape (len(rows),)."""
-        free, _ = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])))
+        Q = self_d.Q
+        free, level = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])))
+        if not free.all():
+            p, s = np.nonzero(level < 0)
+            level[p, s] = np.where(self._exact(Q, hulls, rows[p], s) > 0.0, hulls.max_level + 1, -1)
+            free = (level >= 0).all(axis=1)
         return free & self_d.free(rows)
 
     def certify(
@@ -141,22 +167,34 @@ class Certifier:
         params: StripParams,
         onto_task: OntoTask | None = None,
         prior: Certificate | None = None,
+        anchors: Anchors | None = None,
+        edges: np.ndarray | None = None,
+        margin: float = 0.0,
     ) -> Certificate:
         """Hulls and connectivity of ``Q`` in ``world``, inserting midpoints where hulls are
         disconnected (``params.insert_rounds`` rounds, up to ``params.max_configs``).
 
         Each round computes only what is new: the inserted midpoints' kinematics, hulls and
-        self-collision bounds, and the two pairs that replace each split one. ``prior``: an
-        earlier certificate of (mostly) the same configurations, matched by path parameter, whose
-        exact self-collision distances anchor this one's bounds (so coal is rarely called).
+        self-collision bounds, and the two pairs that replace each split one.
+
+        Args:
+            prior: an earlier certificate of (mostly) the same configurations, matched by path
+                parameter, whose exact self-collision distances anchor this one's bounds (so coal
+                is rarely called); or ``anchors``, one row per configuration.
+            edges: which consecutive pairs are motions to certify, shape (n-1,) bool (None: all).
+                The others (between independent motions laid end to end, as a planner checks
+                many edges at once) are reported connected and never split.
+            margin: extra clearance [m] every certified motion keeps.
         """
         Q = np.asarray(Q, dtype=float)
         kin = self.kin.compute(Q, jacobians=True)  # Jacobians too: the strip's evaluation reuses them
         A, B = self.spine_ends(kin)
         hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL)
-        self_d = self.self_collision.distances(Q, A, B, _inherit(prior, Q, u))
-        i = np.arange(len(Q) - 1)
-        connected = self._pairs(Q, kin, A, B, hulls, self_d, i, i + 1)
+        self_d = self.self_collision.distances(Q, A, B, anchors if anchors is not None else _inherit(prior, Q, u))
+        is_edge = np.ones(len(Q) - 1, dtype=bool) if edges is None else np.asarray(edges, dtype=bool).copy()
+        i = np.flatnonzero(is_edge)
+        connected = np.ones(len(Q) - 1, dtype=bool)
+        connected[i] = self._pairs(Q, kin, A, B, hulls, self_d, i, i + 1, margin)
         inserted = 0
         for _ in range(params.insert_rounds):
             room = params.max_configs - len(Q)
@@ -184,21 +222,27 @@ class Certifier:
                 np.linalg.norm(mid - Q[bad], axis=1) <= np.linalg.norm(mid - Q[bad + 1], axis=1), bad, bad + 1
             )
             self_mid = self.self_collision.distances(mid, A_mid, B_mid, self_d.anchors.take(near))
-            at = bad + 1
-            Q = np.insert(Q, at, mid, axis=0)
-            u = np.insert(u, at, u_mid)
-            kin = kin.insert(at, kin_mid)
-            A, B = np.insert(A, at, A_mid, axis=0), np.insert(B, at, B_mid, axis=0)
-            hulls = hulls.insert(at, A_mid, B_mid)
-            self_d = self_d.insert(at, Q, self_mid)
+            at = bad + 1  # each midpoint goes right after its pair's first configuration
+            order = np.insert(np.arange(len(Q)), at, len(Q) + np.arange(len(bad)))
+            Q = np.concatenate([Q, mid])[order]
+            u = np.concatenate([u, u_mid])[order]
+            kin = kin.merged(kin_mid, order)
+            hulls = hulls.merged(A_mid, B_mid, order)
+            A, B = hulls.A, hulls.B
+            self_d = self_d.merged(self_mid, Q, order)
             # Pair k of the old sequence is pair k + (splits before k) of the new one; a split
             # pair becomes two, both checked now; every other pair keeps its answer.
             first = bad + np.arange(len(bad))
             connected = np.insert(connected, at, False)
+            is_edge = np.insert(is_edge, at, True)
             check = np.concatenate([first, first + 1])
-            connected[check] = self._pairs(Q, kin, A, B, hulls, self_d, check, check + 1)
+            connected[check] = self._pairs(Q, kin, A, B, hulls, self_d, check, check + 1, margin)
             inserted += len(bad)
-        return Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d)
+        return Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d, is_edge)
+
+    def free(self, cert: Certificate, rows: np.ndarray) -> np.ndarray:
+        """Is each configuration ``rows`` of ``cert`` free by itself? shape (len(rows),)."""
+        return self._free(cert.hulls, cert.self_distance, rows)
 
     def connected(self, cert: Certificate, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Are configurations i[p] and j[p] of ``cert`` connected, with ``margin`` [m] to spare?

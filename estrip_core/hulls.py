@@ -166,22 +166,28 @@ class ProtectiveHulls:
         # Bubble radii of every level, level L in columns _offset(L) .. _offset(L + 1) - 1 (NaN: not computed).
         self._store = np.full((n, S, _offset(max_level + 1)), np.nan)
         self.level = np.zeros((n, S), dtype=np.int64)  # finest level requested per (config, spine), for display
+        #: Exact clearance [m] of each body, where the certificate asked for it (NaN: not computed).
+        self.exact = np.full((n, S), np.nan)
 
     def take(self, idx: np.ndarray) -> ProtectiveHulls:
         """The hulls of configurations ``idx`` only, with every bubble already computed."""
         out = ProtectiveHulls(self.A[idx], self.B[idx], self.r, self.obstacles, self.max_level)
         out._store = self._store[idx]
         out.level = self.level[idx]
+        out.exact = self.exact[idx]
         return out
 
-    def insert(self, at: np.ndarray, A: np.ndarray, B: np.ndarray) -> ProtectiveHulls:
-        """These hulls with those of configurations with spine ends ``A``, ``B`` (k, S, 3) inserted
-        before indices ``at`` (``np.insert`` semantics); the bubbles computed so far are kept."""
-        out = ProtectiveHulls(
-            np.insert(self.A, at, A, axis=0), np.insert(self.B, at, B, axis=0), self.r, self.obstacles, self.max_level
-        )
-        out._store = np.insert(self._store, at, np.nan, axis=0)
-        out.level = np.insert(self.level, at, 0, axis=0)
+    def merged(self, A: np.ndarray, B: np.ndarray, order: np.ndarray) -> ProtectiveHulls:
+        """These hulls and those of k more configurations with spine ends ``A``, ``B`` (k, S, 3),
+        in the row order ``order`` of the n + k rows (new rows are n..n+k-1); the bubbles
+        computed so far are kept."""
+        A_all = np.concatenate([self.A, A])[order]
+        B_all = np.concatenate([self.B, B])[order]
+        out = ProtectiveHulls(A_all, B_all, self.r, self.obstacles, self.max_level)
+        k = len(A)
+        out._store = np.concatenate([self._store, np.full((k, *self._store.shape[1:]), np.nan)])[order]
+        out.level = np.concatenate([self.level, np.zeros((k, self.level.shape[1]), np.int64)])[order]
+        out.exact = np.concatenate([self.exact, np.full((k, self.exact.shape[1]), np.nan)])[order]
         return out
 
     @staticmethod

@@ -48,18 +48,18 @@ class KinematicsBatch:
             None if self.M is None else self.M[idx],
         )
 
-    def insert(self, at: np.ndarray, other: KinematicsBatch) -> KinematicsBatch:
-        """These configurations with ``other``'s inserted before indices ``at`` (``np.insert``
-        semantics); a field either lacks is dropped."""
+    def merged(self, other: KinematicsBatch, order: np.ndarray) -> KinematicsBatch:
+        """These configurations and ``other``'s, in the row order ``order`` of the n + k rows
+        (``other``'s are n..n+k-1); a field either lacks is dropped."""
 
-        def ins(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
-            return None if a is None or b is None else np.insert(a, at, b, axis=0)
+        def merge(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None or b is None else np.concatenate([a, b])[order]
 
         return KinematicsBatch(
-            np.insert(self.joint_pos, at, other.joint_pos, axis=0),
-            np.insert(self.joint_rot, at, other.joint_rot, axis=0),
-            ins(self.J, other.J),
-            ins(self.M, other.M),
+            np.concatenate([self.joint_pos, other.joint_pos])[order],
+            np.concatenate([self.joint_rot, other.joint_rot])[order],
+            merge(self.J, other.J),
+            merge(self.M, other.M),
         )
 
 
@@ -194,13 +194,14 @@ def _arc_length(C, root_idx, root_axes, moved_by_root, J, Q, X, a, b, k):
 
 
 @jit
-def _deviation_kernel(C, root_idx, root_axes, moved_by_root, J, Q, X, i, j, out):
+def _deviation_kernel(C, root_idx, root_axes, moved_by_root, J, Q, X, i, j, out, arc):
     for p in range(i.shape[0]):
         a, b = i[p], j[p]
         for k in range(X.shape[1]):
             L = _arc_length(C, root_idx, root_axes, moved_by_root, J, Q, X, a, b, k)
             c2 = (X[b, k, 0] - X[a, k, 0]) ** 2 + (X[b, k, 1] - X[a, k, 1]) ** 2 + (X[b, k, 2] - X[a, k, 2]) ** 2
             out[p, k] = 0.5 * math.sqrt(max(L * L - c2, 0.0))
+            arc[p, k] = L
 
 
 class MotionBound:
@@ -234,6 +235,12 @@ class MotionBound:
     def chord_deviation(
         self, Q: np.ndarray, X: np.ndarray, i: np.ndarray, j: np.ndarray, J: np.ndarray | None = None
     ) -> np.ndarray:
+        """:meth:`bounds`' deviations only."""
+        return self.bounds(Q, X, i, j, J)[0]
+
+    def bounds(
+        self, Q: np.ndarray, X: np.ndarray, i: np.ndarray, j: np.ndarray, J: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """How far each point's true path strays from its chord, for the motions Q[i] -> Q[j].
 
         ``sqrt(L^2 - c^2) / 2`` (:func:`hulls.rotation_bound`) with L the path-length bound and c
@@ -246,9 +253,11 @@ class MotionBound:
                 (None: the chain lengths, :meth:`arc_length`).
 
         Returns:
-            shape (P, n_pts) [m].
+            (deviation, L), both shape (P, n_pts) [m]: L is also a bound on the point's speed
+            over the whole motion (per unit of the motion parameter).
         """
         out = np.empty((len(i), X.shape[1]))
+        arc = np.empty((len(i), X.shape[1]))
         _deviation_kernel(
             self.C,
             self.root_idx,
@@ -260,8 +269,9 @@ class MotionBound:
             np.ascontiguousarray(i, dtype=np.int64),
             np.ascontiguousarray(j, dtype=np.int64),
             out,
+            arc,
         )
-        return out
+        return out, arc
 
     def arc_length(self, dQ: np.ndarray) -> np.ndarray:
         """Path-length bounds [m] for joint steps ``dQ`` (P, nv) from the chain lengths alone

@@ -63,14 +63,25 @@ class StripParams:
     task_tolerance_rot: float = 0.01
     """Task-frame orientation error [rad] (base mode: heading) above which the task is reported
     suspended (blocked)."""
-    replan_after: int = 10
-    """Consecutive uncertified updates before the global planner is started; 0 disables it."""
+    replan_after: int = 2
+    """Consecutive uncertified updates before the planner is started; 0 disables it."""
     replan_budget: float = 30.0
     """Planner time [s] before a replanning attempt gives up."""
     replan_slice: float = 0.004
     """Planner time per strip update [s]: planning runs in slices, the updates go on."""
-    replan_margin: float = 0.04
-    """Clearance [m] the planned path's spines keep from obstacles."""
+    replan_margin: float = 0.01
+    """Extra clearance [m] every motion the planner adds keeps (less next to an obstacle already
+    closer than twice this)."""
+    route_share: float = 0.05
+    """Fraction of the strip's update time spent on alternative routes (candidate checks and
+    background searches), in [0, 1); 0 switches them off."""
+    route_hysteresis: float = 0.1
+    """A candidate route replaces the strip only when it is shorter by this fraction ..."""
+    route_gain: float = 0.05
+    """... and by at least this much joint-space length [m and rad together]."""
+    explore_ratio: float = 1.5
+    """The planner searches an alternative route in the background while the certified strip is
+    longer than this many times the straight motion to its goal (0: never)."""
 
     def __post_init__(self) -> None:
         positive = {"d0", "d0_self", "step", "max_step", "task_ramp", "replan_budget", "replan_slice"}
@@ -88,9 +99,11 @@ class StripParams:
             if v < 0 or (f.name in positive and v == 0):
                 raise ParameterError(f"{f.name} must be {'> 0' if f.name in positive else '>= 0'}, got {v}")
             object.__setattr__(self, f.name, float(v))
-        for name in ("k_task", "task_ramp"):
+        for name in ("k_task", "task_ramp", "route_hysteresis"):
             if getattr(self, name) > 1.0:
                 raise ParameterError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.route_share >= 1.0:
+            raise ParameterError(f"route_share must be in [0, 1), got {self.route_share}")
         for name in ("task_suspend", "task_yield"):
             if self.task_resume < getattr(self, name):
                 raise ParameterError(f"task_resume ({self.task_resume}) must be >= {name} ({getattr(self, name)})")

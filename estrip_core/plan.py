@@ -7,10 +7,13 @@ the strip sit on it by a path parameter ``u`` in [0, 1] (arc length in joint spa
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .errors import SceneError
 from .robot import Robot
+from .status import RouteOrigin
 
 
 def check_path(robot: Robot, path) -> np.ndarray:
@@ -65,3 +68,53 @@ class PlannedPath:
     @property
     def goal(self) -> np.ndarray:
         return self.waypoints[-1]
+
+
+@dataclass(frozen=True)
+class Route:
+    """The joint-space path the strip currently follows, from the robot's configuration to the
+    goal: the scene's plan at first, then whatever route the strip switched to (a planner's path,
+    a shortcut of itself). Its own waypoints are the "initial, unmodified trajectory" of the
+    contraction force (§2.5); each waypoint also has a parameter on the scene's plan, the
+    reference of the posture and the task, which never changes.
+
+    Attributes:
+        path: the route's waypoints, by their own arc-length parameter r.
+        u: the plan parameter of each waypoint, non-decreasing, shape (K,).
+        origin: where it came from.
+    """
+
+    path: PlannedPath
+    u: np.ndarray
+    origin: RouteOrigin
+
+    @staticmethod
+    def of_plan(plan: PlannedPath) -> Route:
+        """The plan itself (r and u coincide)."""
+        return Route(plan, plan.knots.copy(), RouteOrigin.PLAN)
+
+    def plan_parameter(self, r: np.ndarray) -> np.ndarray:
+        """Plan parameters u of route parameters ``r``, shape (len(r),)."""
+        return np.interp(r, self.path.knots, self.u)
+
+
+def monotone(u: np.ndarray, start: float) -> np.ndarray:
+    """``u`` made non-decreasing from ``start`` and ending at 1 (a projection onto the plan of a
+    path that runs from the robot's parameter to the goal), shape of ``u``."""
+    u = np.maximum.accumulate(np.clip(np.asarray(u, dtype=float), start, 1.0))
+    u[0], u[-1] = start, 1.0
+    return np.maximum.accumulate(u)
+
+
+def nearest_parameters(points: np.ndarray, polyline: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    """For each point (k, f) the parameter of its nearest point on the polyline (K, f) whose
+    vertices sit at parameters ``knots`` (K,), shape (k,)."""
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    L2 = np.maximum(np.einsum("sf,sf->s", ab, ab), 1e-18)
+    t = np.clip(np.einsum("ksf,sf->ks", points[:, None, :] - a[None], ab) / L2, 0.0, 1.0)  # (k, S)
+    closest = a[None] + t[..., None] * ab[None]
+    d = np.linalg.norm(points[:, None, :] - closest, axis=2)
+    s = np.argmin(d, axis=1)
+    rows = np.arange(len(points))
+    return knots[s] + t[rows, s] * (knots[s + 1] - knots[s])

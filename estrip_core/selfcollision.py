@@ -133,6 +133,8 @@ class SelfCollision:
         self._rel_joints = [self._rel_joints[k] for k in keep]
         self.count = len(keep)
         self._hulls = _hull_model(gm, self.pairs)
+        #: The collision model with every mesh replaced by its convex hull (primitives kept).
+        self.hull_model = self._hulls
         # The joints each pair's distance depends on (rel_joint, padded with -1): an anchor keeps
         # their values where its exact distance was computed.
         width = max((len(r) for r in self._rel_joints), default=0)
@@ -196,9 +198,7 @@ class SelfCollision:
         _capsule_kernel(A, B, self.pairs, self._sp.radius, d, pa, pb)
         return d, pa, pb
 
-    def distances(
-        self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, anchors: Anchors | None = None
-    ) -> SelfDistances:
+    def distances(self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, anchors: Anchors | None = None) -> SelfDistances:
         """Lower bounds on the distance of every collision pair in every configuration.
 
         Capsule distances and, where given, the Lipschitz bounds of the configurations' anchors
@@ -291,14 +291,17 @@ class SelfDistances:
         out.exact = self.exact[idx]
         return out
 
-    def insert(self, at: np.ndarray, Q: np.ndarray, other: SelfDistances) -> SelfDistances:
-        """These rows with the rows of ``other`` (configurations ``other.Q``) inserted before
-        indices ``at`` (``np.insert`` semantics); ``Q`` is the merged sequence."""
-        ins = lambda a, b: np.insert(a, at, b, axis=0)  # noqa: E731
-        capsule = tuple(ins(a, b) for a, b in zip(self.capsule, other.capsule, strict=True))
-        anchors = Anchors(ins(self.anchors.q, other.anchors.q), ins(self.anchors.d, other.anchors.d))
-        out = SelfDistances(self._owner, Q, ins(self.d, other.d), capsule, anchors)
-        out.exact = ins(self.exact, other.exact)
+    def merged(self, other: SelfDistances, Q: np.ndarray, order: np.ndarray) -> SelfDistances:
+        """These rows and ``other``'s, in the row order ``order`` of the n + k rows (``other``'s
+        are n..n+k-1); ``Q`` is the merged sequence."""
+
+        def merge(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            return np.concatenate([a, b])[order]
+
+        capsule = tuple(merge(a, b) for a, b in zip(self.capsule, other.capsule, strict=True))
+        anchors = Anchors(merge(self.anchors.q, other.anchors.q), merge(self.anchors.d, other.anchors.d))
+        out = SelfDistances(self._owner, Q, merge(self.d, other.d), capsule, anchors)  # type: ignore[arg-type]
+        out.exact = merge(self.exact, other.exact)
         return out
 
     def _refine(self, ci: np.ndarray, pi: np.ndarray) -> None:

@@ -54,3 +54,14 @@ class SearchStatus(_Word):
     PLANNING = "planning"
     FOUND = "found"
     FAILED = "failed"
+
+
+class RouteOrigin(_Word):
+    """Where the route the strip follows came from (``StripState.route``)."""
+
+    PLAN = "plan"
+    """The scene's plan (re-anchored at the robot's configuration)."""
+    PLANNER = "planner"
+    """A path the planner found (a replan, or an alternative route)."""
+    SHORTCUT = "shortcut"
+    """The strip itself, with a run of configurations dropped where the hulls certify the shortcut."""

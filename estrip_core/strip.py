@@ -5,8 +5,14 @@ One update (:meth:`ElasticStrip.step`) is the paper's loop: *evaluate* the force
 configuration (§2.5), *displace* the configurations through the dynamic model (§2.6, Eq. (3),
 or the task's null space, §3), *certify* the deformed strip (§2.4; midpoints inserted where hulls
 are disconnected), *remove* redundant configurations, and *report* a frozen :class:`StripState`.
-The task servo (:mod:`estrip_core.task`), the certificate (:mod:`estrip_core.certificate`) and
-the replanning supervisor (:mod:`estrip_core.supervisor`) are objects of their own.
+Around that loop: the replanning supervisor (:mod:`estrip_core.supervisor`) repairs a strip that
+cannot be certified, and candidate routes (:mod:`estrip_core.routes`) replace it when they are
+certified and cheaper. The task servo (:mod:`estrip_core.task`) and the certificate
+(:mod:`estrip_core.certificate`) are objects of their own.
+
+The strip follows a *route* (:class:`~estrip_core.plan.Route`): the scene's plan at first. Each
+configuration sits on it by a route parameter r, and the route maps r to a parameter u on the
+scene's plan, which stays the reference of the posture and the task whatever route is followed.
 
 Only the owner of an :class:`ElasticStrip` calls :meth:`ElasticStrip.step`; what it returns, a
 frozen :class:`StripState` with read-only arrays, is the only thing that should cross a thread.
@@ -15,7 +21,8 @@ frozen :class:`StripState` with read-only arrays, is the only thing that should 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections import deque
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
@@ -26,13 +33,15 @@ from .certificate import Certificate, Certifier
 from .distance import spine_distances
 from .errors import SceneError
 from .hulls import Bubbles
+from .joints import locked_mask
 from .kinematics import BatchKinematics, KinematicsBatch, support_matrix
 from .obstacles import ObstacleSet
 from .params import StripParams
-from .plan import PlannedPath
+from .plan import PlannedPath, Route, monotone
 from .robot import Robot
+from .routes import Candidate, RouteCredit, cheaper, length, route_cost, shortcut_pairs, shortest_chain
 from .selfcollision import SelfCollision
-from .status import PlannerStatus, Status
+from .status import PlannerStatus, RouteOrigin, SearchStatus, Status
 from .supervisor import ReplanSupervisor
 from .task import Task, TaskReference, make_servo
 
@@ -73,9 +82,12 @@ class StripState:
         task_suspended: per configuration, whether its task is suspended (it yields to an
             obstacle on the task path, or the task is blocked), shape (n,).
         robot_q: the robot's configuration (the strip's first one), shape (nq,).
-        replans: re-initialisations of the strip from a global plan so far.
+        replans: re-initialisations of the strip from a planner's path so far.
         planner: ``"idle"``, ``"planning"``, ``"failed"`` (no plan within the budget; the robot
             holds) or ``"replanned"`` (this update re-initialised the strip).
+        route: where the route the strip follows came from: ``"plan"`` (the scene's),
+            ``"planner"`` or ``"shortcut"`` (see :mod:`estrip_core.routes`).
+        switches: switches to a cheaper candidate route so far (the robot never moves on one).
     """
 
     configurations: np.ndarray
@@ -98,6 +110,8 @@ class StripState:
     robot_q: np.ndarray | None = None
     replans: int = 0
     planner: PlannerStatus = PlannerStatus.IDLE
+    route: RouteOrigin = RouteOrigin.PLAN
+    switches: int = 0
 
     @property
     def n_configs(self) -> int:
@@ -107,8 +121,11 @@ class StripState:
 #: Fraction of an uncertifiable deformation step tried before the previous strip is kept.
 BACKTRACK = 0.1
 
-#: Joint-space spacing of the configurations of a strip re-initialised from a global plan.
-REPLAN_SPACING = 0.1
+#: Planner paths kept as candidate routes.
+KEPT_PATHS = 3
+
+#: After a background search finds nothing, the next waits this many updates.
+EXPLORE_BACKOFF = 200
 
 
 #: Distance of a rotation witness from its joint's axis [m].
@@ -152,10 +169,11 @@ def _finite_world(world: ObstacleSet) -> bool:
 
 @dataclass(frozen=True)
 class _Reference:
-    """The planned path at the strip's parameters (internal)."""
+    """The planned path and the route at the strip's parameters (internal)."""
 
-    spacing: np.ndarray  # (n-1, J) d_j^i of the unmodified trajectory [m]
+    spacing: np.ndarray  # (n-1, J) d_j^i of the unmodified trajectory (the route) [m]
     task: TaskReference  # planned configurations (n, nq) and the planned task there
+    u: np.ndarray  # (n,) the configurations' plan parameters
 
 
 @dataclass
@@ -192,6 +210,8 @@ class ElasticStrip:
         n_configs: number of configurations sampled on the path initially.
         params: gains and limits; by default ``StripParams(min_configs=n_configs)``.
         task: the task the strip keeps (a :class:`Task`, a mode name, or None for ``free``).
+        locked_joints: names of joints held at their planned values, never moved in any mode or
+            replan; None: the robot's gripper joints (fingers), an empty list: none.
     """
 
     def __init__(
@@ -201,14 +221,17 @@ class ElasticStrip:
         n_configs: int = 24,
         params: StripParams | None = None,
         task: Task | str | None = None,
+        locked_joints: list[str] | tuple[str, ...] | None = None,
     ):
-        plan = PlannedPath(robot, path)
+        self.plan = PlannedPath(robot, path)
         if n_configs < 2:
             raise SceneError(f"n_configs must be >= 2, got {n_configs}")
         self.robot = robot
         self.params = params if params is not None else StripParams(min_configs=n_configs)
         self.task = task if isinstance(task, Task) else Task.build(robot, task or "free")
         self.n_initial = int(n_configs)
+        self.locked = locked_mask(robot, locked_joints)
+        """Joints that never move, shape (nq,) bool."""
         model = robot.model
         self.certifier = Certifier(robot, capacity=max(2 * n_configs, 16))
         self._plan_kin = BatchKinematics(robot, capacity=max(2 * n_configs, 16))
@@ -219,74 +242,84 @@ class ElasticStrip:
         self._extra_joint, self._extra_local = _rotation_witnesses(robot)
         self._control_joint = np.concatenate([np.arange(1, model.njoints), self._extra_joint])
         self._lower, self._upper = robot.lower, robot.upper
-        self.servo = make_servo(robot, self.task, plan)
+        self.servo = make_servo(robot, self.task, self.plan, self.locked)
         self.supervisor = ReplanSupervisor(self._search)
-        self._original_plan = plan
-        self._set_plan(plan)
+        A_plan, B_plan = self.certifier.spine_ends(self._plan_kin.compute(self.plan.at(np.linspace(0, 1, 64)), False))
+        # Link-link repulsion acts on pairs whose capsules are apart along the whole plan, and
+        # only once they come closer than they are there: the plan itself feels no force.
+        plan_clear = self._self.capsule_distances(A_plan, B_plan)[0].min(axis=0) if self._self.count else np.zeros(0)
+        self._repel = plan_clear > 0.0
+        self._self_d0_cap = np.where(self._repel, plan_clear, 0.0)
         self.reset()
 
     @property
     def _self(self) -> SelfCollision:
         return self.certifier.self_collision
 
-    def _set_plan(self, plan: PlannedPath) -> None:
-        """Adopt ``plan`` as the planned path: knots, link-link repulsion thresholds."""
-        self.plan = plan
-        self.servo.plan = plan
-        A_plan, B_plan = self.certifier.spine_ends(self._plan_kin.compute(plan.at(np.linspace(0, 1, 64)), False))
-        # Link-link repulsion acts on pairs whose capsules are apart along the whole plan, and
-        # only once they come closer than they are there: the plan itself feels no force.
-        plan_clear = self._self.capsule_distances(A_plan, B_plan)[0].min(axis=0) if self._self.count else np.zeros(0)
-        self._repel = plan_clear > 0.0
-        self._self_d0_cap = np.where(self._repel, plan_clear, 0.0)
-        self._plan_cache: tuple[bytes, _Reference] | None = None
-        self._eval: _Evaluation | None = None
-
     @property
     def path(self) -> np.ndarray:
         """The planned path's waypoints, shape (K, nq)."""
         return self.plan.waypoints
 
-    # -- the planned path -------------------------------------------------------------------
     def plan_at(self, u: np.ndarray) -> np.ndarray:
         """Configurations of the planned path at parameters ``u`` in [0, 1], shape (len(u), nq)."""
         return self.plan.at(u)
 
-    def _reference(self, u: np.ndarray) -> _Reference:
-        """The planned path at the strip's parameters ``u``: spacing, posture and task (cached by u)."""
-        key = u.tobytes()
-        if self._plan_cache is None or self._plan_cache[0] != key:
-            q = self.plan.at(u)
-            kin = self._plan_kin.compute(q, jacobians=False)
-            spacing = forces.plan_spacing(self._control_points(kin))
-            self._plan_cache = (key, _Reference(spacing, self.servo.reference(q, kin)))
-        return self._plan_cache[1]
-
-    def _plan_spacing(self, u: np.ndarray) -> np.ndarray:
-        """d_j^i of the unmodified trajectory for the current configurations (§2.5), (n-1, J)."""
-        return self._reference(u).spacing
-
     def reset(self) -> None:
         """Back to the planned path, sampled with the initial number of configurations."""
-        if self.plan is not self._original_plan:
-            self._set_plan(self._original_plan)
-        self._init_strip(self.n_initial)
+        r = np.linspace(0.0, 1.0, self.n_initial)
+        self._follow(Route.of_plan(self.plan), self.plan.at(r), r)
         self.supervisor.reset()
+        self.switches = 0
+        """Switches to a cheaper candidate route so far."""
+        self.credit = RouteCredit(self.params.route_share)
+        self._paths: deque[np.ndarray] = deque(maxlen=KEPT_PATHS)  # planner paths, candidate routes
+        self._turn = 0  # the next kind of candidate to check
+        self._explorer: planning.RRTConnect | None = None
+        self._explore_wait = 0
+        self._last_update_s = 0.0
 
-    def _init_strip(self, n: int) -> None:
-        self._u = np.linspace(0.0, 1.0, n)
-        self._born = np.full(n, -(10**9))  # update count at each configuration's insertion
+    def _follow(self, route: Route, Q: np.ndarray, r: np.ndarray, cert: Certificate | None = None) -> None:
+        """Make ``Q`` (n, nq) at route parameters ``r`` (n,) the strip, on ``route``."""
+        self.route = route
+        self._Q, self._r = Q, r
+        self._born = np.full(len(Q), -(10**9))  # update count at each configuration's insertion
         self._updates = 0
-        self._Q = self.plan.at(self._u)
-        self._eval = None
-        self._cert: Certificate | None = None  # the last adopted certificate (its exact distances anchor the next)
+        self._eval: _Evaluation | None = None
+        self._cert: Certificate | None = cert  # the last adopted certificate (its exact distances anchor the next)
+        self._connected: np.ndarray | None = None if cert is None else cert.connected  # its pairs
         self._valid = False  # whether the current strip was certified by the last update
-        self.servo.reset(self._u)
+        self._ref_cache: tuple[Route, bytes, _Reference] | None = None
+        if route.origin == RouteOrigin.PLAN and route.path is self.plan:
+            self.servo.reset(route.plan_parameter(r))
 
-    # -- replanning (paper §1) ---------------------------------------------------------------
+    @property
+    def _u(self) -> np.ndarray:
+        """The configurations' plan parameters, shape (n,)."""
+        return self._reference(self._r).u
+
+    def _reference(self, r: np.ndarray) -> _Reference:
+        """The plan and the route at route parameters ``r``: spacing, posture and task (cached)."""
+        key = r.tobytes()
+        if self._ref_cache is None or self._ref_cache[0] is not self.route or self._ref_cache[1] != key:
+            u = self.route.plan_parameter(r)
+            q = self.plan.at(u)
+            kin = self._plan_kin.compute(q, jacobians=False)
+            task = self.servo.reference(q, kin)
+            if self.route.path is not self.plan:
+                kin = self._plan_kin.compute(self.route.path.at(r), jacobians=False)
+            spacing = forces.plan_spacing(self._control_points(kin))
+            self._ref_cache = (self.route, key, _Reference(spacing, task, u))
+        return self._ref_cache[2]
+
+    def _plan_spacing(self, r: np.ndarray) -> np.ndarray:
+        """d_j^i of the unmodified trajectory (the route) for the current configurations (§2.5), (n-1, J)."""
+        return self._reference(r).spacing
+
+    # -- replanning (paper §1) and alternative routes --------------------------------------
     @property
     def replans(self) -> int:
-        """Strips re-initialised from a global plan so far."""
+        """Strips re-initialised from a planner's path so far."""
         return self.supervisor.replans
 
     @property
@@ -299,35 +332,204 @@ class ElasticStrip:
         """One summary per finished planning attempt (timings)."""
         return self.supervisor.log
 
-    def _search(self, world: ObstacleSet, start: np.ndarray, goal: np.ndarray, p: StripParams, seed: int):
+    def _search(self, world: ObstacleSet, p: StripParams, seed: int) -> planning.RRTConnect:
+        """A planner for the strip as it stands: its certified parts before the first and after
+        the last disconnected pair root the two trees, the stretch between seeds the samples."""
+        Q = self._Q
+        bad = np.flatnonzero(~self._connected) if self._connected is not None else np.arange(len(Q) - 1)
+        first, last = (int(bad[0]), int(bad[-1])) if len(bad) else (0, len(Q) - 2)
+        anchors = None
+        if self._cert is not None and len(self._cert.Q) == len(Q):
+            a = self._cert.self_distance.anchors
+            anchors = (a.take(np.arange(first + 1)), a.take(np.arange(last + 1, len(Q))))
         return planning.RRTConnect(
-            self.robot,
+            self.certifier,
             world,
-            start,
-            goal,
-            margin=p.replan_margin,
-            budget=p.replan_budget,
+            None,
+            None,
+            p,
+            start_chain=Q[: first + 1],
+            goal_chain=Q[last + 1 :],
+            seeds=Q[first + 1 : last + 1] if last > first else Q,
+            locked=self.locked,
             seed=seed,
-            self_collision=self._self,
+            anchors=anchors,
         )
 
     def replan(self, world: ObstacleSet, params: StripParams | None = None) -> bool:
-        """Start the global planner now, from the robot's configuration to the goal around ``world``.
+        """Start the planner now, from the robot's configuration to the goal around ``world``.
 
         For a user's "replan": the strip keeps updating while the planner works in slices inside
-        :meth:`step`, and is re-initialised from its path when one is found (``replans`` counts
-        it). Unlike the automatic fallback, a requested plan is not cancelled when the strip is
-        certified meanwhile. Returns False (and changes nothing) when a planner is already running.
+        :meth:`step`, and follows its path when one is found (``replans`` counts it). Unlike the
+        automatic fallback, a requested plan is not cancelled when the strip is certified
+        meanwhile. Returns False (and changes nothing) when a planner is already running.
         """
         p = params if params is not None else self.params
-        return self.supervisor.request(world, self._Q[0], self._Q[-1], p)
+        return self.supervisor.request(world, p)
 
-    def _adopt_plan(self, path: np.ndarray, p: StripParams) -> None:
-        """Re-initialise the strip from a global plan (K, nq), sampled finely enough to certify."""
-        plan = PlannedPath(self.robot, path)
-        n = int(np.clip(np.ceil(plan.length / REPLAN_SPACING), self.n_initial, max(self.n_initial, p.max_configs // 2)))
-        self._set_plan(plan)
-        self._init_strip(n)
+    def _planner_route(self, path: np.ndarray) -> Route:
+        """A planner's path (from the robot's configuration to the goal) as a route, its
+        configurations placed on the plan by the task's features (the task stays the plan's)."""
+        keep = np.concatenate([[True], np.any(np.diff(path, axis=0) != 0.0, axis=1)])
+        path = path[keep]
+        u = self.servo.plan_parameters(path, float(self._u[0]))
+        return Route(PlannedPath(self.robot, path), u, RouteOrigin.PLANNER)
+
+    def _adopt_path(self, path: np.ndarray) -> None:
+        """Follow a planner's path (K, nq), certified in the world it was planned in, as it is."""
+        route = self._planner_route(path)
+        self._paths.append(route.path.waypoints)
+        self._follow(route, route.path.waypoints.copy(), route.path.knots.copy())
+
+    def _alternatives(self, cert: Certificate, world: ObstacleSet, p: StripParams) -> Certificate:
+        """Check one candidate route (in turn: a shortcut of the strip, the plan re-anchored at
+        the robot, the planner's paths, a background search) within the credit; switch to it
+        when it is certified in ``world`` and cheaper by the hysteresis (see :mod:`routes`)."""
+        if p.route_share <= 0.0 or np.array_equal(cert.Q[0], cert.Q[-1]):  # off, or at the goal
+            return cert
+        self.credit.share = p.route_share
+        active, clear = self._cost(cert, world, p) if cert.valid else (np.inf, -np.inf)
+        kinds = ("shortcut", "plan", *(f"path{k}" for k in range(len(self._paths))), "explore")
+        for k in range(len(kinds)):
+            kind = kinds[(self._turn + k) % len(kinds)]
+            if not self._worth(kind, cert, active, p) or not self.credit.affordable():
+                continue
+            self._turn = (self._turn + k + 1) % len(kinds)
+            t0 = time.perf_counter()
+            found = self._candidate(kind, cert, world, p)
+            accept = False
+            if found is not None:
+                cost, found_clear = self._cost(found.certificate, world, p)
+                found = replace(found, cost=cost)
+                # Never closer to the obstacles than the strip is, or than d0: a route the
+                # repulsion would push away from at once is no better than the detour it made;
+                # the plan, once clear of every obstacle's influence (see routes.py).
+                least = p.d0 if found.route.origin == RouteOrigin.PLAN else min(p.d0, clear)
+                accept = cheaper(cost, active, p.route_hysteresis, p.route_gain) and found_clear >= least
+            self.credit.spend(time.perf_counter() - t0)
+            if found is not None and accept:
+                self.switches += 1
+                self._follow(found.route, found.certificate.Q, found.certificate.u, found.certificate)
+                return found.certificate
+            break
+        return cert
+
+    def _cost(self, cert: Certificate, world: ObstacleSet, p: StripParams) -> tuple[float, float]:
+        """The route cost (:func:`routes.route_cost`) of ``cert``'s configurations in ``world``
+        and their smallest clearance [m] (exact up to d0)."""
+        if world.count == 0:
+            return length(cert.Q), np.inf
+        d = spine_distances(cert.A, cert.B, self._radius, world, p.d0).clearance.min(axis=2)  # (n, S)
+        return route_cost(cert.Q, d, p.d0), float(d.min())
+
+    def _worth(self, kind: str, cert: Certificate, active: float, p: StripParams) -> bool:
+        """Whether a candidate of this kind could pay at all (cheap: lengths, a lower bound of costs)."""
+        q0, goal = cert.Q[0], cert.Q[-1]
+        if kind == "shortcut":  # free mode only: a joint-space shortcut does not keep a task between configurations
+            return (
+                self.task.mode == "free"
+                and cert.valid
+                and len(cert.Q) > 2
+                and cheaper(float(np.linalg.norm(goal - q0)), active, p.route_hysteresis, p.route_gain)
+            )
+        if kind == "plan":
+            return not (self.route.origin == RouteOrigin.PLAN and cert.valid) or cheaper(
+                length(self._plan_route(cert).path.waypoints), active, p.route_hysteresis, p.route_gain
+            )
+        if kind.startswith("path") or kind == "explore":  # free-space paths: they would not keep a task
+            if self.task.mode != "free":
+                return False
+        if kind == "explore":
+            straight = float(np.linalg.norm(goal - q0))
+            if self._explorer is None and (self._explore_wait > 0 or not cert.valid):
+                self._explore_wait = max(self._explore_wait - 1, 0)
+                return False
+            return self._explorer is not None or (
+                p.explore_ratio > 0 and active > p.explore_ratio * max(straight, 1e-9)
+            )
+        return True
+
+    def _plan_route(self, cert: Certificate) -> Route:
+        """The scene's plan from the robot's configuration on (re-anchored when the robot is off it)."""
+        u0 = float(self.route.plan_parameter(cert.u[:1])[0])
+        q0 = cert.Q[0]
+        if u0 <= 0.0 and np.array_equal(q0, self.plan.start):
+            return Route.of_plan(self.plan)
+        knots = self.plan.knots
+        after = knots > u0
+        W = np.concatenate([q0[None], self.plan.waypoints[after]])
+        u = np.concatenate([[u0], knots[after]])
+        keep = np.concatenate([[True], np.any(np.diff(W, axis=0) != 0.0, axis=1)])
+        return Route(PlannedPath(self.robot, W[keep]), monotone(u[keep], u0), RouteOrigin.PLAN)
+
+    def _candidate(self, kind: str, cert: Certificate, world: ObstacleSet, p: StripParams) -> Candidate | None:
+        if kind == "shortcut":
+            return self._shortcut(cert, world, p)
+        if kind == "plan":
+            route = self._plan_route(cert)
+            n = max(2, int(round(self.n_initial * (1.0 - float(route.u[0])))))
+            return self._certified_candidate(route, np.linspace(0.0, 1.0, n), world, p)
+        if kind == "explore":
+            return self._explore(cert, world, p)
+        W = self._paths[int(kind[4:])]
+        q0 = cert.Q[0]
+        nearest = int(np.argmin(np.linalg.norm(W - q0, axis=1)))
+        route = self._planner_route(
+            np.concatenate([q0[None], W[nearest + 1 :]]) if nearest + 1 < len(W) else np.stack([q0, W[-1]])
+        )
+        return self._certified_candidate(route, route.path.knots, world, p)
+
+    def _certified_candidate(self, route: Route, r: np.ndarray, world: ObstacleSet, p: StripParams) -> Candidate | None:
+        """The configurations of ``route`` at ``r``, certified in ``world`` (midpoints inserted), or None."""
+        onto = lambda Q, rr: self.servo.onto_task(Q, route.plan_parameter(rr))  # noqa: E731
+        cert = self.certifier.certify(route.path.at(r), r, world, p, onto_task=onto)
+        if not cert.valid:
+            return None
+        return Candidate(route, cert, length(cert.Q))
+
+    def _shortcut(self, cert: Certificate, world: ObstacleSet, p: StripParams) -> Candidate | None:
+        """The strip with runs of configurations dropped where the hulls certify the shortcut
+        (the shortest chain over the certified jumps), resampled to keep ``min_configs``."""
+        n = len(cert.Q)
+        i, j = shortcut_pairs(n)
+        ok = self.certifier.connected(cert, i, j)
+        if not ok.any():
+            return None
+        keep = shortest_chain(n, i, j, ok, cert.Q)
+        if len(keep) == n:
+            return None
+        u = self.route.plan_parameter(cert.u[keep])
+        route = Route(PlannedPath(self.robot, cert.Q[keep]), monotone(u, float(u[0])), RouteOrigin.SHORTCUT)
+        floor = max(p.min_configs, 2)
+        if len(keep) >= floor:  # each kept pair certified above, or before as a consecutive one
+            short = cert.take(keep, np.ones(len(keep) - 1, dtype=bool))
+            return Candidate(route, replace(short, u=route.path.knots.copy()), length(short.Q))
+        # Configurations on the shortcut's own motions, certified afresh (a part of a certified
+        # motion is free, and the finer pairs certify at least as easily).
+        return self._certified_candidate(route, np.linspace(0.0, 1.0, floor), world, p)
+
+    def _explore(self, cert: Certificate, world: ObstacleSet, p: StripParams) -> Candidate | None:
+        """A background search for another route (teb's other topologies), funded by the credit."""
+        if self._explorer is None:
+            self._explorer = planning.RRTConnect(
+                self.certifier,
+                world,
+                cert.Q[0],
+                cert.Q[-1],
+                p,
+                seeds=None,
+                locked=self.locked,
+                seed=self.switches + len(self._paths),
+            )
+        status = self._explorer.advance(max(self.credit.credit, 1e-4))
+        if status == SearchStatus.PLANNING:
+            return None
+        if status == SearchStatus.FOUND and self._explorer.path is not None:
+            self._paths.append(self._explorer.path)
+        else:
+            self._explore_wait = EXPLORE_BACKOFF
+        self._explorer = None
+        return None
 
     # -- execution ---------------------------------------------------------------------------
     @property
@@ -358,7 +560,7 @@ class ElasticStrip:
         if not self._valid or distance <= 0 or len(self._Q) < 2:
             return self.robot_q
         self._valid = False  # the next move needs the next certificate
-        Q, u = self._Q, self._u
+        Q, r = self._Q, self._r
         seg = np.linalg.norm(Q[1] - Q[0])
         if seg <= distance:  # reach the next configuration and drop the one left behind
             keep = np.arange(1, len(Q))
@@ -368,16 +570,16 @@ class ElasticStrip:
         else:
             s = distance / seg
             self._Q = Q.copy()
-            self._u = u.copy()
+            self._r = r.copy()
             self._Q[0] = Q[0] + s * (Q[1] - Q[0])
-            self._u[0] = u[0] + s * (u[1] - u[0])
+            self._r[0] = r[0] + s * (r[1] - r[0])
             self._eval = None
         return self.robot_q
 
     def _drop(self, keep: np.ndarray) -> None:
         """Keep only the configurations ``keep`` (increasing indices)."""
-        self._Q, self._u, self._born = self._Q[keep], self._u[keep], self._born[keep]
-        self._eval = None
+        self._Q, self._r, self._born = self._Q[keep], self._r[keep], self._born[keep]
+        self._eval, self._connected = None, None
 
     def spine_ends(self) -> tuple[np.ndarray, np.ndarray]:
         """Spine ends of the current strip in the world [m], shape (n, S, 3) each."""
@@ -396,23 +598,28 @@ class ElasticStrip:
         (after inserting configurations where needed); otherwise a tenth of the step is tried,
         then the previous strip is kept if it is still certified in this world, and if none is,
         the deformed strip is adopted and reported ``invalid``. After ``replan_after``
-        uncertified updates the global planner starts and gets ``replan_slice`` of time in each
-        later update until its path re-initialises the strip. Never raises for a bad world: an
-        uncertifiable strip is a status, not an exception.
+        uncertified updates the planner starts and gets ``replan_slice`` of time in each later
+        update until the strip follows its path. A candidate route certified in this world and
+        cheaper by the hysteresis replaces the strip (the robot's configuration stays). Never
+        raises for a bad world: an uncertifiable strip is a status, not an exception.
         """
         t0 = time.perf_counter()
         p = params if params is not None else self.params
         if not _finite_world(world):
             self._valid = False
             return self._uncertified_state(t0)
+        self.credit.earn(self._last_update_s)
         path = self.supervisor.advance(p)
         if path is not None:
-            self._adopt_plan(path, p)
+            self._adopt_path(path)
         ev = self._evaluation(world, p)
-        dQ = self._displacement(ev, self._u, p)
+        dQ = self._displacement(ev, self._r, p)
         cert, held = self._certified_step(dQ, world, p)
         cert, removals = self._remove_redundant(cert, p)
-        return self._report(cert, held, removals, world, p, t0)
+        cert = self._alternatives(cert, world, p)
+        state = self._report(cert, held, removals, world, p, t0)
+        self._last_update_s = time.perf_counter() - t0
+        return state
 
     def _evaluation(self, world: ObstacleSet, p: StripParams) -> _Evaluation:
         """The forces' evaluation of the current strip in ``world``.
@@ -431,40 +638,44 @@ class ElasticStrip:
     def _certified_step(self, dQ: np.ndarray, world: ObstacleSet, p: StripParams) -> tuple[Certificate, bool]:
         """The certificate of the deformed strip, or of a tenth of the step, or of the previous
         strip (then ``held``); the deformed one, uncertified, when none is certified."""
-        Q, u = self._Q, self._u
-        cert = self._certify(np.clip(Q + dQ, self._lower, self._upper), u, world, p)
+        Q, r = self._Q, self._r
+        cert = self._certify(np.clip(Q + dQ, self._lower, self._upper), r, world, p)
         if cert.valid:
             return cert, False
-        shorter = self._certify(np.clip(Q + BACKTRACK * dQ, self._lower, self._upper), u, world, p)
+        shorter = self._certify(np.clip(Q + BACKTRACK * dQ, self._lower, self._upper), r, world, p)
         if shorter.valid:
             return shorter, False
-        previous = self._certify(Q, u, world, p)
+        previous = self._certify(Q, r, world, p)
         if previous.valid:
             return previous, True
         return cert, False
 
-    def _certify(self, Q: np.ndarray, u: np.ndarray, world: ObstacleSet, p: StripParams) -> Certificate:
-        return self.certifier.certify(Q, u, world, p, onto_task=self.servo.onto_task, prior=self._cert)
+    def _onto_task(self, Q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return self.servo.onto_task(Q, self.route.plan_parameter(r))
+
+    def _certify(self, Q: np.ndarray, r: np.ndarray, world: ObstacleSet, p: StripParams) -> Certificate:
+        return self.certifier.certify(Q, r, world, p, onto_task=self._onto_task, prior=self._cert)
 
     def _report(
         self, cert: Certificate, held: bool, removals: int, world: ObstacleSet, p: StripParams, t0: float
     ) -> StripState:
         """Adopt ``cert``'s strip, evaluate it for the next update's forces, and say how it stands."""
-        self._Q, self._u, self._cert = cert.Q, cert.u, cert
+        self._Q, self._r, self._cert, self._connected = cert.Q, cert.u, cert, cert.connected
         self._eval = self._evaluate(self._Q, world, p, kin=cert.kin, self_terms=cert.self_distance.capsule)
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
         self._valid = valid
-        self.supervisor.watch(valid, world, self._Q[0], self._Q[-1], p)
+        self.supervisor.watch(valid, world, p)
         ev = self._eval
-        task = self.servo.report(ev.kin, ev.Q, self._u, self._reference(self._u).task, p)
+        ref = self._reference(self._r)
+        task = self.servo.report(ev.kin, ev.Q, ref.u, ref.task, p)
         if not valid:
             status = Status.REPLANNING if self.supervisor.running else Status.INVALID
         else:
             status = Status.TASK_SUSPENDED if task.suspended.any() else Status.VALID
         return StripState(
             configurations=_frozen(self._Q),
-            path_parameter=_frozen(self._u),
+            path_parameter=_frozen(ref.u),
             connected=_frozen(cert.connected),
             valid=valid,
             status=status,
@@ -483,6 +694,8 @@ class ElasticStrip:
             robot_q=_frozen(self._Q[0]),
             replans=self.supervisor.replans,
             planner=self.supervisor.status,
+            route=self.route.origin,
+            switches=self.switches,
         )
 
     # -- batched geometry -------------------------------------------------------------------
@@ -537,8 +750,8 @@ class ElasticStrip:
         keeps the configurations inserted around a blocked spot from piling up.
         """
         self._updates += 1
-        old = np.searchsorted(self._u, cert.u).clip(0, len(self._u) - 1)  # both increasing
-        born = np.where(self._u[old] == cert.u, self._born[old], self._updates)
+        old = np.searchsorted(self._r, cert.u).clip(0, len(self._r) - 1)  # both increasing
+        born = np.where(self._r[old] == cert.u, self._born[old], self._updates)
         n = len(cert.Q)
         self._born = born
         floor = max(p.min_configs, 2)
@@ -590,6 +803,8 @@ class ElasticStrip:
             robot_q=_frozen(self._Q[0]),
             replans=self.supervisor.replans,
             planner=self.supervisor.status,
+            route=self.route.origin,
+            switches=self.switches,
         )
 
     def certify(self, world: ObstacleSet) -> np.ndarray:
@@ -598,21 +813,22 @@ class ElasticStrip:
         Nothing is inserted or moved: this is the certificate of the strip as it stands.
         """
         p = self.params.replace(insert_rounds=0)
-        return self._certify(self._Q, self._u, world, p).connected.copy()
+        return self._certify(self._Q, self._r, world, p).connected.copy()
 
-    def _displacement(self, ev: _Evaluation, u: np.ndarray, p: StripParams) -> np.ndarray:
+    def _displacement(self, ev: _Evaluation, r: np.ndarray, p: StripParams) -> np.ndarray:
         """Joint displacement of every configuration under all forces (§2.5-2.6), (n, nq).
 
         Every force is a row: an application point, a unit direction, a magnitude and a
         stiffness; compiled loops map them all to torques (Eq. (3)) and stiffness. The task
-        servo then makes the displacement task-consistent (§3; the free servo leaves it).
+        servo then makes the displacement task-consistent (§3; the free servo only holds the
+        locked joints).
         """
         Q, kin = ev.Q, ev.kin
         n = len(Q)
         nv = kin.J.shape[2]
         torque, K = np.zeros((n, nv)), np.zeros((n, nv, nv))
         J, support = kin.J, self._support
-        ref = self._reference(u)
+        ref = self._reference(r)
         # Internal contraction forces at the joint frame origins (§2.5).
         P = self._control_points(kin)
         F_int = forces.contraction_force(P, ref.spacing, p.k_c)
@@ -634,6 +850,6 @@ class ElasticStrip:
             torque += forces.posture_torque(Q, self.servo.desired_posture(ref.task.q), p.k_posture)
             K += p.k_posture * np.eye(Q.shape[1])[None]
         dQ = forces.joint_displacement(kin.M, K, torque, p.step, p.max_step)
-        dQ = self.servo.project(kin, Q, u, ref.task, dQ, ev.world, ev.nearest, p)
+        dQ = self.servo.task_consistent(kin, Q, ref.u, ref.task, dQ, ev.world, ev.nearest, p)
         dQ[0] = dQ[-1] = 0.0  # start and goal are held
         return dQ

@@ -27,14 +27,15 @@ class Search(Protocol):
     """An incremental planner search (:class:`~estrip_core.planner.RRTConnect`)."""
 
     path: np.ndarray | None
+    status: SearchStatus
 
     def advance(self, budget: float) -> SearchStatus: ...
 
     def summary(self) -> dict: ...
 
 
-#: Starts a search: ``(world, start (nq,), goal (nq,), params, seed) -> Search``.
-SearchFactory = Callable[[ObstacleSet, np.ndarray, np.ndarray, StripParams, int], Search]
+#: Starts a search from the strip as it stands: ``(world, params, seed) -> Search``.
+SearchFactory = Callable[[ObstacleSet, StripParams, int], Search]
 
 
 class ReplanSupervisor:
@@ -88,9 +89,7 @@ class ReplanSupervisor:
         self._uncertified = -REPLAN_BACKOFF * max(params.replan_after, 1)  # retry later
         return None
 
-    def watch(
-        self, certified: bool, world: ObstacleSet, start: np.ndarray, goal: np.ndarray, params: StripParams
-    ) -> None:
+    def watch(self, certified: bool, world: ObstacleSet, params: StripParams) -> None:
         """After an update: start a search after ``replan_after`` uncertified updates; cancel
         one on recovery (unless it was requested)."""
         if certified:
@@ -100,18 +99,18 @@ class ReplanSupervisor:
             return
         self._uncertified += 1
         if params.replan_after > 0 and self.search is None and self._uncertified >= params.replan_after:
-            self._start(world, start, goal, params, requested=False)
+            self._start(world, params, requested=False)
 
-    def request(self, world: ObstacleSet, start: np.ndarray, goal: np.ndarray, params: StripParams) -> bool:
+    def request(self, world: ObstacleSet, params: StripParams) -> bool:
         """Start a search now, at the user's request; False (nothing changes) when one runs already."""
         if self.search is not None:
             return False
-        self._start(world, start, goal, params, requested=True)
+        self._start(world, params, requested=True)
         return True
 
-    def _start(
-        self, world: ObstacleSet, start: np.ndarray, goal: np.ndarray, params: StripParams, requested: bool
-    ) -> None:
-        self.search = self._start_search(world, start, goal, params, self.replans + self.failures)
+    def _start(self, world: ObstacleSet, params: StripParams, requested: bool) -> None:
+        self.search = self._start_search(world, params, self.replans + self.failures)
         self.status = PlannerStatus.PLANNING
         self.requested = requested
+        if self.search.status == SearchStatus.FAILED:
+            self.advance(params)  # it could not start (the robot or the goal in collision): say so now

@@ -25,7 +25,7 @@ from .errors import SceneError, shown
 from .kinematics import BatchKinematics, KinematicsBatch, support_matrix
 from .obstacles import ObstacleSet
 from .params import StripParams
-from .plan import PlannedPath
+from .plan import PlannedPath, monotone, nearest_parameters
 from .robot import BASE_JOINT_NAMES, Robot
 from .spines import Spines, world_ends
 
@@ -332,11 +332,17 @@ class TaskServo:
         robot: the robot.
         task: its task.
         plan: the planned path, the task's reference.
+        locked: joints that never move, shape (nq,) bool (None: none).
     """
 
-    def __init__(self, robot: Robot, task: Task, plan: PlannedPath):
+    #: Plan parameters at which the plan's features are sampled for :meth:`plan_parameters`.
+    DENSE = 257
+
+    def __init__(self, robot: Robot, task: Task, plan: PlannedPath, locked: np.ndarray | None = None):
         self.robot, self.task, self.plan = robot, task, plan
+        self.locked = np.zeros(robot.nq, dtype=bool) if locked is None else np.asarray(locked, dtype=bool)
         self.lower, self.upper = robot.lower, robot.upper
+        self._dense: tuple[np.ndarray, np.ndarray] | None = None  # (u, features of the plan there)
         model = robot.model
         self._arm = np.ones(robot.nq, dtype=bool)  # joints a posture vector applies to
         for b in BASE_JOINT_NAMES:
@@ -362,7 +368,7 @@ class TaskServo:
         none = np.zeros((len(q_plan), 0, 3))
         return TaskReference(q_plan, np.zeros((len(q_plan), 0)), np.zeros((len(q_plan), 0, 0)), none, none)
 
-    def project(
+    def task_consistent(
         self,
         kin: KinematicsBatch,
         Q: np.ndarray,
@@ -373,17 +379,35 @@ class TaskServo:
         clearance: np.ndarray | None,
         params: StripParams,
     ) -> np.ndarray:
-        """The task-consistent displacement (n, nv) of the free-space displacement ``dQ`` (§3).
+        """The task-consistent displacement (n, nv) of the free-space displacement ``dQ`` (§3);
+        locked joints never move.
 
         Args:
             kin: kinematics of ``Q`` with Jacobians and inertia; ``ref`` the task at ``u``.
             clearance: each configuration's smallest spine clearance [m], shape (n,), or None.
         """
+        dQ[:, self.locked] = 0.0
         return dQ
 
     def onto_task(self, Q: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Configurations ``Q`` (k, nq) at parameters ``u`` moved onto their planned task."""
         return Q
+
+    def features(self, Q: np.ndarray) -> np.ndarray:
+        """What locates a configuration along the task, shape (k, f): the configuration itself
+        (free mode: the plan is a joint-space path)."""
+        return np.asarray(Q, dtype=float)
+
+    def plan_parameters(self, Q: np.ndarray, start: float) -> np.ndarray:
+        """Where configurations Q (k, nq) of a route from the robot (plan parameter ``start``)
+        to the goal sit on the plan: the nearest point of the plan's features, made monotone,
+        shape (k,). This keeps the task referred to the scene's plan whatever route the strip
+        follows."""
+        if self._dense is None:
+            u = np.linspace(0.0, 1.0, self.DENSE)
+            self._dense = (u, self.features(self.plan.at(u)))
+        u, F = self._dense
+        return monotone(nearest_parameters(self.features(Q), F, u), start)
 
     def report(self, kin: KinematicsBatch, Q: np.ndarray, u: np.ndarray, ref: TaskReference, params: StripParams):
         """The :class:`TaskReport` of configurations ``Q`` at ``u``."""
@@ -398,8 +422,8 @@ class _NullSpaceServo(TaskServo):
     moves freely (``dq_0``); on resumption the servo's weight ramps back up.
     """
 
-    def __init__(self, robot: Robot, task: Task, plan: PlannedPath):
-        super().__init__(robot, task, plan)
+    def __init__(self, robot: Robot, task: Task, plan: PlannedPath, locked: np.ndarray | None = None):
+        super().__init__(robot, task, plan, locked)
         sp = robot.spines
         self.support = support_matrix(robot.model)
         # Spines rigidly attached to the task frame (or the base body): the null space cannot
@@ -439,15 +463,39 @@ class _NullSpaceServo(TaskServo):
             return np.full(n, np.inf)
         return spine_distances(ref.body_a, ref.body_b, self._bodies.radius, world, params.task_resume).nearest()
 
-    def project(self, kin, Q, u, ref, dQ, world, clearance, params):
+    def task_consistent(self, kin, Q, u, ref, dQ, world, clearance, params):
+        """Eq. (6)'s split through the dynamic model, with the locked joints out of it; a joint
+        the task would press against its limit is locked too and the task re-solved without it
+        (the other joints then do what they can, instead of the clamp holding that one)."""
         Jt, e = self._terms_of(kin, Q, ref)
-        Jbar, _ = dynamically_consistent_inverse(Jt, kin.M)
-        N = null_space_projector(Jt, Jbar)
         w = self.suspension.update(u, self.planned_clearance(ref, world, params), clearance, params)
-        dq_task = np.einsum("nkl,nl->nk", N, dQ) + np.einsum("nkm,nm->nk", Jbar, params.k_task * e)
-        dq = w[:, None] * dq_task + (1.0 - w[:, None]) * dQ
+        dQ = dQ.copy()
+        dQ[:, self.locked] = 0.0
+        held = np.broadcast_to(self.locked, Q.shape).copy()
+        for _ in range(2):  # the second pass re-solves with the joints the first pressed on a limit
+            dq_task = self._null_space_step(Jt, kin.M, held, dQ, params.k_task * e)
+            dq = w[:, None] * dq_task + (1.0 - w[:, None]) * dQ
+            pressed = ((Q + dq <= self.lower) & (dq < 0)) | ((Q + dq >= self.upper) & (dq > 0))
+            if not (pressed & ~held).any():
+                break
+            held |= pressed
+            dQ[pressed] = 0.0
+        dq[held] = 0.0
         peak = np.abs(dq).max(axis=-1, keepdims=True)
         return dq * np.minimum(1.0, params.max_step / np.maximum(peak, 1e-300))
+
+    @staticmethod
+    def _null_space_step(J: np.ndarray, M: np.ndarray, held: np.ndarray, dq0: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """``N dq0 + Jbar e`` (Eqs. (6)-(7)) with the joints ``held`` (n, nv) taken out of the
+        mechanism: their Jacobian columns are zero and their inertia decoupled, so neither term
+        moves them."""
+        if held.any():
+            J = np.where(held[:, None, :], 0.0, J)
+            both = held[:, :, None] | held[:, None, :]
+            M = np.where(both, 0.0, M) + np.einsum("nk,kl->nkl", held.astype(float), np.eye(M.shape[1]))
+        Jbar, _ = dynamically_consistent_inverse(J, M)
+        N = null_space_projector(J, Jbar)
+        return np.einsum("nkl,nl->nk", N, dq0) + np.einsum("nkm,nm->nk", Jbar, e)
 
     def onto_task(self, Q, u):
         """One servo step for midpoints inserted between task-consistent neighbours: only their
@@ -463,8 +511,9 @@ class _NullSpaceServo(TaskServo):
         ref = self.reference(q_plan, self._plan_aux.compute(q_plan, jacobians=False))
         Jt, e = self.jacobian_error(kin, Q, ref)
         w = np.where(np.linalg.norm(e[:, :3], axis=1) < MIDPOINT_CORRECTION, w, 0.0)
-        Jbar, _ = dynamically_consistent_inverse(Jt, kin.M)
-        return np.clip(Q + w[:, None] * np.einsum("nkm,nm->nk", Jbar, e), self.lower, self.upper)
+        held = np.broadcast_to(self.locked, Q.shape)
+        step = self._null_space_step(Jt, kin.M, held, np.zeros_like(Q), e)
+        return np.clip(Q + w[:, None] * step, self.lower, self.upper)
 
     def report(self, kin, Q, u, ref, params):
         _, e = self._terms_of(kin, Q, ref)
@@ -476,6 +525,11 @@ class _NullSpaceServo(TaskServo):
 class FrameServo(_NullSpaceServo):
     """``end_effector``: the task frame keeps its planned pose (position and orientation)."""
 
+    def features(self, Q):
+        """The task frame's position [m] locates a configuration along an end-effector task."""
+        kin = self._plan_aux.compute(np.asarray(Q, dtype=float), jacobians=False)
+        return frame_poses(kin.joint_pos, kin.joint_rot, self.task)[0]
+
     def jacobian_error(self, kin, Q, ref):
         pos, rot = frame_poses(kin.joint_pos, kin.joint_rot, self.task)
         Jt = frame_jacobian(kin.J, self.support, self.task.joint, pos)
@@ -485,11 +539,15 @@ class FrameServo(_NullSpaceServo):
 class BaseServo(_NullSpaceServo):
     """``base``: the base joints follow their plan; the arm avoids in the null space."""
 
-    def __init__(self, robot: Robot, task: Task, plan: PlannedPath):
-        super().__init__(robot, task, plan)
+    def __init__(self, robot: Robot, task: Task, plan: PlannedPath, locked: np.ndarray | None = None):
+        super().__init__(robot, task, plan, locked)
         S = np.zeros((task.dim, robot.model.nv))
         S[np.arange(task.dim), task.base_dofs] = 1.0
         self._S = S
+
+    def features(self, Q):
+        """The base's position and heading locate a configuration along a base task."""
+        return np.asarray(Q, dtype=float)[:, self.task.base_dofs]
 
     def jacobian_error(self, kin, Q, ref):
         d = self.task.base_dofs
@@ -499,7 +557,7 @@ class BaseServo(_NullSpaceServo):
         return np.linalg.norm(e[:, :2], axis=1), np.abs(e[:, 2])
 
 
-def make_servo(robot: Robot, task: Task, plan: PlannedPath) -> TaskServo:
-    """The servo of ``task.mode``."""
+def make_servo(robot: Robot, task: Task, plan: PlannedPath, locked: np.ndarray | None = None) -> TaskServo:
+    """The servo of ``task.mode``; ``locked`` (nq,) bool: joints that never move."""
     kinds: dict[str, type[TaskServo]] = {"free": TaskServo, "end_effector": FrameServo, "base": BaseServo}
-    return kinds[task.mode](robot, task, plan)
+    return kinds[task.mode](robot, task, plan, locked)

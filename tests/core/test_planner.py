@@ -1,11 +1,12 @@
-"""The global planner (RRT-Connect) and replanning in the blocked corridor, judged with coal."""
+"""The planner (a bidirectional RRT certified by the strip's certificate) and replanning in the
+blocked corridor, judged with coal."""
 
 import numpy as np
 import pytest
 
-from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_scene, run_scene
+from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_scene, run_scene, shipped_scenes
+from estrip_core.certificate import Certifier
 from estrip_core.planner import FAILED, FOUND, PLANNING, RRTConnect
-from estrip_core.scene import shipped_scenes
 
 from .judge import Judge
 from .test_execution import assert_executed_motion_is_free
@@ -13,10 +14,10 @@ from .test_execution import assert_executed_motion_is_free
 WALL = Obstacle(name="wall", shape="box", size=np.array([0.3, 2.0, 1.5]), position=np.array([1.5, 0.0, 0.75]))
 
 
-def _plan(robot, world, start, goal, **kw):
-    planner = RRTConnect(robot, world, start, goal, **kw)
+def _plan(robot, world, start, goal, slice_s=0.02, budget=30.0, **kw):
+    planner = RRTConnect(Certifier(robot), world, start, goal, StripParams(replan_budget=budget), **kw)
     slices = 0
-    while planner.advance(0.02) == PLANNING:
+    while planner.advance(slice_s) == PLANNING:
         slices += 1
     return planner, slices
 
@@ -24,7 +25,8 @@ def _plan(robot, world, start, goal, **kw):
 def test_rrt_connect_plans_around_a_wall_in_slices(mobile_ur5):
     q0 = mobile_ur5.q_nominal
     goal = q0 + np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0])
-    planner, slices = _plan(mobile_ur5, ObstacleSet.from_obstacles([WALL]), q0, goal, seed=1)
+    world = ObstacleSet.from_obstacles([WALL])
+    planner, slices = _plan(mobile_ur5, world, q0, goal, slice_s=0.002, seed=1)
     assert planner.status == FOUND and slices > 1, "planning runs in several slices"
     path = planner.path
     np.testing.assert_array_equal(path[0], q0)
@@ -35,6 +37,9 @@ def test_rrt_connect_plans_around_a_wall_in_slices(mobile_ur5):
     for a, b in zip(path[:-1], path[1:], strict=True):  # dense check of the real geometry
         n = int(np.ceil(np.linalg.norm(b - a) / 0.01))
         assert not judge.segment_collides(a, b, samples=n)
+    # The path is a certified strip as it stands: the strip's own certificate connects every pair.
+    cert = Certifier(mobile_ur5).certify(path, np.linspace(0, 1, len(path)), world, StripParams(insert_rounds=0))
+    assert cert.valid
     s = planner.summary()
     assert s["status"] == "found" and s["time_to_path_s"] <= s["planning_s"] and s["nodes"] >= 2
 
@@ -58,7 +63,7 @@ def test_planner_reports_failure(mobile_ur5):
         )
     ]
     planner, _ = _plan(mobile_ur5, ObstacleSet.from_obstacles(box), q0, goal, budget=0.3)
-    assert planner.status == FAILED and "no path" in planner.reason
+    assert planner.status == FAILED and "no path" in planner.reason and planner.elapsed >= 0.3
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +96,10 @@ def test_strip_says_when_replanning_fails_and_keeps_holding(mobile_ur5):
     on_goal = Obstacle(name="b", shape="sphere", radius=0.4, position=np.array([2.3, 0.0, 0.6]))
     world = ObstacleSet.from_obstacles([on_goal])
     states = [strip.step(world) for _ in range(6)]
-    assert [s.status for s in states[:2]] == ["invalid", "replanning"]
-    assert any(s.planner == "failed" and s.status == "invalid" for s in states)
-    assert strip.replan_failures == 1 and strip.replans == 0
+    # The goal is in collision: the planner cannot start, and says so at once; the strip holds.
+    assert all(s.status == "invalid" for s in states)
+    assert states[1].planner == "failed" and all(s.planner == "failed" for s in states[1:])
+    assert strip.replan_failures == 1 and strip.replans == 0  # and it backs off before trying again
     assert "goal" in strip.plan_log[0]["reason"]
     np.testing.assert_array_equal(strip.advance(0.1), q0)  # the robot holds
 
@@ -104,15 +110,15 @@ def test_planner_shrinks_its_margin_next_to_an_obstacle(mobile_ur5):
     ball = Obstacle(name="b", shape="sphere", radius=0.2, position=np.array([0.154, 0.016, 1.06]))  # over the elbow
     for world, touching in (
         (ObstacleSet.from_obstacles([ball]), False),
-        (ObstacleSet.from_obstacles([ball.moved(ball.position - [0, 0, 0.05])]), True),
+        (ObstacleSet.from_obstacles([ball.moved(ball.position - [0, 0, 0.1])]), True),
     ):
         planner, _ = _plan(mobile_ur5, world, q0, goal, budget=0.5)
-        clear = planner.checker.clearance(q0[None])[0]
-        assert planner.checker.margin <= max(clear, 0.0) / 2 + 1e-12
-        if touching:  # the robot's own spines already overlap the ball: nothing to plan from
+        clear = planner._clearance(q0[None])[0]
+        assert planner.margin <= max(clear, 0.0) / 2 + 1e-12
+        if touching:  # the robot's own geometry overlaps the ball: nothing to plan from
             assert clear < 0 and planner.status == FAILED and "start" in planner.reason
         else:
-            assert 0 < clear < 0.04 and planner.status == FOUND
+            assert 0 < clear < 0.02 and planner.status == FOUND
             judge = Judge(mobile_ur5, [ball])
             edges = zip(planner.path[:-1], planner.path[1:], strict=True)
             assert not any(judge.segment_collides(a, b, 30) for a, b in edges)

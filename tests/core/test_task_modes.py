@@ -157,14 +157,14 @@ def test_panda_end_effector_task_with_joints_held_inside_their_limits(panda):
     assert_limits_and_collisions(scene, panda, [(2.0, s)])
 
 
-def test_task_suspended_while_a_joint_limit_blocks_it_and_resumed_after(panda):
+def test_a_joint_limit_in_the_way_is_locked_and_the_task_re_solved_without_it(panda):
     """ee_panda with the hand's roll joint (panda_joint7) planned 0.047 rad above its lower limit
-    and the ball's visit shortened. The elbow's null-space swing away from the ball needs joint 7
-    to turn about 0.5 rad further down (ee_panda, planned at 0.785, stays valid doing so): here
-    it stops on its limit, the hand turns off its planned orientation and the status says
-    task_suspended (0.32 rad at worst, the position still within 0.05 mm). The hand's planned pose
-    stays far from the ball (the obstacle criterion never fires), so this is the joint limit, not
-    an obstacle on the task path. Once the ball has gone the task returns to its plan."""
+    and the ball's visit shortened. The elbow's null-space swing away from the ball wants joint 7
+    to turn about 0.5 rad further down (ee_panda, planned at 0.785, does so). Here the servo stops
+    it at its limit and re-solves the task with it locked, so the other joints keep the hand on
+    its planned pose the whole time: never pressed past the limit, never suspended (a joint held
+    on its limit by the clamp while the servo pushed used to cost 0.32 rad of hand orientation).
+    Once the ball has gone, joint 7 returns to its plan."""
     data = json.loads(shipped_scenes()["ee_panda"].read_text())
     for q in data["path"]:
         q[6] = -2.85
@@ -177,32 +177,29 @@ def test_task_suspended_while_a_joint_limit_blocks_it_and_resumed_after(panda):
     data["duration"] = 3.6
     scene = parse_scene(data, name="ee_panda_joint_limit")
     j7 = panda.joint_names.index("panda_joint7")
+    lower = panda.lower[j7]
 
     def no_obstacle_on_the_task_path(t, strip):
         assert not strip.servo.suspension.off.any(), f"t={t}: no obstacle is on the task path"
 
     _, _, _, states = run(scene, check=no_obstacle_on_the_task_path)
-    assert all(s.valid for _, s in states), "suspended or not, the strip stays certified"
+    assert all(s.valid for _, s in states), "the strip stays certified"
     frame = scene.task.frame
-    blocked = [(t, s) for t, s in states if 0.5 <= t <= 2.2]  # the ball presses until 2.2 s
-    worst_rot = 0.0
-    for t, s in blocked:
-        assert s.status == "task_suspended", f"t={t}: the blocked task must be reported"
-        assert np.any(s.configurations[:, j7] == panda.lower[j7]), f"t={t}: joint 7 must sit on its limit"
+    pressed = [(t, s) for t, s in states if 0.5 <= t <= 1.6]  # the ball presses on the elbow
+    for t, s in pressed:
+        assert s.status == "valid", f"t={t}: the task is kept, not suspended"
+        q7 = s.configurations[:, j7]
+        assert np.all(q7 >= lower) and q7.min() - lower < 0.005, f"t={t}: joint 7 must stop at its limit"
         ep, er = frame_errors(panda, frame, s.configurations, planned(scene, s.path_parameter))
-        assert np.isclose(er.max(), s.task_error_rot) and ep.max() <= 1e-3  # the position still holds
-        worst_rot = max(worst_rot, er.max())
-    assert worst_rot > 0.1, f"the hand must turn off its plan (only {worst_rot:.3f} rad)"
+        assert ep.max() <= 1e-3 and er.max() <= 1e-2, f"t={t}: the hand must keep its planned pose"
+        assert np.isclose(er.max(), s.task_error_rot)
     after = [(t, s) for t, s in states if t >= 3.2]
     for t, s in after:
-        assert s.status == "valid", f"t={t}: the task must resume once the ball has gone"
+        assert s.status == "valid", f"t={t}: the task must hold once the ball has gone"
         ep, er = frame_errors(panda, frame, s.configurations, planned(scene, s.path_parameter))
-        assert ep.max() <= 1e-3 and er.max() <= 1e-2, f"t={t}: task error after resumption {ep.max():.2e} m"
-        assert s.task_error <= 1e-3 and s.task_error_rot <= 1e-2
-    # Smooth: the hand turns off its plan and back without jumps between steps (0.04 rad measured).
-    rot = np.array([s.task_error_rot for _, s in states])
-    assert np.all(np.abs(np.diff(rot)) <= 0.06)
-    assert_limits_and_collisions(scene, panda, states, every=1)  # every step, valid or suspended
+        assert ep.max() <= 1e-3 and er.max() <= 1e-2
+        np.testing.assert_allclose(s.configurations[:, j7], -2.85, atol=1e-3)  # back on its plan
+    assert_limits_and_collisions(scene, panda, states, every=1)  # every step
 
 
 def test_result_files_keep_task_error_for_the_end_effector_task_only():

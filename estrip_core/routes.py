@@ -1,0 +1,147 @@
+"""Alternative routes beside the active strip, and when to switch (issue: the strip never gets stuck).
+
+An elastic strip is a local method: contraction cannot pull it back through an obstacle that
+carried it off, and a detour it was pushed into stays as long as repulsion holds it there. The
+anchor for the remedy is the homotopy-class planner of the timed elastic band
+(teb_local_planner): keep several candidate trajectories, possibly in other topologies, and
+switch to the best with a cost hysteresis. Here the candidates are routes from the robot's
+configuration to the goal:
+
+- the scene's plan, re-anchored at the robot's configuration;
+- paths the planner has found (replans, and searches started when the strip is much longer
+  than the straight motion to the goal);
+- shortcuts of the active strip itself: a run of configurations dropped wherever the hulls
+  certify the shorter motion (the certificate of the current update decides, so a shortcut is
+  certified in the current world by construction).
+
+A candidate is certified with the strip's own certificate in the current world before a switch,
+and adopted only when its cost is lower by the hysteresis. The cost is the route's joint-space
+length (the Euclidean norm over q, metres and radians together, as the execution speed and the
+planner measure paths), each segment weighted by the paper's repulsive potential at its ends,
+``1 + ROUTE_WEIGHT sum_s ((d0 - d_s) / d0)^2`` over the spines s closer than d0 (§2.5). Why length: it does
+not depend on where a route came from, while the contraction's energy is measured against each
+route's own unmodified trajectory (zero for any fresh route), so it cannot compare routes of
+different origins. Why the weight: a shorter route that passes closer than d0 to an obstacle is
+one the repulsion would push away from at once; without the weight the strip would snap back to
+it, be pushed off again, and chatter, and with it a detour is left only for a route that is
+shorter once its clearance is counted. For the same reason a candidate is never closer to the
+obstacles than the strip is (or than d0), and the plan is returned to only once it is clear of
+every obstacle's influence: "back on the plan when the plan is free".
+
+The checks cost time, so they run off the hot path: each update earns ``route_share`` of its
+own duration as credit, and a candidate is certified only when the credit covers it (shortcuts
+and cost comparisons, which are cheap, run whenever a gain is possible at all).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .certificate import Certificate
+from .plan import Route
+
+#: Weight of the clearance term of a route's cost (see the module docstring).
+ROUTE_WEIGHT = 1.0
+
+
+def length(Q: np.ndarray) -> float:
+    """Joint-space length of the polyline Q (n, nq) [m and rad together]."""
+    return float(np.linalg.norm(np.diff(Q, axis=0), axis=1).sum()) if len(Q) > 1 else 0.0
+
+
+def route_cost(Q: np.ndarray, clearance: np.ndarray, d0: float) -> float:
+    """The cost of a route through configurations Q (n, nq) whose spines' clearances are
+    ``clearance`` (n, S) [m] (each spine's smallest): its joint-space length, each segment
+    weighted by ``1 + ROUTE_WEIGHT sum_s ((d0 - d_s) / d0)^2`` averaged over its two ends; at
+    least its length."""
+    if len(Q) < 2:
+        return 0.0
+    w = ((np.clip(d0 - np.asarray(clearance, dtype=float), 0.0, d0) / d0) ** 2).sum(axis=1)
+    seg = np.linalg.norm(np.diff(Q, axis=0), axis=1)
+    return float(np.sum(seg * (1.0 + ROUTE_WEIGHT * 0.5 * (w[:-1] + w[1:]))))
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A route from the robot's configuration to the goal, with configurations on it certified
+    in the current world.
+
+    Attributes:
+        route: the route (its origin says where it came from).
+        certificate: the certificate of its configurations, whose parameters are the route's;
+            ``certificate.Q[0]`` is the robot's configuration.
+        cost: the joint-space length of those configurations.
+    """
+
+    route: Route
+    certificate: Certificate
+    cost: float
+
+
+def cheaper(candidate_cost: float, active_cost: float, hysteresis: float, gain: float) -> bool:
+    """A switch pays: lower by the relative ``hysteresis`` and by at least ``gain`` [m and rad]."""
+    return candidate_cost < (1.0 - hysteresis) * active_cost and candidate_cost < active_cost - gain
+
+
+@functools.lru_cache(maxsize=64)
+def shortcut_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (i, j) of a strip of n configurations to test for shortcuts: from every i, the jumps
+    j = i + 2, i + 4, i + 8, ... (the strip's own consecutive pairs are certified already)."""
+    i, j = [], []
+    for a in range(n - 2):
+        step = 2
+        while a + step < n:
+            i.append(a)
+            j.append(a + step)
+            step *= 2
+        if (n - 1 - a) >= 2 and (n - 1 - a) & (n - 2 - a):  # the goal itself, when not a power of two away
+            i.append(a)
+            j.append(n - 1)
+    return np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
+
+
+def shortest_chain(n: int, i: np.ndarray, j: np.ndarray, ok: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The shortest route through the strip's configurations (indices, increasing) that uses
+    consecutive pairs and the certified shortcuts (i[k], j[k]) where ``ok[k]``: a shortest path
+    over a DAG in index order, edge weights the joint-space distances."""
+    best = np.full(n, np.inf)
+    prev = np.full(n, -1, dtype=np.int64)
+    best[0] = 0.0
+    jumps: dict[int, list[int]] = {}
+    for a, b in zip(i[ok].tolist(), j[ok].tolist(), strict=True):
+        jumps.setdefault(a, []).append(b)
+    for a in range(n - 1):
+        for b in [a + 1, *jumps.get(a, [])]:
+            d = best[a] + float(np.linalg.norm(Q[b] - Q[a]))
+            if d < best[b] - 1e-12:
+                best[b], prev[b] = d, a
+    path = [n - 1]
+    while path[-1] != 0:
+        path.append(int(prev[path[-1]]))
+    return np.asarray(path[::-1], dtype=np.int64)
+
+
+class RouteCredit:
+    """The time the candidate checks may take: ``share`` of the strip's own update time.
+
+    Args:
+        share: the fraction of the update time spent on candidates, in [0, 1).
+    """
+
+    def __init__(self, share: float):
+        self.share = share
+        self.credit = 0.0  # [s]
+        self.expected = 0.0  # duration of the last check [s]
+
+    def earn(self, update_s: float) -> None:
+        self.credit = min(self.credit + self.share * update_s, 0.05)  # no hoarding beyond 50 ms
+
+    def affordable(self) -> bool:
+        return self.credit >= self.expected
+
+    def spend(self, seconds: float) -> None:
+        self.credit -= seconds
+        self.expected = seconds
