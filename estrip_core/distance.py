@@ -12,6 +12,14 @@ Segments against spheres and capsules use closed forms; against boxes and cylind
 distance along the segment is a convex function of the segment parameter (the signed distance
 to a convex set is convex): for boxes its minimum is found exactly among a few candidate
 parameters, for cylinders by golden-section search.
+
+Meshes and point clouds are queried through their bounding volume hierarchies
+(:mod:`estrip_core.bvh`): exact primitive distances, with a relative tolerance that makes every
+value a lower bound within ``1 + tol`` of the true one. A mesh is its triangle *surface* (as the
+judge, ``tools/check_result.py``, reads it): the distance is unsigned, so a body wholly inside a
+closed mesh is not detected (a certified strip cannot move into one; only a mesh placed over a
+body can). A point cloud is the union of balls of ``POINT_RADIUS_FACTOR * radius`` around its
+points, so its distance is signed like the primitives'.
 """
 
 from __future__ import annotations
@@ -21,13 +29,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .bvh import point_bound, segment_bound
+from .closest import segment_segment
 from .jit import jit
-from .obstacles import _BOUND, _HALF, _HALF_LENGTH, _KIND, _RADIUS, BOX, CAPSULE, SPHERE, ObstacleSet
+from .obstacles import (
+    _BOUND,
+    _HALF,
+    _HALF_LENGTH,
+    _KIND,
+    _NODE0,
+    _PRIM0,
+    _RADIUS,
+    _STRIDE,
+    BOX,
+    CAPSULE,
+    MESH,
+    SPHERE,
+    ObstacleSet,
+)
 from .vec3 import axpy, clip01, dot, row, sub, unit
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section iterations: the bracket shrinks to 0.618**40 ~ 4e-9 of the segment length.
 SEGMENT_ITERATIONS = 40
+#: Relative tolerance of mesh and point-cloud distances (:mod:`estrip_core.bvh`): a bubble
+#: radius is at least 1 / (1 + tol) of the true clearance (3 mm lost at 10 cm), a segment
+#: distance (forces, reported clearance) likewise with its own tolerance.
+CLEARANCE_TOLERANCE = 1.0 / 16.0
+SEGMENT_TOLERANCE = 1.0 / 16.0
 
 
 @dataclass(frozen=True)
@@ -51,8 +80,8 @@ class Distances:
 
 @jit
 def _obstacle(obs, m):
-    """Row m of a packed world as a tuple: helpers take it by value (no array reference counts
-    per call, measured 1.7x faster than passing the array and the index)."""
+    """Row m of a packed world's obstacle rows as a tuple: helpers take it by value (no array
+    reference counts per call, measured 1.7x faster than passing the array and the index)."""
     return (
         obs[m, 0], obs[m, 1], obs[m, 2], obs[m, 3], obs[m, 4], obs[m, 5], obs[m, 6], obs[m, 7], obs[m, 8], obs[m, 9],
         obs[m, 10], obs[m, 11], obs[m, 12], obs[m, 13], obs[m, 14], obs[m, 15], obs[m, 16], obs[m, 17], obs[m, 18],
@@ -83,31 +112,6 @@ def _rotate(ob, v):
         ob[6] * v[0] + ob[7] * v[1] + ob[8] * v[2],
         ob[9] * v[0] + ob[10] * v[1] + ob[11] * v[2],
     )
-
-
-# -- closest points of two segments ---------------------------------------------------------
-@jit
-def segment_segment(a, b, c, d):
-    """Parameters (s on [a, b], t on [c, d]) of the closest pair (Ericson 5.1.9)."""
-    d1, d2, r = sub(b, a), sub(d, c), sub(a, c)
-    A, E, F = dot(d1, d1), dot(d2, d2), dot(d2, r)
-    eps = 1e-15
-    if A <= eps and E <= eps:
-        return 0.0, 0.0
-    if A <= eps:  # a point: the closest point of the other segment to it
-        return 0.0, clip01(F / E)
-    C = dot(d1, r)
-    if E <= eps:
-        return clip01(-C / A), 0.0
-    B = dot(d1, d2)
-    denom = A * E - B * B
-    s = clip01((B * F - C * E) / denom) if denom > eps * max(A * E, eps) else 0.0
-    t = (B * s + F) / E
-    if t < 0.0:
-        return clip01(-C / A), 0.0
-    if t > 1.0:
-        return clip01((B - C) / A), 1.0
-    return s, t
 
 
 @jit
@@ -310,14 +314,39 @@ def _segment_t(ob, qa, ab, iterations):
 
 # -- the batched kernels -------------------------------------------------------------------------
 @jit
+def _geometry_segment(nodes, prims, ob, a, ab, cutoff):
+    """(distance, t, normal, closest) of the segment [a, a + ab] (world) to a mesh or point cloud
+    ``ob``: a lower bound on the distance (:data:`SEGMENT_TOLERANCE`); beyond ``cutoff`` the
+    hierarchy is not opened further and the bounding sphere gives normal and closest point."""
+    r = ob[_RADIUS]
+    qa, qab = _to_local(ob, a), _to_local_dir(ob, ab)
+    qb = axpy(1.0, qab, qa)
+    d, t, x, found = segment_bound(
+        nodes, prims, int(ob[_NODE0]), int(ob[_PRIM0]), int(ob[_STRIDE]), qa, qb, cutoff, SEGMENT_TOLERANCE, r
+    )
+    c = (ob[0], ob[1], ob[2])
+    if not found:  # nothing within the cutoff: the bound, with the bounding sphere's direction
+        L2 = max(dot(ab, ab), 1e-18)
+        t = clip01(dot(sub(c, a), ab) / L2)
+        p = axpy(t, ab, a)
+        nrm = unit(sub(p, c), (1.0, 0.0, 0.0))
+        return d, t, nrm, axpy(-d, nrm, p)
+    q = axpy(t, qab, qa)
+    n_local = unit(sub(q, x), unit(q, (1.0, 0.0, 0.0)))
+    nrm = _rotate(ob, n_local)
+    return d, t, nrm, axpy(1.0, _rotate(ob, axpy(r, n_local, x)), c)
+
+
+@jit
 def _segment_kernel(Pa, Pb, obs, cutoff, iterations, dist, closest, normal, t_out, point):
     """Fill the (N, M) outputs of :func:`segment_distances`."""
+    rows, nodes, prims = obs
     for n in range(Pa.shape[0]):
         a = row(Pa, n)
         ab = sub(row(Pb, n), a)
         L2 = max(dot(ab, ab), 1e-18)
-        for m in range(obs.shape[0]):
-            ob = _obstacle(obs, m)
+        for m in range(rows.shape[0]):
+            ob = _obstacle(rows, m)
             c = (ob[0], ob[1], ob[2])
             # Closest point of the segment to the obstacle centre: the bounding-sphere bound.
             t = clip01(dot(sub(c, a), ab) / L2)
@@ -327,6 +356,9 @@ def _segment_kernel(Pa, Pb, obs, cutoff, iterations, dist, closest, normal, t_ou
             if lower > cutoff:
                 d, nrm = lower, unit(away, (1.0, 0.0, 0.0))
                 cl = axpy(-lower, nrm, p)
+            elif int(ob[_KIND]) >= MESH:
+                d, t, nrm, cl = _geometry_segment(nodes, prims, ob, a, ab, cutoff)
+                p = axpy(t, ab, a)
             else:
                 qa, qab = _to_local(ob, a), _to_local_dir(ob, ab)
                 t = _segment_t(ob, qa, qab, iterations)
@@ -343,17 +375,27 @@ def _segment_kernel(Pa, Pb, obs, cutoff, iterations, dist, closest, normal, t_ou
 def clearance(obs, p):
     """rho(p) of §2.3: the smallest signed distance of the point p to any obstacle [m].
 
-    An obstacle whose bounding sphere is no nearer than the best distance so far cannot be
-    nearer itself, so its exact distance is skipped. NaN in, NaN out: a NaN is never skipped
-    (every comparison with it is false) and ends the search, so it cannot pass for "far".
+    ``obs`` is :attr:`ObstacleSet.packed`. An obstacle whose bounding sphere is no nearer than
+    the best distance so far cannot be nearer itself, so its exact distance is skipped. A mesh
+    or point cloud gives a lower bound (:data:`CLEARANCE_TOLERANCE`), which is all a bubble
+    needs. NaN in, NaN out: a NaN is never skipped (every comparison with it is false) and ends
+    the search, so it cannot pass for "far".
     """
+    rows, nodes, prims = obs
     best = np.inf
-    for m in range(obs.shape[0]):
-        ob = _obstacle(obs, m)
+    for m in range(rows.shape[0]):
+        ob = _obstacle(rows, m)
         dx, dy, dz = p[0] - ob[0], p[1] - ob[1], p[2] - ob[2]
         if math.sqrt(dx * dx + dy * dy + dz * dz) - ob[_BOUND] >= best:
             continue
-        d = _sdf(ob, _to_local(ob, p))
+        q = _to_local(ob, p)
+        if int(ob[_KIND]) >= MESH:
+            if math.isnan(q[0] + q[1] + q[2]):
+                return np.nan
+            node0, prim0, stride = int(ob[_NODE0]), int(ob[_PRIM0]), int(ob[_STRIDE])
+            d = point_bound(nodes, prims, node0, prim0, stride, q, best, CLEARANCE_TOLERANCE, ob[_RADIUS])
+        else:
+            d = _sdf(ob, q)
         if math.isnan(d):
             return d
         best = min(best, d)

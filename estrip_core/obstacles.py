@@ -1,28 +1,47 @@
-"""Obstacles: spheres, boxes, capsules and cylinders with a pose and optional keyframed motion.
+"""Obstacles: spheres, boxes, capsules, cylinders, meshes and point clouds with a pose and
+optional keyframed motion.
 
 An :class:`Obstacle` is the scene-file description (one object, immutable). An
 :class:`ObstacleSet` is the world at one instant as arrays, which is what the distance
-functions take: positions (M, 3), rotations (M, 3, 3) and shape dimensions (M, ...).
-Quaternions are ``wxyz`` (viser's order) everywhere in this package.
+functions take: positions (M, 3), rotations (M, 3, 3), shape dimensions (M, ...) and, for
+meshes and point clouds, their :class:`~estrip_core.meshes.Geometry` (shared, never copied per
+pose). Quaternions are ``wxyz`` (viser's order) everywhere in this package.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
 
+from .bvh import NODE_COLUMNS
 from .errors import SceneError
+from .meshes import Geometry
 
-SHAPES = ("sphere", "box", "capsule", "cylinder")
-SPHERE, BOX, CAPSULE, CYLINDER = range(len(SHAPES))
+SHAPES = ("sphere", "box", "capsule", "cylinder", "mesh", "points")
+SPHERE, BOX, CAPSULE, CYLINDER, MESH, POINTS = range(len(SHAPES))
+#: Shapes whose geometry is a :class:`~estrip_core.meshes.Geometry` (a file or inline points).
+GEOMETRY_SHAPES = ("mesh", "points")
 
-#: Columns of :attr:`ObstacleSet.packed`, one row per obstacle: centre (3), rotation row-major
-#: (9), radius, half extents (3), half length, bounding radius, kind.
+#: Columns of the obstacle rows of :attr:`ObstacleSet.packed`, one row per obstacle: centre (3),
+#: rotation row-major (9), radius, half extents (3), half length, bounding radius, kind. A mesh
+#: or point cloud keeps its first node, first primitive row and primitive stride where a box
+#: keeps its half extents (``_NODE0``, ``_PRIM0``, ``_STRIDE``), and a point cloud its points'
+#: radius in ``_RADIUS``.
 _CENTRE, _ROT, _RADIUS, _HALF, _HALF_LENGTH, _BOUND, _KIND = 0, 3, 12, 13, 16, 17, 18
+_NODE0, _PRIM0, _STRIDE = _HALF, _HALF + 1, _HALF + 2
 PACKED_COLUMNS = 19
+
+#: A point of a cloud is kept clear of as the ball of this many times its ``radius``: the ball
+#: around the icosahedron the judge (``tools/check_result.py``) checks for it, which contains the
+#: point's ball (circumradius / inradius of a regular icosahedron, 1.2584, rounded up).
+POINT_RADIUS_FACTOR = 1.2585
+
+#: The world as the compiled kernels take it (see :attr:`ObstacleSet.packed`).
+Packed = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def wxyz_to_matrix(wxyz: np.ndarray) -> np.ndarray:
@@ -53,13 +72,15 @@ class Obstacle:
     Attributes:
         name: unique name.
         shape: one of ``SHAPES``.
-        radius: sphere, capsule and cylinder radius [m].
+        radius: sphere, capsule and cylinder radius; the radius of each point of a cloud [m].
         size: box full extents (x, y, z) [m].
         length: capsule and cylinder length along local z [m] (a capsule's cylindrical part).
-        position: centre in the world [m], shape (3,).
+        position: centre in the world [m], shape (3,) (a mesh's or cloud's frame origin).
         wxyz: orientation quaternion, shape (4,).
         motion: piecewise-linear keyframes ``(t [s], x, y, z [m])``, shape (K, 4), times
             increasing; the position is held before the first and after the last keyframe.
+        geometry: a mesh's triangles or a cloud's points in the obstacle's frame (scaled).
+        scale: the scale a mesh file was read with, shape (3,) (already in ``geometry``).
     """
 
     name: str
@@ -70,6 +91,8 @@ class Obstacle:
     size: np.ndarray = field(default_factory=lambda: np.zeros(3))
     length: float = 0.0
     motion: np.ndarray | None = None
+    geometry: Geometry | None = field(default=None, repr=False, compare=False)
+    scale: np.ndarray = field(default_factory=lambda: np.ones(3))
 
     def __post_init__(self) -> None:
         if self.shape not in SHAPES:
@@ -86,8 +109,14 @@ class Obstacle:
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise SceneError(f"obstacle {self.name!r}: {key} must be a finite number >= 0, got {v!r}")
-        if self.shape in ("sphere", "capsule", "cylinder") and self.radius <= 0:
+        if self.shape in ("sphere", "capsule", "cylinder", "points") and self.radius <= 0:
             raise SceneError(f"obstacle {self.name!r}: radius must be > 0, got {self.radius!r}")
+        if self.shape in GEOMETRY_SHAPES:
+            if not isinstance(self.geometry, Geometry) or self.geometry.kind != self.shape:
+                raise SceneError(f"obstacle {self.name!r}: a {self.shape} needs its {self.shape} geometry")
+        elif self.geometry is not None:
+            raise SceneError(f"obstacle {self.name!r}: a {self.shape} has no mesh or point geometry")
+        object.__setattr__(self, "scale", _finite(f"obstacle {self.name!r} scale", self.scale, (3,)))
         if self.shape == "cylinder" and self.length <= 0:
             raise SceneError(f"obstacle {self.name!r}: length must be > 0, got {self.length!r}")
         if self.shape == "box" and np.any(self.size <= 0):
@@ -126,6 +155,7 @@ class ObstacleSet:
         radius: radius of spheres, capsules, cylinders [m] (0 for boxes), shape (M,).
         half: half extents of boxes [m] (0 otherwise), shape (M, 3).
         half_length: half length of capsules and cylinders along local z [m], shape (M,).
+        geometry: each obstacle's mesh or point geometry (None for primitives), length M.
     """
 
     names: tuple[str, ...]
@@ -135,6 +165,11 @@ class ObstacleSet:
     radius: np.ndarray
     half: np.ndarray
     half_length: np.ndarray
+    geometry: tuple[Geometry | None, ...] = ()
+
+    def geometry_of(self, i: int) -> Geometry | None:
+        """Obstacle i's mesh or point geometry (None for a primitive)."""
+        return self.geometry[i] if i < len(self.geometry) else None
 
     @property
     def count(self) -> int:
@@ -145,17 +180,29 @@ class ObstacleSet:
         """Radius of the smallest centred sphere containing each obstacle [m], shape (M,).
 
         Sphere r, box |half|, capsule r + l/2, cylinder hypot(r, l/2); the unused dimensions of
-        each shape are 0, so one expression covers them all.
+        each shape are 0, so one expression covers them all. A mesh: its farthest vertex; a
+        point cloud: its farthest point plus the points' kept-clear radius.
         """
         ends = np.where(self.kind == CAPSULE, self.radius + self.half_length, np.hypot(self.radius, self.half_length))
-        return np.linalg.norm(self.half, axis=1) + ends
+        out = np.linalg.norm(self.half, axis=1) + ends
+        for i in range(self.count):
+            g = self.geometry_of(i)
+            if g is not None:
+                out[i] = g.bound + (POINT_RADIUS_FACTOR * self.radius[i] if g.kind == "points" else 0.0)
+        return out
 
     @cached_property
-    def packed(self) -> np.ndarray:
-        """The world as one C-contiguous float array for the compiled distance kernels, shape
-        (M, PACKED_COLUMNS) (layout: the ``_CENTRE``... column offsets). Built once per set."""
+    def packed(self) -> Packed:
+        """The world as the compiled distance kernels take it, built once per set: a tuple
+        ``(rows, nodes, prims)`` of read-only C-contiguous float arrays.
+
+        ``rows`` (M, PACKED_COLUMNS): one row per obstacle (layout: the ``_CENTRE``... column
+        offsets); ``nodes`` (K, 8) and ``prims`` (P, 3): the hierarchies and primitives of every
+        mesh and point cloud (:mod:`estrip_core.bvh`), shared with the obstacles' geometry when
+        there is one (no copy per pose) and concatenated once per combination otherwise.
+        """
         M = self.count
-        out = np.empty((M, PACKED_COLUMNS))
+        out = np.zeros((M, PACKED_COLUMNS))
         out[:, _CENTRE:_ROT] = self.centre
         out[:, _ROT:_RADIUS] = self.rot.reshape(M, 9)
         out[:, _RADIUS] = self.radius
@@ -163,7 +210,41 @@ class ObstacleSet:
         out[:, _HALF_LENGTH] = self.half_length
         out[:, _BOUND] = self.bounding_radius
         out[:, _KIND] = self.kind
-        return out
+        geoms = tuple(g for g in (self.geometry_of(i) for i in range(M)) if g is not None)
+        nodes, prims, node0, prim0 = _concatenated(geoms)
+        k = 0
+        for i in range(M):
+            g = self.geometry_of(i)
+            if g is None:
+                continue
+            out[i, _HALF:_HALF_LENGTH] = node0[k], prim0[k], g.stride
+            out[i, _HALF_LENGTH] = 0.0
+            if g.kind == "points":
+                out[i, _RADIUS] = POINT_RADIUS_FACTOR * self.radius[i]
+            k += 1
+        out.setflags(write=False)
+        return out, nodes, prims
+
+    @property
+    def finite(self) -> bool:
+        """True when every pose and dimension is finite (the geometry is checked when it is read)."""
+        return bool(np.isfinite(self.packed[0]).all())
+
+    def coal_geometry(self, i: int):
+        """coal's shape of obstacle i, in its frame; None for a point cloud (a BVH of 100 000
+        point balls is too slow to build per world: the spine clearance covers it)."""
+        import coal
+
+        shape = SHAPES[int(self.kind[i])]
+        if shape == "sphere":
+            return coal.Sphere(float(self.radius[i]))
+        if shape == "box":
+            return coal.Box(*(2.0 * self.half[i]))
+        if shape == "capsule":
+            return coal.Capsule(float(self.radius[i]), float(2.0 * self.half_length[i]))
+        if shape == "cylinder":
+            return coal.Cylinder(float(self.radius[i]), float(2.0 * self.half_length[i]))
+        return self.geometry_of(i).coal
 
     @staticmethod
     def from_obstacles(obstacles: list[Obstacle] | tuple[Obstacle, ...], t: float = 0.0) -> ObstacleSet:
@@ -175,14 +256,15 @@ class ObstacleSet:
         for i, o in enumerate(obstacles):
             centre[i] = o.position_at(t)
             rot[i] = wxyz_to_matrix(o.wxyz)
-        arrays = {
+        arrays: dict = {
             "names": tuple(o.name for o in obstacles),
             "kind": np.array([SHAPES.index(o.shape) for o in obstacles], dtype=int),
             "centre": centre,
             "rot": rot,
-            "radius": np.array([o.radius if o.shape != "box" else 0.0 for o in obstacles]),
+            "radius": np.array([o.radius if o.shape not in ("box", "mesh") else 0.0 for o in obstacles]),
             "half": np.array([o.size / 2 if o.shape == "box" else np.zeros(3) for o in obstacles]).reshape(M, 3),
             "half_length": np.array([o.length / 2 if o.shape in ("capsule", "cylinder") else 0.0 for o in obstacles]),
+            "geometry": tuple(o.geometry for o in obstacles),
         }
         for v in arrays.values():
             if isinstance(v, np.ndarray):
@@ -195,6 +277,8 @@ class ObstacleSet:
             return True
         if other is None or other.names != self.names:
             return False
+        if any(other.geometry_of(i) is not self.geometry_of(i) for i in range(self.count)):
+            return False
         return bool(
             np.array_equal(other.centre, self.centre)
             and np.array_equal(other.rot, self.rot)
@@ -202,3 +286,27 @@ class ObstacleSet:
             and np.array_equal(other.half, self.half)
             and np.array_equal(other.half_length, self.half_length)
         )
+
+
+_EMPTY_NODES = np.zeros((0, NODE_COLUMNS))
+_EMPTY_PRIMS = np.zeros((0, 3))
+for _a in (_EMPTY_NODES, _EMPTY_PRIMS):
+    _a.setflags(write=False)
+
+
+@functools.lru_cache(maxsize=8)
+def _concatenated(geoms: tuple[Geometry, ...]) -> tuple[np.ndarray, np.ndarray, list[int], list[int]]:
+    """The nodes and primitives of ``geoms`` in one pair of arrays, with each one's first node and
+    first primitive row. One geometry is used as it is; several are concatenated once (cached:
+    a world that only moves its meshes reuses the arrays)."""
+    if not geoms:
+        return _EMPTY_NODES, _EMPTY_PRIMS, [], []
+    if len(geoms) == 1:
+        return geoms[0].nodes, geoms[0].prims, [0], [0]
+    node0 = np.cumsum([0] + [len(g.nodes) for g in geoms])[:-1].tolist()
+    prim0 = np.cumsum([0] + [len(g.prims) for g in geoms])[:-1].tolist()
+    nodes = np.concatenate([g.nodes for g in geoms])
+    prims = np.concatenate([g.prims for g in geoms])
+    nodes.setflags(write=False)
+    prims.setflags(write=False)
+    return nodes, prims, node0, prim0
