@@ -51,10 +51,13 @@ def write_atomically(path: Path, text: str) -> None:
 
 
 def _cmd_robots(_: argparse.Namespace) -> int:
-    from .robot import robot_names
+    from .robot import load_robot, robot_names
 
+    why = {"srdf": "its SRDF's", "adjacency": "all but adjacent bodies"}
     for name in robot_names():
-        print(name)
+        pairs = load_robot(name).self_pairs
+        touching = f"; {len(pairs.touching)} touching in the reference posture left out" if pairs.touching else ""
+        print(f"{name:<16} {pairs.count:>3} self-collision pairs ({why[pairs.source]}{touching})")
     return 0
 
 
@@ -83,14 +86,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import Case, format_table, run_bench, standard_cases
+    from .bench import Case, extra_cases, format_table, run_bench, standard_cases
 
     cases = standard_cases()
     if args.case:
-        cases = [c for c in cases if c.name in args.case]
+        cases = [c for c in cases + extra_cases() if c.name in args.case]
         unknown = set(args.case) - {c.name for c in cases}
         if unknown:
-            names = ", ".join(c.name for c in standard_cases())
+            names = ", ".join(c.name for c in standard_cases() + extra_cases())
             raise EstripError(f"unknown case(s) {', '.join(sorted(unknown))}; the cases are {names}")
     if args.quick:
         cases = [Case("mobile_ur5", 16, 4)]
@@ -110,7 +113,7 @@ def _positive_int(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="estrip", description="Elastic strips (Brock & Khatib) on Pinocchio robots.")
     sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("robots", help="list the robot names").set_defaults(func=_cmd_robots)
+    sub.add_parser("robots", help="list the robot names and their self-collision pairs").set_defaults(func=_cmd_robots)
     run = sub.add_parser("run", help="run a scene headless")
     run.add_argument("scene", help="scene file (JSON)")
     run.add_argument("--out", help="write the result file (JSON) here")
@@ -118,7 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="time the certified strip update against the Pinocchio floor")
     bench.add_argument("--json", action="store_true", help="print the results as JSON")
     bench.add_argument("--updates", type=_positive_int, default=300, help="timed updates per case (default 300)")
-    bench.add_argument("--case", action="append", help="run only this case (repeatable)")
+    bench.add_argument(
+        "--case", action="append", help="run only this case (repeatable; also the opt-in mobile_ur5-32x1-points100k)"
+    )
     bench.add_argument("--quick", action="store_true", help="only the smallest case (smoke test)")
     bench.set_defaults(func=_cmd_bench)
     return parser

@@ -57,4 +57,4 @@ def test_unknown_robot_lists_valid_names():
 
 def test_cli_lists_robots():
     out = subprocess.run([sys.executable, "-m", "estrip_core", "robots"], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == robot_names()
+    assert [line.split()[0] for line in out.stdout.strip().splitlines()] == robot_names()
