@@ -1,11 +1,15 @@
 """``estrip bench``: time the full certified strip update against the Pinocchio floor.
 
 Each case builds a strip of ``n_configs`` configurations and ``n_obstacles`` obstacles (mixed
-spheres and boxes) that move every update, so nothing can be cached away, warms up, then times
+spheres and boxes; in a point-cloud case, one cloud of ``points`` points a synthetic depth
+camera sees, :mod:`estrip_core.synthetic`) that move every update, so nothing can be cached
+away, warms up, then times
 ``ElasticStrip.step`` (forces, mapping, deformation, bubbles, connectivity of every pair,
 insertion and removal, self-collision). The *floor* of a case is the unavoidable work done by
 Pinocchio's own C++ batch calls for the same strip: ``computeJointJacobians`` for every
-configuration plus ``computeDistances`` over all spine-capsule x obstacle pairs.
+configuration plus ``computeDistances`` over all spine-capsule x obstacle pairs (a cloud as
+coal's octree of voxels of the points' diameter: coal has no faster point-cloud distance, so that
+"floor" is above the strip's update and the ratio below 1).
 """
 
 from __future__ import annotations
@@ -20,10 +24,12 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from .meshes import points_geometry
 from .obstacles import Obstacle, ObstacleSet, wxyz_to_matrix
 from .params import StripParams
 from .robot import Robot, default_plan, load_robot
 from .strip import ElasticStrip
+from .synthetic import shelf_points
 
 #: The paper's rate (9-DOF strip on an SGI Indigo2), for reference [Hz].
 PAPER_RATE_HZ = (10.0, 15.0)
@@ -37,10 +43,15 @@ class Case:
     n_configs: int
     n_obstacles: int
     mode: str = "free"
+    points: int = 0  # > 0: the one obstacle is a point cloud of this many points
 
     @property
     def name(self) -> str:
-        return f"{self.robot}-{self.n_configs}x{self.n_obstacles}" + ("" if self.mode == "free" else f"-{self.mode}")
+        return (
+            f"{self.robot}-{self.n_configs}x{self.n_obstacles}"
+            + ("" if self.mode == "free" else f"-{self.mode}")
+            + (f"-points{self.points // 1000}k" if self.points else "")
+        )
 
 
 def standard_cases() -> list[Case]:
@@ -51,8 +62,21 @@ def standard_cases() -> list[Case]:
     return cases
 
 
-def _obstacles(robot: Robot, plan: np.ndarray, n: int, rng: np.random.Generator) -> list[Obstacle]:
-    """``n`` spheres and boxes beside the planned sweep, within the influence distance of it."""
+def extra_cases() -> list[Case]:
+    """Cases run only when asked for by name (``--case``): the point-cloud case, 100 000 points."""
+    return [Case("mobile_ur5", 32, 1, points=100_000)]
+
+
+#: The radius of each point of the benchmark's cloud [m] (a depth camera's ~1 cm sampling).
+POINT_RADIUS = 0.01
+
+
+def _obstacles(robot: Robot, plan: np.ndarray, n: int, rng: np.random.Generator, points: int = 0) -> list[Obstacle]:
+    """``n`` spheres and boxes beside the planned sweep, within the influence distance of it; or
+    one cloud of ``points`` points beside a mobile robot's drive (:func:`synthetic.shelf_points`)."""
+    if points:
+        cloud = points_geometry(shelf_points(points), "synthetic shelf camera")
+        return [Obstacle(name="cloud", shape="points", position=np.zeros(3), radius=POINT_RADIUS, geometry=cloud)]
     mobile = robot.mobile
     out = []
     for k in range(n):
@@ -102,7 +126,10 @@ def _floor_ms(robot: Robot, Q: np.ndarray, obstacles: list[Obstacle], repeats: i
         spine_ids.append(gm.addGeometryObject(pin.GeometryObject(f"spine{s}", int(sp.joint[s]), placement, geom)))
     obstacle_ids = []
     for o in obstacles:
-        geom = coal.Sphere(o.radius) if o.shape == "sphere" else coal.Box(*o.size)
+        if o.shape == "points":  # coal's own point-cloud structure: an octree of voxels of the points' size
+            geom = coal.makeOctree(np.ascontiguousarray(o.geometry.vertices), 2.0 * o.radius)
+        else:
+            geom = coal.Sphere(o.radius) if o.shape == "sphere" else coal.Box(*o.size)
         placement = pin.SE3(wxyz_to_matrix(o.wxyz), o.position)
         obstacle_ids.append(gm.addGeometryObject(pin.GeometryObject(o.name, 0, placement, geom)))
     for s in spine_ids:
@@ -127,7 +154,7 @@ def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) ->
     plan = default_plan(robot, sweep=0.8)
     params = StripParams(min_configs=case.n_configs, max_configs=2 * case.n_configs)
     strip = ElasticStrip(robot, plan, case.n_configs, params, task=case.mode)
-    obstacles = _obstacles(robot, plan, case.n_obstacles, rng)
+    obstacles = _obstacles(robot, plan, case.n_obstacles, rng, case.points)
     worlds = _worlds(obstacles, warmup + updates, rng)
     for w in worlds[:warmup]:
         strip.step(w)
@@ -148,6 +175,7 @@ def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) ->
         "mode": case.mode,
         "n_configs": case.n_configs,
         "n_obstacles": case.n_obstacles,
+        "points": case.points,
         "mean_configs": round(float(sizes.mean()), 1),
         "valid_fraction": round(valid / updates, 3),
         "updates_per_s": round(1e3 / median, 1),

@@ -86,7 +86,7 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
     median = float(np.median(update_ms))
     reached = bool(np.allclose(strip.robot_q, scene.path[-1], atol=1e-6))
     return {
-        "robot": scene.robot,
+        "robot": scene.robot_json,
         "joint_names": robot.joint_names,
         "nq": robot.nq,
         "steps": steps,

@@ -1,4 +1,9 @@
-"""Scene files (DESIGN.md): parsing and validation with errors that name the offending key."""
+"""Scene files (DESIGN.md): parsing and validation with errors that name the offending key.
+
+Files a scene names (a robot's URDF and SRDF, a mesh, a point cloud) are relative to the scene
+file's directory. A scene that did not come from a file (``parse_scene`` without ``base_dir``, e.g.
+one a network client sent) cannot name files: nothing is read from a path a client chose.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +16,11 @@ from typing import Any
 import numpy as np
 
 from .errors import EstripError, SceneError, shown
+from .meshes import load_mesh, load_points, points_geometry
 from .obstacles import SHAPES, Obstacle
 from .params import StripParams
 from .plan import check_path
-from .robot import DEFAULT_ROBOT, Robot, load_robot
+from .robot import DEFAULT_ROBOT, Robot, RobotSpec, load_robot
 from .strip import ElasticStrip
 from .task import TaskSpec
 
@@ -31,13 +37,18 @@ _TOP_KEYS = {
     "updates_per_step",
     "name",
     "description",
+    "locked_joints",
 }
+#: Keys each shape allows, and those it requires (``points`` needs ``points`` or ``file``).
 _SHAPE_KEYS = {
     "sphere": {"radius"},
     "box": {"size"},
     "capsule": {"radius", "length"},
     "cylinder": {"radius", "length"},
+    "mesh": {"file", "scale"},
+    "points": {"points", "file", "radius"},
 }
+_REQUIRED = {**_SHAPE_KEYS, "mesh": {"file"}, "points": {"radius"}}
 _OBSTACLE_COMMON = {"name", "shape", "position", "wxyz", "motion"}
 
 #: A scene file larger than this is refused unread [bytes] (the shipped ones are a few kB).
@@ -65,7 +76,7 @@ class Scene:
     """A validated scene.
 
     Attributes:
-        robot: robot name (``load_robot``).
+        robot: robot name, or the files it is built from (``load_robot`` takes either).
         path: joint-space waypoints of the planned path, shape (K, nq).
         n_configs: initial number of strip configurations.
         task: what the strip keeps while it deforms (mode, frame, posture).
@@ -76,9 +87,11 @@ class Scene:
         dt: time step of a headless run [s]; each step runs ``updates_per_step`` updates.
         updates_per_step: strip updates per time step.
         name: a label (the file stem by default).
+        locked_joints: joints held at their planned values (the scene's ``locked_joints`` and
+            the robot mapping's), checked against the robot's joints.
     """
 
-    robot: str
+    robot: str | RobotSpec
     path: np.ndarray
     n_configs: int = 24
     task: TaskSpec = field(default_factory=TaskSpec)
@@ -90,6 +103,12 @@ class Scene:
     updates_per_step: int = 5
     name: str = "scene"
     description: str = ""
+    locked_joints: tuple[str, ...] = ()
+
+    @property
+    def robot_json(self) -> str | dict[str, Any]:
+        """``robot`` as a scene or result file writes it: the name, or the mapping of files."""
+        return self.robot.to_dict() if isinstance(self.robot, RobotSpec) else self.robot
 
     def make_strip(self, robot: Robot | None = None) -> ElasticStrip:
         """The scene's strip: its plan sampled with ``n_configs`` configurations, its gains and task.
@@ -101,14 +120,23 @@ class Scene:
         return ElasticStrip(robot, self.path, self.n_configs, self.params, task=self.task.build(robot))
 
     def to_dict(self) -> dict[str, Any]:
-        """The scene as a JSON-ready dict in the file format (round-trips through ``parse_scene``)."""
+        """The scene as a JSON-ready dict in the file format (round-trips through ``parse_scene``; the
+        files it names are written as absolute paths, so any ``base_dir`` reads them back)."""
         obstacles = []
         for o in self.obstacles:
             d: dict[str, Any] = {"name": o.name, "shape": o.shape}
             if o.shape == "box":
                 d["size"] = o.size.tolist()
+            elif o.shape == "mesh":
+                d["file"] = o.geometry.source
+                d["scale"] = o.scale.tolist()
             else:
                 d["radius"] = o.radius
+            if o.shape == "points":
+                if o.geometry.source == "inline":
+                    d["points"] = o.geometry.vertices.tolist()
+                else:
+                    d["file"] = o.geometry.source
             if o.shape in ("capsule", "cylinder"):
                 d["length"] = o.length
             d["position"] = o.position.tolist()
@@ -117,10 +145,10 @@ class Scene:
                 d["motion"] = o.motion.tolist()
             obstacles.append(d)
         gains = {k: getattr(self.params, k) for k in StripParams.names()}
-        return {
+        out = {
             "name": self.name,
             "description": self.description,
-            "robot": self.robot,
+            "robot": self.robot_json,
             "path": self.path.tolist(),
             "n_configs": self.n_configs,
             "task": self.task.to_dict(),
@@ -131,6 +159,9 @@ class Scene:
             "dt": self.dt,
             "updates_per_step": self.updates_per_step,
         }
+        if self.locked_joints:
+            out["locked_joints"] = list(self.locked_joints)
+        return out
 
 
 def _number(key: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
@@ -183,14 +214,55 @@ def _unknown(where: str, d: dict, allowed: set[str]) -> None:
         raise SceneError(f"unknown key {where}{shown(extra[0])} (allowed: {', '.join(sorted(allowed))})")
 
 
-def _obstacle(i: int, d: Any) -> Obstacle:
+def _file(key: str, v: Any, base_dir: Path | None) -> Path:
+    """A file a scene names, relative to the scene file's directory."""
+    if not isinstance(v, str) or not v:
+        raise SceneError(f"{key} must be a file name, got {shown(v)}")
+    if base_dir is None:
+        raise SceneError(f"{key}: only a scene read from a file can name files")
+    return base_dir / v
+
+
+def _scale(key: str, v: Any) -> np.ndarray:
+    scale = np.full(3, _number(key, v)) if not isinstance(v, list) else _vector(key, v, 3)
+    if np.any(scale <= 0) or np.max(scale) > LENGTH_LIMIT:
+        raise SceneError(f"{key} must be > 0 and at most {LENGTH_LIMIT:g}, got {shown(v)}")
+    return scale
+
+
+def _geometry(where: str, shape: str, d: dict, base_dir: Path | None) -> dict[str, Any]:
+    """The geometry keys of a mesh or point cloud: the file read (or the inline points)."""
+    if shape == "mesh":
+        scale = _scale(f"{where}.scale", d.get("scale", 1.0))
+        path = _file(f"{where}.file", d["file"], base_dir)
+        return {"geometry": _read(f"{where}.file", load_mesh, path, tuple(scale)), "scale": scale}
+    if ("points" in d) == ("file" in d):
+        raise SceneError(f"{where} (points) needs exactly one of 'points' and 'file'")
+    if "file" in d:
+        return {"geometry": _read(f"{where}.file", load_points, _file(f"{where}.file", d["file"], base_dir))}
+    raw = d["points"]
+    if not isinstance(raw, list) or not raw:
+        raise SceneError(f"{where}.points must be a non-empty list of [x, y, z] points")
+    pts = np.array([_vector(f"{where}.points[{k}]", p, 3) for k, p in enumerate(raw)])
+    return {"geometry": _read(f"{where}.points", points_geometry, pts)}
+
+
+def _read(key: str, reader, *args):
+    """``reader(*args)``, its SceneError prefixed with the scene key."""
+    try:
+        return reader(*args)
+    except SceneError as exc:
+        raise SceneError(f"{key}: {exc}") from None
+
+
+def _obstacle(i: int, d: Any, base_dir: Path | None = None) -> Obstacle:
     where = f"obstacles[{i}]"
     d = _object(where, d)
     shape = d.get("shape")
     if shape not in SHAPES:
         raise SceneError(f"{where}.shape must be one of {', '.join(SHAPES)}, got {shown(shape)}")
     _unknown(f"in {where}: ", d, _OBSTACLE_COMMON | _SHAPE_KEYS[shape])
-    for key in ("name", "position", *_SHAPE_KEYS[shape]):
+    for key in ("name", "position", *sorted(_REQUIRED[shape])):
         if key not in d:
             raise SceneError(f"{where} ({shape}) lacks {key!r}")
     name = d["name"]
@@ -205,8 +277,10 @@ def _obstacle(i: int, d: Any) -> Obstacle:
         kwargs["size"] = _vector(f"{where}.size", d["size"], 3)
         if np.any(kwargs["size"] <= 0):
             raise SceneError(f"{where}.size must be > 0 in every axis, got {d['size']}")
-    else:
+    elif shape != "mesh":
         kwargs["radius"] = _number(f"{where}.radius", d["radius"], positive=True)
+    if shape in ("mesh", "points"):
+        kwargs.update(_geometry(where, shape, d, base_dir))
     if shape in ("capsule", "cylinder"):
         kwargs["length"] = _number(f"{where}.length", d["length"], positive=shape == "cylinder", nonneg=True)
     if "motion" in d:
@@ -236,17 +310,48 @@ def _task(task: dict, robot: Robot) -> TaskSpec:
     return spec
 
 
-def parse_scene(data: Any, name: str = "scene") -> Scene:
-    """Validate a scene given as parsed JSON. Raises SceneError naming the bad key."""
-    data = _object("scene", data)
-    _unknown("", data, _TOP_KEYS)
-    robot_name = data.get("robot", DEFAULT_ROBOT)
-    if not isinstance(robot_name, str):
-        raise SceneError(f"robot must be a string, got {type(robot_name).__name__}")
+def _robot(value: Any, base_dir: Path | None) -> tuple[str | RobotSpec, Robot]:
+    """The scene's ``robot``: a name or a mapping of files (DESIGN.md "Extensions")."""
     try:
-        robot: Robot = load_robot(robot_name)
+        if isinstance(value, dict):
+            if base_dir is None:
+                raise SceneError("robot: only a scene read from a file can name a robot's files")
+            spec: str | RobotSpec = RobotSpec.from_mapping(value, base_dir)
+        elif isinstance(value, str):
+            spec = value
+        else:
+            raise SceneError(f"robot must be a name or a mapping of files, got {type(value).__name__}")
+        return spec, load_robot(spec)
     except EstripError as exc:
         raise SceneError(str(exc)) from None
+
+
+def _locked_joints(data: dict, spec: str | RobotSpec, robot: Robot) -> tuple[str, ...]:
+    """The scene's ``locked_joints`` after the robot mapping's, each a joint of the robot."""
+    raw = data.get("locked_joints", [])
+    if not isinstance(raw, list) or not all(isinstance(j, str) for j in raw):
+        raise SceneError("locked_joints must be a list of joint names")
+    names = robot.joint_names
+    for j in raw:
+        if j not in names:
+            raise SceneError(
+                f"locked_joints: robot {robot.name} has no joint {shown(j)} (its joints: {', '.join(names)})"
+            )
+    own = spec.locked_joints if isinstance(spec, RobotSpec) else ()
+    return tuple(dict.fromkeys([*own, *raw]))
+
+
+def parse_scene(data: Any, name: str = "scene", base_dir: str | Path | None = None) -> Scene:
+    """Validate a scene given as parsed JSON. Raises SceneError naming the bad key.
+
+    Args:
+        base_dir: the scene file's directory, which the files it names are relative to; None
+            (a scene that is not a file on disk): naming a file is an error.
+    """
+    data = _object("scene", data)
+    _unknown("", data, _TOP_KEYS)
+    base = Path(base_dir).resolve() if base_dir is not None else None
+    robot_name, robot = _robot(data.get("robot", DEFAULT_ROBOT), base)
     if "path" not in data:
         raise SceneError("scene lacks 'path'")
     raw = data["path"]
@@ -256,7 +361,7 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
     for k, w in enumerate(raw):
         if not isinstance(w, list) or len(w) != robot.nq:
             got = len(w) if isinstance(w, list) else type(w).__name__
-            raise SceneError(f"path[{k}] must have {robot.nq} joint values for robot {shown(robot_name)}, got {got}")
+            raise SceneError(f"path[{k}] must have {robot.nq} joint values for robot {robot.name}, got {got}")
         path.append(_vector(f"path[{k}]", w))
     path_arr = check_path(robot, path)
 
@@ -282,7 +387,8 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
         raise SceneError("obstacles must be a list")
     if n_configs > params.max_configs:
         raise SceneError(f"n_configs ({n_configs}) must not exceed gains.max_configs ({params.max_configs})")
-    obstacles = tuple(_obstacle(i, o) for i, o in enumerate(raw_obs))
+    obstacles = tuple(_obstacle(i, o, base) for i, o in enumerate(raw_obs))
+    locked = _locked_joints(data, robot_name, robot)
     names = [o.name for o in obstacles]
     if len(set(names)) != len(names):
         raise SceneError(
@@ -313,6 +419,7 @@ def parse_scene(data: Any, name: str = "scene") -> Scene:
         updates_per_step=updates_per_step,
         name=data.get("name", name),
         description=data.get("description", ""),
+        locked_joints=locked,
     )
 
 
@@ -338,7 +445,7 @@ def load_scene(path: str | Path) -> Scene:
         raise SceneError(f"{path.name}: not a scene (JSON nested too deeply)") from None
     except ValueError as exc:  # e.g. an integer of more than 4300 digits
         raise SceneError(f"{path.name}: not valid JSON ({str(exc).split(':')[0]})") from None
-    return parse_scene(data, name=path.stem)
+    return parse_scene(data, name=path.stem, base_dir=path.parent)
 
 
 def shipped_scenes_dir() -> Path:

@@ -33,7 +33,7 @@ def test_shipped_scenes_parse_and_round_trip():
     assert {"crossing", "cluttered", "arm_only"} <= set(scenes)
     for path in scenes.values():
         scene = load_scene(path)
-        again = parse_scene(json.loads(json.dumps(scene.to_dict())))
+        again = parse_scene(json.loads(json.dumps(scene.to_dict())), base_dir=path.parent)
         np.testing.assert_array_equal(again.path, scene.path)
         assert again.params == scene.params and len(again.obstacles) == len(scene.obstacles)
     crossing = load_scene(scenes["crossing"])
