@@ -218,10 +218,10 @@ else:
 "${podman[@]}" exec "$NAME-offline" python -c "
 from estrip_core import load_robot
 from estrip_core.scene import load_scene, shipped_scenes
-names = sorted({load_scene(p).robot for p in shipped_scenes().values()})
+names = sorted({load_scene(p).robot for p in shipped_scenes().values()}, key=str)  # a name or a RobotSpec
 for name in names:
     load_robot(name)
-print('offline: loaded', ', '.join(names))
+print('offline: loaded', ', '.join(map(str, names)))
 " || fail "a shipped scene's robot does not load without a network"
 "${podman[@]}" stop -t 5 "$NAME-offline" >/dev/null 2>&1 || fail "podman stop (offline container) failed"
 code=$("${podman[@]}" inspect --format '{{.State.ExitCode}}' "$NAME-offline") || fail "podman inspect failed"

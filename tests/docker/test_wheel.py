@@ -2,7 +2,9 @@
 
 The wheel is built from a copy of the sources with pip (build isolation: pip fetches setuptools
 as ``pip install .`` does), unpacked, and imported from a folder that has no ``static/`` beside
-it: ``shipped_scenes()`` must then list the scenes packaged as ``estrip_core/scenes``.
+it: ``shipped_scenes()`` must then list the scenes packaged as ``estrip_core/scenes``, and the
+scenes that name meshes and point clouds (``../environments/...``) must load them from the
+environments packaged beside them as ``estrip_core/environments``.
 """
 
 from __future__ import annotations
@@ -35,18 +37,23 @@ def test_wheel_ships_the_scenes_and_shipped_scenes_finds_them(tmp_path):
     (wheel,) = (tmp_path / "dist").glob("estrip-*.whl")
 
     expected = sorted(p.name for p in (ROOT / "static" / "scenes").glob("*.json"))
+    environments = sorted(p.name for p in (ROOT / "static" / "environments").iterdir())
     with zipfile.ZipFile(wheel) as z:
         names = z.namelist()
         assert sorted(n.split("/")[-1] for n in names if n.startswith("estrip_core/scenes/")) == expected
         for scene in expected:
             assert z.read(f"estrip_core/scenes/{scene}") == (ROOT / "static" / "scenes" / scene).read_bytes()
+        packaged = sorted(n.split("/")[-1] for n in names if n.startswith("estrip_core/environments/"))
+        assert packaged == environments and environments
         assert {n.split("/")[0] for n in names} <= {"estrip_core", "app", wheel.name.split("-py")[0] + ".dist-info"}
         site = tmp_path / "site"
         z.extractall(site)
 
     probe = (
         "import json, estrip_core, estrip_core.scene as s; "
-        "print(json.dumps([estrip_core.__file__, str(s.shipped_scenes_dir()), sorted(s.shipped_scenes())]))"
+        "scenes = [s.load_scene(p) for p in s.shipped_scenes().values()]; "
+        "files = [o.geometry.source for scene in scenes for o in scene.obstacles if o.geometry]; "
+        "print(json.dumps([estrip_core.__file__, str(s.shipped_scenes_dir()), sorted(s.shipped_scenes()), files]))"
     )
     run = subprocess.run(
         [sys.executable, "-c", probe],
@@ -57,7 +64,8 @@ def test_wheel_ships_the_scenes_and_shipped_scenes_finds_them(tmp_path):
         timeout=120,
     )
     assert run.returncode == 0, run.stderr
-    module, scenes_dir, found = json.loads(run.stdout.strip().splitlines()[-1])
+    module, scenes_dir, found, files = json.loads(run.stdout.strip().splitlines()[-1])
     assert Path(module).parent == site / "estrip_core", "imported the source tree, not the unpacked wheel"
     assert Path(scenes_dir) == site / "estrip_core" / "scenes"
     assert found == [n.removesuffix(".json") for n in expected]
+    assert files and all(Path(f).parent == site / "estrip_core" / "environments" for f in files), files
