@@ -55,9 +55,11 @@ def _cmd_robots(_: argparse.Namespace) -> int:
 
     why = {"srdf": "its SRDF's", "adjacency": "all but adjacent bodies"}
     for name in robot_names():
-        pairs = load_robot(name).self_pairs
+        robot = load_robot(name)
+        pairs = robot.self_pairs
+        base = "; the base's: all but adjacent bodies" if robot.mobile and pairs.source == "srdf" else ""
         touching = f"; {len(pairs.touching)} touching in the reference posture left out" if pairs.touching else ""
-        print(f"{name:<16} {pairs.count:>3} self-collision pairs ({why[pairs.source]}{touching})")
+        print(f"{name:<16} {pairs.count:>3} self-collision pairs ({why[pairs.source]}{base}{touching})")
     return 0
 
 

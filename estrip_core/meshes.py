@@ -142,10 +142,10 @@ def read_capped(path: Path, what: str) -> bytes:
     try:
         with path.open("rb") as f:
             data = f.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        raise SceneError(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
+    except (OSError, ValueError) as exc:
+        raise SceneError(f"cannot read {what} {shown(str(path))}: {getattr(exc, 'strerror', None) or exc}") from None
     if len(data) > MAX_FILE_BYTES:
-        raise SceneError(f"{what} {path.name}: larger than {MAX_FILE_BYTES // 2**20} MiB")
+        raise SceneError(f"{what} {shown(path.name)}: larger than {MAX_FILE_BYTES // 2**20} MiB")
     return data
 
 
@@ -153,8 +153,8 @@ def _stamp(path: Path) -> tuple[str, int, int]:
     """(absolute path, mtime, size): a cache key that changes when the file does."""
     try:
         st = path.stat()
-    except OSError as exc:
-        raise SceneError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the name
+        raise SceneError(f"cannot read {shown(str(path))}: {getattr(exc, 'strerror', None) or exc}") from None
     return os.path.abspath(path), st.st_mtime_ns, st.st_size
 
 
@@ -177,13 +177,13 @@ def load_mesh(path: str | Path, scale: tuple[float, float, float] = (1.0, 1.0, 1
 @functools.lru_cache(maxsize=32)
 def _load_mesh(path: str, _mtime: int, _size: int, scale: tuple[float, float, float]) -> Geometry:
     p = Path(path)
-    suffix = p.suffix.lower()
+    name, suffix = shown(p.name), p.suffix.lower()
     if suffix not in MESH_SUFFIXES:
-        raise SceneError(f"mesh {p.name}: unknown format {suffix or '(none)'} (one of {', '.join(MESH_SUFFIXES)})")
-    mesh = _trimesh_load(read_capped(p, "mesh"), suffix, p.name, "mesh")
+        raise SceneError(f"mesh {name}: unknown format {shown(suffix)} (one of {', '.join(MESH_SUFFIXES)})")
+    mesh = _trimesh_load(read_capped(p, "mesh"), suffix, name, "mesh")
     faces = getattr(mesh, "faces", None)
     if faces is None or len(faces) == 0:
-        raise SceneError(f"mesh {p.name}: has no triangles")
+        raise SceneError(f"mesh {name}: has no triangles")
     return mesh_geometry(np.asarray(mesh.vertices, dtype=np.float64) * np.asarray(scale), np.asarray(faces), path)
 
 
@@ -195,17 +195,17 @@ def load_points(path: str | Path) -> Geometry:
 @functools.lru_cache(maxsize=8)
 def _load_points(path: str, _mtime: int, _size: int) -> Geometry:
     p = Path(path)
-    suffix = p.suffix.lower()
+    name, suffix = shown(p.name), p.suffix.lower()
     if suffix not in POINTS_SUFFIXES:
-        raise SceneError(f"points {p.name}: unknown format {suffix or '(none)'} (one of {', '.join(POINTS_SUFFIXES)})")
+        raise SceneError(f"points {name}: unknown format {shown(suffix)} (one of {', '.join(POINTS_SUFFIXES)})")
     data = read_capped(p, "points")
     if suffix == ".npy":
         try:
             arr = np.load(io.BytesIO(data), allow_pickle=False)
         except (ValueError, OSError, EOFError) as exc:
-            raise SceneError(f"points {p.name}: not a readable .npy file ({str(exc)[:120]})") from None
+            raise SceneError(f"points {name}: not a readable .npy file ({str(exc)[:120]})") from None
         if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-            raise SceneError(f"points {p.name}: holds {arr.dtype} values, not numbers")
+            raise SceneError(f"points {name}: holds {arr.dtype} values, not numbers")
     else:
-        arr = np.asarray(getattr(_trimesh_load(data, suffix, p.name, None), "vertices", np.zeros((0, 3))))
+        arr = np.asarray(getattr(_trimesh_load(data, suffix, name, None), "vertices", np.zeros((0, 3))))
     return points_geometry(arr, path)

@@ -124,10 +124,10 @@ class RobotSpec:
         raw_dirs = data.get("package_dirs", [])
         if not isinstance(raw_dirs, list) or not all(isinstance(d, str) and d for d in raw_dirs):
             raise RobotError("robot.package_dirs must be a list of directory names")
+        for d in raw_dirs:
+            if not os.path.isdir(base / d):
+                raise RobotError(f"robot.package_dirs: {shown(str(base / d))} is not a directory")
         dirs = tuple(str((base / d).resolve()) for d in raw_dirs)
-        for d in dirs:
-            if not os.path.isdir(d):
-                raise RobotError(f"robot.package_dirs: {d!r} is not a directory")
 
         def path(key: str) -> str | None:
             v = data.get(key)
@@ -268,6 +268,14 @@ def _package_search(dirs: tuple[str, ...]) -> list[Path]:
     return [Path(d) for d in dirs] + ([share] if share is not None else [])
 
 
+def _is_file(p: Path) -> bool:
+    """``p.is_file()``, False for a name the system cannot even look up (too long, bad bytes)."""
+    try:
+        return p.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def _resolve(ref: str, base: Path, dirs: tuple[str, ...], what: str) -> str:
     """An existing file's absolute path from a path (relative to ``base``), a ``file://`` URI or a
     ``package://NAME/REST`` URI (``NAME/REST`` under one of ``dirs`` or example-robot-data's)."""
@@ -275,15 +283,15 @@ def _resolve(ref: str, base: Path, dirs: tuple[str, ...], what: str) -> str:
         rest = ref[len("package://") :]
         for d in _package_search(dirs):
             cand = d / rest
-            if cand.is_file():
+            if _is_file(cand):
                 return str(cand.resolve())
-        raise RobotError(f"{what}: {ref!r} is in no package directory (give robot.package_dirs)")
+        raise RobotError(f"{what}: {shown(ref)} is in no package directory (give robot.package_dirs)")
     if ref.startswith("file://"):
         ref = ref[len("file://") :]
-    p = (base / ref).resolve()
-    if not p.is_file():
-        raise RobotError(f"{what}: no file {str(p)!r}")
-    return str(p)
+    p = base / ref
+    if not _is_file(p):
+        raise RobotError(f"{what}: no file {shown(str(p))}")
+    return str(p.resolve())
 
 
 def _read_xml(path: str, what: str) -> tuple[str, ET.Element]:
@@ -372,11 +380,11 @@ def _check_visual_files(root: ET.Element, urdf_dir: Path, package_dirs: list[str
             raise RobotError(f"URDF {name}: a <mesh> has no filename")
         if ref.startswith("package://"):
             rest = ref[len("package://") :]
-            if not any((Path(d) / rest).is_file() for d in package_dirs):
+            if not any(_is_file(Path(d) / rest) for d in package_dirs):
                 raise RobotError(f"URDF {name}: mesh {ref!r} is in no package directory")
         else:
             p = Path(ref[len("file://") :] if ref.startswith("file://") else ref)
-            if not (p if p.is_absolute() else urdf_dir / p).is_file():
+            if not _is_file(p if p.is_absolute() else urdf_dir / p):
                 raise RobotError(f"URDF {name}: mesh file {ref!r} not found")
 
 

@@ -25,14 +25,16 @@ from hypothesis import strategies as st
 
 from estrip_core import EstripError, SceneError, load_scene, parse_scene, run_scene
 from estrip_core.cli import main as estrip_main
-from estrip_core.scene import MAX_SCENE_BYTES, shipped_scenes
+from estrip_core.scene import MAX_SCENE_BYTES, shipped_scenes, shipped_scenes_dir
 
 from .conftest import fuzz_settings
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = {name: path.read_text() for name, path in shipped_scenes().items()}
 BASES = {name: json.loads(text) for name, text in SHIPPED.items()}
-ROBOTS_SHIPPED = sorted({d.get("robot", "mobile_ur5") for d in BASES.values()})
+ROBOTS_SHIPPED = sorted({d.get("robot", "mobile_ur5") for d in BASES.values() if not isinstance(d.get("robot"), dict)})
+#: Where the mutated shipped scenes' files (meshes, point clouds: ../environments/...) resolve.
+SCENES_DIR = shipped_scenes_dir()
 
 #: Values a scene file may hold where it should not.
 NASTY = [
@@ -205,7 +207,7 @@ def check_parse(load) -> None:
 @fuzz_settings(150)
 @given(mutated_scene())
 def test_mutated_scene_dicts_parse_or_fail_clearly(doc):
-    check_parse(lambda: parse_scene(doc))
+    check_parse(lambda: parse_scene(doc, base_dir=SCENES_DIR))
 
 
 @st.composite
@@ -232,7 +234,7 @@ def perturbed_scene(draw) -> Any:
 @fuzz_settings(60)
 @given(perturbed_scene())
 def test_perturbed_numbers_parse_and_run_or_fail_clearly(doc):
-    check_parse(lambda: parse_scene(doc))
+    check_parse(lambda: parse_scene(doc, base_dir=SCENES_DIR))
 
 
 @fuzz_settings(40)
