@@ -53,7 +53,7 @@ _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section iterations: the bracket shrinks to 0.618**40 ~ 4e-9 of the segment length.
 SEGMENT_ITERATIONS = 40
 #: Relative tolerance of mesh and point-cloud distances (:mod:`estrip_core.bvh`): a bubble
-#: radius is at least 1 / (1 + tol) of the true clearance (3 mm lost at 10 cm), a segment
+#: radius is at least 1 / (1 + tol) of the true clearance (6 mm lost at 10 cm), a segment
 #: distance (forces, reported clearance) likewise with its own tolerance.
 CLEARANCE_TOLERANCE = 1.0 / 16.0
 SEGMENT_TOLERANCE = 1.0 / 16.0
@@ -316,14 +316,16 @@ def _segment_t(ob, qa, ab, iterations):
 @jit
 def _geometry_segment(nodes, prims, ob, a, ab, cutoff):
     """(distance, t, normal, closest) of the segment [a, a + ab] (world) to a mesh or point cloud
-    ``ob``: a lower bound on the distance (:data:`SEGMENT_TOLERANCE`); beyond ``cutoff`` the
-    hierarchy is not opened further and the bounding sphere gives normal and closest point."""
+    ``ob``: a lower bound on the distance (:data:`SEGMENT_TOLERANCE`). Parts of the hierarchy
+    beyond ``cutoff`` are not opened; when nothing is nearer, the distance is a bound at least
+    ``cutoff`` (the search limit is ``cutoff (1 + tol)``, so what the tolerance skips is beyond
+    it too) and the bounding sphere gives normal and closest point."""
     r = ob[_RADIUS]
     qa, qab = _to_local(ob, a), _to_local_dir(ob, ab)
     qb = axpy(1.0, qab, qa)
-    d, t, x, found = segment_bound(
-        nodes, prims, int(ob[_NODE0]), int(ob[_PRIM0]), int(ob[_STRIDE]), qa, qb, cutoff, SEGMENT_TOLERANCE, r
-    )
+    limit = cutoff * (1.0 + SEGMENT_TOLERANCE) if cutoff > 0.0 else cutoff
+    node0, prim0, stride = int(ob[_NODE0]), int(ob[_PRIM0]), int(ob[_STRIDE])
+    d, t, x, found = segment_bound(nodes, prims, node0, prim0, stride, qa, qb, limit, SEGMENT_TOLERANCE, r)
     c = (ob[0], ob[1], ob[2])
     if not found:  # nothing within the cutoff: the bound, with the bounding sphere's direction
         L2 = max(dot(ab, ab), 1e-18)
