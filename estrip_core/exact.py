@@ -26,28 +26,11 @@ import numpy as np
 import pinocchio as pin
 
 from .distance import segment_distances
-from .obstacles import SHAPES, ObstacleSet
+from .obstacles import ObstacleSet
 from .robot import Robot
 
 #: Subtracted from coal's GJK distances [m] (accurate to about 1e-6 m): a lower bound stays one.
 GJK_TOLERANCE = 1e-5
-
-
-def coal_shape(world: ObstacleSet, m: int) -> coal.CollisionGeometry | None:
-    """The coal geometry of obstacle m of ``world``, or None for a kind coal is not given here."""
-    kind = int(world.kind[m])
-    if kind >= len(SHAPES):
-        return None
-    shape = SHAPES[kind]
-    if shape == "sphere":
-        return coal.Sphere(float(world.radius[m]))
-    if shape == "box":
-        return coal.Box(*(2.0 * np.asarray(world.half[m], dtype=float)))
-    if shape == "capsule":
-        return coal.Capsule(float(world.radius[m]), float(2.0 * world.half_length[m]))
-    if shape == "cylinder":
-        return coal.Cylinder(float(world.radius[m]), float(2.0 * world.half_length[m]))
-    return None
 
 
 class ExactClearance:
@@ -73,7 +56,7 @@ class ExactClearance:
         if world is not self._world:
             shapes: list[tuple[coal.CollisionGeometry, pin.SE3] | None] = []
             for m in range(world.count):
-                g = coal_shape(world, m)
+                g = world.coal_geometry(m)
                 shapes.append(None if g is None else (g, pin.SE3(np.array(world.rot[m]), np.array(world.centre[m]))))
             self._world, self._shapes = world, shapes
         return self._shapes

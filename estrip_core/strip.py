@@ -164,7 +164,7 @@ def _rotation_witnesses(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _finite_world(world: ObstacleSet) -> bool:
-    return bool(np.isfinite(world.packed).all())  # every pose and dimension, in one array
+    return world.finite  # every pose and dimension
 
 
 @dataclass(frozen=True)
