@@ -28,6 +28,9 @@ from .robot import Robot
 from .selfcollision import Anchors, SelfCollision, SelfDistances
 from .spines import world_ends
 
+#: Configurations the certifier's kinematics hold without growing.
+PREPARED = 128
+
 #: Moves inserted midpoints (k, nq) at parameters (k,) onto the task before they are certified.
 OntoTask = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -95,8 +98,10 @@ class Certifier:
     def __init__(self, robot: Robot, capacity: int = 64):
         sp = robot.spines
         self.robot = robot
-        self.kin = BatchKinematics(robot, capacity=capacity)
-        self._mid_kin = BatchKinematics(robot, capacity=16)  # inserted midpoints
+        # Room for what a planner's batch or a candidate asks at once, made now rather than
+        # mid-update (a Data takes a while to create).
+        self.kin = BatchKinematics(robot, capacity=max(capacity, PREPARED))
+        self._mid_kin = BatchKinematics(robot, capacity=PREPARED)  # inserted midpoints
         self.radius = sp.radius
         self.motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.self_collision = SelfCollision(robot)
@@ -131,8 +136,8 @@ class Certifier:
         ok, level = hulls.connected(i, j, np.maximum(dev[:, :S], dev[:, S:]), margin)
         if not ok.all():
             p, s = np.nonzero(level < 0)
-            d_i = self._exact(Q, hulls, i[p], s)
-            d_j = self._exact(Q, hulls, j[p], s)
+            d_i = self._exact(kin, hulls, i[p], s)
+            d_j = self._exact(kin, hulls, j[p], s)
             turn = np.einsum("ks,ks->k", np.abs(Q[j[p]] - Q[i[p]]), self._turns[s].astype(float))
             L = np.maximum(arc[p, s], arc[p, S + s]) + self.radius[s] * turn
             passed = d_i + d_j - 2.0 * margin > L
@@ -140,22 +145,25 @@ class Certifier:
             ok = (level >= 0).all(axis=1)
         return ok & self_d.connected(i, j, margin)
 
-    def _exact(self, Q: np.ndarray, hulls: ProtectiveHulls, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
+    def _exact(self, kin: KinematicsBatch, hulls: ProtectiveHulls, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
         """The bodies' exact clearances (:mod:`estrip_core.exact`), computed once per entry."""
         todo = np.isnan(hulls.exact[ci, si])
         if todo.any():
             key = np.unique(ci[todo] * hulls.exact.shape[1] + si[todo])
             c, s = np.divmod(key, hulls.exact.shape[1])
-            hulls.exact[c, s] = self.exact.distances(Q, hulls.A, hulls.B, c, s, hulls.obstacles)
+            hulls.exact[c, s] = self.exact.distances(
+                kin.joint_pos, kin.joint_rot, hulls.A, hulls.B, c, s, hulls.obstacles
+            )
         return hulls.exact[ci, si]
 
-    def _free(self, hulls: ProtectiveHulls, self_d: SelfDistances, rows: np.ndarray) -> np.ndarray:
+    def _free(
+        self, kin: KinematicsBatch, hulls: ProtectiveHulls, self_d: SelfDistances, rows: np.ndarray
+    ) -> np.ndarray:
         """Is each configuration of ``rows`` free by itself (hulls and self-collision)? shape (len(rows),)."""
-        Q = self_d.Q
         free, level = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])))
         if not free.all():
             p, s = np.nonzero(level < 0)
-            level[p, s] = np.where(self._exact(Q, hulls, rows[p], s) > 0.0, hulls.max_level + 1, -1)
+            level[p, s] = np.where(self._exact(kin, hulls, rows[p], s) > 0.0, hulls.max_level + 1, -1)
             free = (level >= 0).all(axis=1)
         return free & self_d.free(rows)
 
@@ -205,7 +213,7 @@ class Certifier:
             # collides, so only pairs of individually free configurations are split.
             rows = np.unique(np.concatenate([bad, bad + 1]))
             free = np.zeros(len(Q), dtype=bool)
-            free[rows] = self._free(hulls, self_d, rows)
+            free[rows] = self._free(kin, hulls, self_d, rows)
             bad = bad[free[bad] & free[bad + 1]][:room]
             if len(bad) == 0:
                 break
@@ -242,7 +250,7 @@ class Certifier:
 
     def free(self, cert: Certificate, rows: np.ndarray) -> np.ndarray:
         """Is each configuration ``rows`` of ``cert`` free by itself? shape (len(rows),)."""
-        return self._free(cert.hulls, cert.self_distance, rows)
+        return self._free(cert.kin, cert.hulls, cert.self_distance, rows)
 
     def connected(self, cert: Certificate, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Are configurations i[p] and j[p] of ``cert`` connected, with ``margin`` [m] to spare?

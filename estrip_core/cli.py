@@ -81,6 +81,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         + (f", base error {1e3 * s['base_error_max']:.3f} mm" if s.get("base_error_max") is not None else "")
         + (f", task suspended {s['task_suspended_steps']} steps" if s.get("task_suspended_steps") else "")
         + (f", replans {s['replans']}" if s["replans"] or s.get("replan_failures") else "")
+        + (f", route switches {s['switches']}" if s.get("switches") else "")
         + (f", replanning failed {s['replan_failures']}x" if s.get("replan_failures") else "")
         + (f", goal {'reached' if s['reached_goal'] else 'not reached'}" if s.get("reached_goal") is not None else "")
     )

@@ -4,8 +4,11 @@ A spine's capsule encloses its body, and its bubbles are checked at points of th
 body whose real shape is much thinner than its capsule (a mobile base's box, a wrist, a hand)
 can fail the bubble test while it is clearly free. The paper answers with more detail near
 obstacles (Fig. 3); the most detail there is, is the body's own convex geometry. Where the
-bubbles of a spine do not certify it, the certificate asks for the exact distance between that
-body's convex hull (which contains its collision mesh) and every obstacle, with coal's GJK:
+bubbles of a spine do not certify it, the certificate asks for the distance between that body's
+convex hull (which contains its collision mesh; a box is its corners) and every obstacle, a
+lower bound from GJK (:mod:`estrip_core.gjk`) for the primitive obstacles and the capsule's
+clearance for meshes and point clouds (and for bodies that are spheres, capsules or cylinders,
+which their capsule fits already):
 
 - a configuration is free when that distance is positive;
 - a straight motion q_i -> q_j is free for the body when ``d_i + d_j > L`` with L a bound on the
@@ -21,20 +24,75 @@ the body's angular speed, at most the sum of its revolute joints' rates.
 
 from __future__ import annotations
 
-import coal
 import numpy as np
 import pinocchio as pin
 
-from .distance import segment_distances
-from .obstacles import ObstacleSet
+from .distance import _obstacle, segment_distances
+from .gjk import body_obstacle_lower_bound
+from .jit import jit
+from .obstacles import _KIND, CYLINDER, ObstacleSet
 from .robot import Robot
+from .spines import geometry_points
 
-#: Subtracted from coal's GJK distances [m] (accurate to about 1e-6 m): a lower bound stays one.
+#: GJK's tolerance [m]: a distance is reported at most this much below the true one; also what is
+#: subtracted from every result, so that rounding never turns it into more than a lower bound.
 GJK_TOLERANCE = 1e-5
 
 
+def body_vertices(robot: Robot, hulls: pin.GeometryModel) -> tuple[np.ndarray, np.ndarray]:
+    """Every body's convex-hull vertices in its joint's frame, stacked: (V (N, 3) [m], offsets
+    (S + 1,)); body s owns ``V[offsets[s]:offsets[s + 1]]``, none for a sphere, capsule or
+    cylinder (its capsule is as good)."""
+    parts, offsets = [], [0]
+    for geom in hulls.geometryObjects:
+        try:
+            pts = geometry_points(geom)
+        except Exception:  # noqa: BLE001 - a primitive without a vertex set: the capsule stands in
+            pts = np.zeros((0, 3))
+        M = geom.placement
+        parts.append(pts @ np.asarray(M.rotation).T + np.asarray(M.translation))
+        offsets.append(offsets[-1] + len(pts))
+    V = np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros((0, 3)))
+    return V, np.asarray(offsets, dtype=np.int64)
+
+
+@jit
+def _exact_kernel(V, offsets, body_joint, joint_pos, joint_rot, rows, ci, si, capsule, tol, out):
+    """out[k] = min over obstacles of the lower bound for body si[k] in configuration ci[k];
+    ``capsule`` (k, M): the capsule clearances (lower bounds too, the answer where GJK is not used)."""
+    for k in range(ci.shape[0]):
+        c, s = ci[k], si[k]
+        first, last = offsets[s], offsets[s + 1]
+        j = body_joint[s]
+        R, t = joint_rot[c, j], (joint_pos[c, j, 0], joint_pos[c, j, 1], joint_pos[c, j, 2])
+        best = np.inf
+        for m in range(rows.shape[0]):
+            if capsule[k, m] < best:
+                best = capsule[k, m]
+        if last > first:
+            # Refine each primitive obstacle that could be the nearest, nearest capsule bound first.
+            order = np.argsort(capsule[k])
+            best = np.inf
+            for idx in range(order.shape[0]):
+                m = order[idx]
+                if capsule[k, m] >= best:
+                    break
+                ob = _obstacle(rows, m)
+                kind = int(ob[_KIND])
+                if kind <= CYLINDER:
+                    d = body_obstacle_lower_bound(V, first, last, R, t, ob, tol) - tol
+                    d = max(d, capsule[k, m])  # both are lower bounds
+                else:
+                    d = capsule[k, m]
+                if d < best:
+                    best = d
+                if best <= 0.0:
+                    break
+        out[k] = best
+
+
 class ExactClearance:
-    """Convex-hull distances from the robot's bodies to the obstacles of a world.
+    """Exact (convex-hull) clearances of the robot's bodies (see the module docstring).
 
     Args:
         robot: the robot; body s is its collision geometry s (the body of spine s).
@@ -43,61 +101,43 @@ class ExactClearance:
     """
 
     def __init__(self, robot: Robot, hulls: pin.GeometryModel):
-        self.model, self.hulls = robot.model, hulls
         self.spines = robot.spines
-        self._data = robot.model.createData()
-        self._gd = pin.GeometryData(hulls)
-        self._request = coal.DistanceRequest()
-        self._result = coal.DistanceResult()
-        self._world: ObstacleSet | None = None
-        self._shapes: list[tuple[coal.CollisionGeometry, pin.SE3] | None] = []
-
-    def _obstacles(self, world: ObstacleSet) -> list[tuple[coal.CollisionGeometry, pin.SE3] | None]:
-        if world is not self._world:
-            shapes: list[tuple[coal.CollisionGeometry, pin.SE3] | None] = []
-            for m in range(world.count):
-                g = world.coal_geometry(m)
-                shapes.append(None if g is None else (g, pin.SE3(np.array(world.rot[m]), np.array(world.centre[m]))))
-            self._world, self._shapes = world, shapes
-        return self._shapes
+        self.V, self.offsets = body_vertices(robot, hulls)
+        self.joint = np.ascontiguousarray(robot.spines.joint, dtype=np.int64)
 
     def distances(
-        self, Q: np.ndarray, A: np.ndarray, B: np.ndarray, ci: np.ndarray, si: np.ndarray, world: ObstacleSet
+        self,
+        joint_pos: np.ndarray,
+        joint_rot: np.ndarray,
+        A: np.ndarray,
+        B: np.ndarray,
+        ci: np.ndarray,
+        si: np.ndarray,
+        world: ObstacleSet,
     ) -> np.ndarray:
-        """Lower bounds [m] on the distance of body si[k] in configuration Q[ci[k]] to every
-        obstacle, shape (k,): coal's convex-hull distance for obstacles it has a shape for, the
-        capsule clearance (spine ends ``A``, ``B`` (n, S, 3)) for the others.
+        """Lower bounds [m] on the distance of body si[k] in configuration ci[k] to every
+        obstacle, shape (k,).
 
-        Entries should be grouped by configuration (each new one places the bodies once).
+        Args:
+            joint_pos, joint_rot: the configurations' joint placements, (n, njoints, 3) and
+                (n, njoints, 3, 3) (a :class:`~estrip_core.kinematics.KinematicsBatch`'s).
+            A, B: their spine ends [m], shape (n, S, 3) each.
         """
         out = np.full(len(ci), np.inf)
         if world.count == 0 or len(ci) == 0:
             return out
-        shapes = self._obstacles(world)
-        # The capsule encloses the body: its clearance to each obstacle is a lower bound of the
-        # body's, the answer for obstacles with no exact shape and the order in which to ask coal
-        # (an obstacle whose capsule bound is no nearer than the best distance so far is skipped).
         capsule = segment_distances(A[ci, si], B[ci, si], world).distance - self.spines.radius[si][:, None]
-        exact = np.array([s is not None for s in shapes])
-        if not exact.all():
-            out = capsule[:, ~exact].min(axis=1)
-        req, res = self._request, self._result
-        placed = -1
-        for k, (c, s) in enumerate(zip(ci.tolist(), si.tolist(), strict=True)):
-            if c != placed:
-                pin.forwardKinematics(self.model, self._data, Q[c])
-                pin.updateGeometryPlacements(self.model, self._data, self.hulls, self._gd)
-                placed = c
-            body = self.hulls.geometryObjects[s].geometry
-            place = self._gd.oMg[s]
-            best = out[k]
-            for m in np.argsort(capsule[k]).tolist():
-                if capsule[k, m] >= best or best <= 0.0:
-                    break
-                shape = shapes[m]
-                if shape is None:
-                    continue
-                res.clear()
-                best = min(best, coal.distance(body, place, shape[0], shape[1], req, res) - GJK_TOLERANCE)
-            out[k] = best
+        _exact_kernel(
+            self.V,
+            self.offsets,
+            self.joint,
+            np.ascontiguousarray(joint_pos, dtype=np.float64),
+            np.ascontiguousarray(joint_rot, dtype=np.float64),
+            world.packed[0],
+            np.ascontiguousarray(ci, dtype=np.int64),
+            np.ascontiguousarray(si, dtype=np.int64),
+            np.ascontiguousarray(capsule),
+            GJK_TOLERANCE,
+            out,
+        )
         return out

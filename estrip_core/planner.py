@@ -22,7 +22,6 @@ shortcuts, certified the same way.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,38 +40,46 @@ PLANNING, FOUND, FAILED = SearchStatus.PLANNING, SearchStatus.FOUND, SearchStatu
 EDGE_DEPTH = 4
 
 #: Samples drawn per iteration.
-BATCH = 12
+BATCH = 24
 
 #: Steps of a connection attempt from the other tree toward a new node.
 CONNECT_STEPS = 6
 
 
-@dataclass
 class _Tree:
-    """One tree of the search: nodes (N, nq), each node's parent, the certified configurations
-    from its parent to it (midpoints, then the node), and its self-collision anchors."""
+    """One tree of the search: nodes, each node's parent, the certified configurations from its
+    parent to it (midpoints, then the node), and its self-collision anchors (arrays that grow)."""
 
-    X: np.ndarray
-    parent: list[int]
-    segment: list[np.ndarray]
-    anchors: list[Anchors]
-
-    @staticmethod
-    def chain(Q: np.ndarray, anchors: Anchors) -> _Tree:
+    def __init__(self, Q: np.ndarray, anchors: Anchors):
         """A tree that is the certified chain Q (k, nq) from its root Q[0]."""
-        return _Tree(
-            Q.copy(),
-            [-1, *range(len(Q) - 1)],
-            [Q[:1].copy()] + [Q[k : k + 1].copy() for k in range(1, len(Q))],
-            [anchors.take(np.array([k])) for k in range(len(Q))],
-        )
+        k = len(Q)
+        cap = max(64, 2 * k)
+        self.X = np.empty((cap, Q.shape[1]))
+        self.X[:k] = Q
+        self.aq = np.empty((cap, *anchors.q.shape[1:]))
+        self.ad = np.empty((cap, anchors.d.shape[1]))
+        self.aq[:k], self.ad[:k] = anchors.q, anchors.d
+        self.n = k
+        self.parent = [-1, *range(k - 1)]
+        self.segment = [Q[j : j + 1].copy() for j in range(k)]
 
-    def add(self, q: np.ndarray, parent: int, segment: np.ndarray, anchors: Anchors) -> int:
-        self.X = np.concatenate([self.X, q[None]])
+    @property
+    def nodes(self) -> np.ndarray:
+        return self.X[: self.n]
+
+    def anchors(self, idx: np.ndarray) -> Anchors:
+        return Anchors(self.aq[idx], self.ad[idx])
+
+    def add(self, q: np.ndarray, parent: int, segment: np.ndarray, aq: np.ndarray, ad: np.ndarray) -> int:
+        if self.n == len(self.X):
+            self.X = np.concatenate([self.X, np.empty_like(self.X)])
+            self.aq = np.concatenate([self.aq, np.empty_like(self.aq)])
+            self.ad = np.concatenate([self.ad, np.empty_like(self.ad)])
+        self.X[self.n], self.aq[self.n], self.ad[self.n] = q, aq, ad
         self.parent.append(parent)
         self.segment.append(segment)
-        self.anchors.append(anchors)
-        return len(self.X) - 1
+        self.n += 1
+        return self.n - 1
 
     def branch(self, k: int) -> np.ndarray:
         """The certified configurations from the root to node k, shape (m, nq)."""
@@ -84,7 +91,8 @@ class _Tree:
 
     def nearest(self, Q: np.ndarray) -> np.ndarray:
         """Index of the nearest node (joint-space distance) to each of Q (k, nq), shape (k,)."""
-        d = np.linalg.norm(self.X[None, :, :] - Q[:, None, :], axis=2)
+        X = self.nodes
+        d = (np.einsum("nk,nk->n", X, X)[None, :] - 2.0 * Q @ X.T) + np.einsum("mk,mk->m", Q, Q)[:, None]
         return np.argmin(d, axis=1)
 
 
@@ -108,6 +116,7 @@ class RRTConnect:
         joint_pad: other joints sample within this [rad or m] of it.
         shortcuts: shortcut rounds once a path is found.
         seed: of the sampler (runs are reproducible).
+        batch: samples per iteration (a background search takes fewer, for short slices).
     """
 
     def __init__(
@@ -121,12 +130,13 @@ class RRTConnect:
         goal_chain: np.ndarray | None = None,
         seeds: np.ndarray | None = None,
         locked: np.ndarray | None = None,
-        step: float = 0.3,
+        step: float = 0.5,
         base_pad: float = 1.5,
         joint_pad: float = 0.6,
-        shortcuts: int = 6,
+        shortcuts: int = 3,
         seed: int = 0,
         anchors: tuple[Anchors, Anchors] | None = None,
+        batch: int = BATCH,
     ):
         self.certifier, self.world = certifier, world
         robot = certifier.robot
@@ -139,9 +149,10 @@ class RRTConnect:
             anchors = (Anchors.none(len(chain0), sc.count, R), Anchors.none(len(chain1), sc.count, R))
         a0, a1 = anchors
         # Tree 0 is rooted at the start, tree 1 at the goal; each holds its chain.
-        self.trees = [_Tree.chain(chain0, a0), _Tree.chain(chain1[::-1], a1.take(np.arange(len(chain1))[::-1]))]
+        self.trees = [_Tree(chain0, a0), _Tree(chain1[::-1], a1.take(np.arange(len(chain1))[::-1]))]
         self.params = params.replace(insert_rounds=EDGE_DEPTH, max_configs=4096)
         self.budget, self.step, self.shortcuts = float(params.replan_budget), float(step), int(shortcuts)
+        self.batch = int(batch)
         self.rng = np.random.default_rng(seed)
         self.locked = np.zeros(robot.nq, dtype=bool) if locked is None else np.asarray(locked, dtype=bool)
         self.seeds = np.zeros((0, robot.nq)) if seeds is None else np.atleast_2d(np.asarray(seeds, dtype=float))
@@ -170,7 +181,7 @@ class RRTConnect:
     @property
     def nodes(self) -> int:
         """Nodes of both trees."""
-        return len(self.trees[0].X) + len(self.trees[1].X)
+        return self.trees[0].n + self.trees[1].n
 
     def summary(self) -> dict:
         """Status and timings as a JSON-ready dict (planning time [s], to the first path and in all)."""
@@ -207,13 +218,13 @@ class RRTConnect:
         A, B = self.certifier.spine_ends(self.certifier.kin.compute(Q, jacobians=False))
         return spine_distances(A, B, self.certifier.radius, self.world, self.params.replan_margin).nearest()
 
-    def _certify_chains(self, chains: list[np.ndarray], anchors: list[Anchors]):
+    def _certify_chains(self, chains: list[np.ndarray], anchors: Anchors, depth: int = EDGE_DEPTH):
         """Certify many chains of motions in one call. ``chains[k]`` (m_k + 1, nq) starts at a
-        known configuration whose anchors are ``anchors[k]`` (one row).
+        known configuration whose anchors are row k of ``anchors``.
 
         Returns, per chain: how many of its motions, from the start, are certified, and for
-        each motion the certified configurations after its start (midpoints, then its end)
-        with the anchors of its end.
+        each certified motion the configurations after its start (midpoints, then its end);
+        and the certificate's anchors with, per chain, the row of each motion's end.
         """
         Q = np.concatenate(chains)
         lengths = np.array([len(c) for c in chains])
@@ -222,25 +233,25 @@ class RRTConnect:
         edges[starts[1:] - 1] = False  # between chains
         u = np.arange(len(Q), dtype=float)  # the given configurations keep whole parameters
         rows = np.repeat(np.arange(len(chains)), lengths)
-        row_anchors = Anchors(
-            np.concatenate([a.q for a in anchors])[rows], np.concatenate([a.d for a in anchors])[rows]
-        )
+        params = self.params if depth == EDGE_DEPTH else self.params.replace(insert_rounds=depth)
         cert = self.certifier.certify(
-            Q, u, self.world, self.params, anchors=row_anchors, edges=edges, margin=self.margin
+            Q, u, self.world, params, anchors=anchors.take(rows), edges=edges, margin=self.margin
         )
         self.edges_checked += int(edges.sum())
         given = np.flatnonzero(cert.u == np.round(cert.u))  # the rows of the given configurations
+        bad = np.concatenate([[0], np.cumsum(~cert.connected)])  # disconnected pairs before each row
         out = []
         for s, m in zip(starts, lengths, strict=True):
             pos = given[s : s + m]  # where the chain's configurations are in the certificate
-            reached, motions = 0, []
-            for a, b in zip(pos[:-1], pos[1:], strict=True):
-                if not cert.connected[a:b].all():
-                    break
-                reached += 1
-                motions.append((cert.Q[a + 1 : b + 1], cert.self_distance.anchors.take(np.array([b]))))
-            out.append((reached, motions))
-        return out
+            ok = bad[pos[1:]] == bad[pos[:-1]]  # every pair of the motion connected
+            reached = int(np.argmin(ok)) if not ok.all() else len(ok)
+            out.append(
+                (
+                    reached,
+                    [(cert.Q[a + 1 : b + 1], b) for a, b in zip(pos[:reached], pos[1 : reached + 1], strict=True)],
+                )
+            )
+        return out, cert.self_distance.anchors
 
     def _check_ends(self) -> None:
         ends = np.stack([self.start, self.goal])
@@ -263,7 +274,7 @@ class RRTConnect:
             sigma = min(0.15 * (1.0 + self.iterations / 8.0), 1.0)
             picks = self.seeds[self.rng.integers(0, len(self.seeds), int(near.sum()))]
             S[near] = picks + self.rng.normal(size=picks.shape) * sigma
-        other = self.trees[1 - self._grow_tree].X
+        other = self.trees[1 - self._grow_tree].nodes
         bias = kind > 0.9
         S[bias] = other[self.rng.integers(0, len(other), int(bias.sum()))]
         S[:, self.locked] = self.start[self.locked]
@@ -273,21 +284,22 @@ class RRTConnect:
         self.iterations += 1
         t = self._grow_tree
         tree, other = self.trees[t], self.trees[1 - t]
-        S = self._samples(BATCH)
+        S = self._samples(self.batch)
         near = tree.nearest(S)
         d = S - tree.X[near]
         dist = np.linalg.norm(d, axis=1)
         scale = np.minimum(1.0, self.step / np.maximum(dist, 1e-12))
         Q_new = tree.X[near] + scale[:, None] * d
         keep = dist > 1e-9
-        chains = [np.stack([tree.X[n], q]) for n, q in zip(near[keep], Q_new[keep], strict=True)]
+        near = near[keep]
         new_nodes = []
-        if chains:
-            results = self._certify_chains(chains, [tree.anchors[n] for n in near[keep]])
-            for n, (reached, motions) in zip(near[keep], results, strict=True):
+        if len(near):
+            chains = [np.stack([tree.X[n], q]) for n, q in zip(near, Q_new[keep], strict=True)]
+            results, anchors = self._certify_chains(chains, tree.anchors(near))
+            for n, (reached, motions) in zip(near, results, strict=True):
                 if reached:
-                    segment, anchors = motions[0]
-                    new_nodes.append(tree.add(segment[-1], int(n), segment, anchors))
+                    segment, row = motions[0]
+                    new_nodes.append(tree.add(segment[-1], int(n), segment, anchors.q[row], anchors.d[row]))
         self._grow_tree = 1 - t
         if not new_nodes:
             return
@@ -301,15 +313,15 @@ class RRTConnect:
             s = np.linspace(0.0, 1.0, m + 1)[: CONNECT_STEPS + 1]
             chains.append(y + s[:, None] * (x - y))
             counts.append(m)
-        results = self._certify_chains(chains, [other.anchors[n] for n in near_o])
+        results, anchors = self._certify_chains(chains, other.anchors(near_o))
         for node, n, m, (_, motions) in zip(new_nodes, near_o, counts, results, strict=True):
             parent = int(n)
-            for k, (segment, anchors) in enumerate(motions):
+            for k, (segment, row) in enumerate(motions):
                 if k == m - 1:  # the last motion reaches the new node itself: connected
                     self._connect(t, node, 1 - t, parent, segment)
                     self.time_to_path = self.elapsed + time.perf_counter() - t0
                     return
-                parent = other.add(segment[-1], parent, segment, anchors)
+                parent = other.add(segment[-1], parent, segment, anchors.q[row], anchors.d[row])
 
     def _connect(self, t: int, node: int, o: int, parent: int, last: np.ndarray) -> None:
         """The path through node ``node`` of tree t and node ``parent`` of tree o, which the
@@ -321,37 +333,35 @@ class RRTConnect:
 
     # -- smoothing ---------------------------------------------------------------------------
     def _shortcut(self) -> None:
-        """One round of shortcuts: direct motions between random pairs of path configurations,
-        certified in one call; the non-overlapping ones that shorten the path most are taken."""
+        """One round of shortcuts: direct motions between random pairs of path configurations
+        (the whole path first), certified in one call with midpoints inserted where needed; the
+        non-overlapping ones that shorten the path most are taken."""
         self._shortcuts_left -= 1
         P = self._raw
         n = len(P)
         if n <= 2:
             self._shortcuts_left = 0
             return
-        pairs = set()
-        for _ in range(3 * BATCH):
+        pairs = {(0, n - 1)} if self._shortcuts_left == self.shortcuts - 1 else set()
+        for _ in range(2 * self.batch):
             i, j = sorted(self.rng.choice(n, size=2, replace=False))
             if j - i >= 2:
                 pairs.add((int(i), int(j)))
         if not pairs:
             return
         pairs_list = sorted(pairs)
-        chains = []
-        for i, j in pairs_list:
-            m = max(1, int(np.ceil(np.linalg.norm(P[j] - P[i]) / self.step)))
-            chains.append(P[i] + np.linspace(0.0, 1.0, m + 1)[:, None] * (P[j] - P[i]))
+        chains = [np.stack([P[i], P[j]]) for i, j in pairs_list]
         sc = self.certifier.self_collision
-        none = Anchors.none(1, sc.count, sc._rel_joint.shape[1])
-        results = self._certify_chains(chains, [none] * len(chains))
+        none = Anchors.none(len(chains), sc.count, sc._rel_joint.shape[1])
+        results, _ = self._certify_chains(chains, none, depth=EDGE_DEPTH + 1)
         seg_len = np.linalg.norm(np.diff(P, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(seg_len)])
         found = []
-        for (i, j), chain, (reached, motions) in zip(pairs_list, chains, results, strict=True):
-            if reached == len(chain) - 1:
+        for (i, j), (reached, motions) in zip(pairs_list, results, strict=True):
+            if reached:
                 gain = (cum[j] - cum[i]) - np.linalg.norm(P[j] - P[i])
                 if gain > 1e-6:
-                    found.append((gain, i, j, np.concatenate([m[0] for m in motions])))
+                    found.append((gain, i, j, motions[0][0]))
         found.sort(key=lambda f: -f[0])
         taken: list[tuple[int, int, np.ndarray]] = []
         for _, i, j, via in found:
@@ -359,7 +369,7 @@ class RRTConnect:
                 taken.append((i, j, via))
         if not taken:
             return
-        taken.sort()
+        taken.sort(key=lambda f: f[0])
         parts, at = [], 0
         for i, j, via in taken:
             parts.append(P[at : i + 1])

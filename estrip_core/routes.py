@@ -86,20 +86,22 @@ def cheaper(candidate_cost: float, active_cost: float, hysteresis: float, gain: 
     return candidate_cost < (1.0 - hysteresis) * active_cost and candidate_cost < active_cost - gain
 
 
+#: Longest jump a shortcut is tested for, in configurations.
+LONGEST_JUMP = 16
+
+
 @functools.lru_cache(maxsize=64)
 def shortcut_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (i, j) of a strip of n configurations to test for shortcuts: from every i, the jumps
-    j = i + 2, i + 4, i + 8, ... (the strip's own consecutive pairs are certified already)."""
+    j = i + 2, 4, 8, 16 (the strip's own consecutive pairs are certified already); the shortest
+    chain over them jumps further."""
     i, j = [], []
     for a in range(n - 2):
         step = 2
-        while a + step < n:
+        while a + step < n and step <= LONGEST_JUMP:
             i.append(a)
             j.append(a + step)
             step *= 2
-        if (n - 1 - a) >= 2 and (n - 1 - a) & (n - 2 - a):  # the goal itself, when not a power of two away
-            i.append(a)
-            j.append(n - 1)
     return np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
 
 
@@ -124,8 +126,15 @@ def shortest_chain(n: int, i: np.ndarray, j: np.ndarray, ok: np.ndarray, Q: np.n
     return np.asarray(path[::-1], dtype=np.int64)
 
 
+#: The most credit that accumulates [s]: a check is never postponed for longer than it takes to earn this.
+CREDIT_CAP = 0.02
+
+
 class RouteCredit:
     """The time the candidate checks may take: ``share`` of the strip's own update time.
+
+    Each kind of check is expected to cost what it cost last time (at most :data:`CREDIT_CAP`),
+    and runs when the credit covers that.
 
     Args:
         share: the fraction of the update time spent on candidates, in [0, 1).
@@ -134,14 +143,14 @@ class RouteCredit:
     def __init__(self, share: float):
         self.share = share
         self.credit = 0.0  # [s]
-        self.expected = 0.0  # duration of the last check [s]
+        self.expected: dict[str, float] = {}  # duration of the last check of each kind [s]
 
     def earn(self, update_s: float) -> None:
-        self.credit = min(self.credit + self.share * update_s, 0.05)  # no hoarding beyond 50 ms
+        self.credit = min(self.credit + self.share * update_s, CREDIT_CAP)
 
-    def affordable(self) -> bool:
-        return self.credit >= self.expected
+    def affordable(self, kind: str) -> bool:
+        return self.credit >= min(self.expected.get(kind, 0.0), CREDIT_CAP)
 
-    def spend(self, seconds: float) -> None:
+    def spend(self, kind: str, seconds: float) -> None:
         self.credit -= seconds
-        self.expected = seconds
+        self.expected[kind] = seconds

@@ -79,6 +79,7 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
                 "base_error": _rounded(state.task_error) if mode == "base" else None,
                 "task_error_rot": None if state.task_error_rot is None else round(state.task_error_rot, 7),
                 "planner": state.planner,
+                "route": state.route,
             }
         )
         if progress is not None:
@@ -101,6 +102,7 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
             "insertions": insertions,
             "removals": removals,
             "replans": strip.replans,
+            "switches": strip.switches,
             "replan_failures": strip.replan_failures,
             "replanning": strip.plan_log,
             "task_error_max": _task_max(steps),

@@ -56,9 +56,11 @@ def geometry_points(geom: pin.GeometryObject) -> np.ndarray:
     """
     g = geom.geometry
     kind = type(g).__name__
-    if kind.startswith("BVHModel") or kind == "Convex" or kind.startswith("ConvexBase"):
-        v = np.asarray(g.vertices(), dtype=float)
-        return v * np.asarray(geom.meshScale, dtype=float) if kind == "Convex" else v
+    if kind.startswith("BVHModel"):
+        return np.asarray(g.vertices(), dtype=float)
+    if kind == "Convex" or kind.startswith("ConvexBase"):  # coal's convex polytopes keep ``points()``
+        v = np.asarray(g.points() if callable(getattr(g, "points", None)) else g.vertices(), dtype=float)
+        return v * np.asarray(geom.meshScale, dtype=float)
     if kind == "Box":
         h = np.asarray(g.halfSide, dtype=float)
         signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T

@@ -127,6 +127,12 @@ KEPT_PATHS = 3
 #: After a background search finds nothing, the next waits this many updates.
 EXPLORE_BACKOFF = 200
 
+#: Longest slice of a background search in one update [s].
+EXPLORE_SLICE = 0.002
+
+#: Samples per iteration of a background search (an iteration is the least it does per slice).
+EXPLORE_BATCH = 4
+
 
 #: Distance of a rotation witness from its joint's axis [m].
 WITNESS_OFFSET = 0.1
@@ -389,12 +395,14 @@ class ElasticStrip:
             return cert
         self.credit.share = p.route_share
         active, clear = self._cost(cert, world, p) if cert.valid else (np.inf, -np.inf)
-        kinds = ("shortcut", "plan", *(f"path{k}" for k in range(len(self._paths))), "explore")
-        for k in range(len(kinds)):
-            kind = kinds[(self._turn + k) % len(kinds)]
-            if not self._worth(kind, cert, active, p) or not self.credit.affordable():
+        # In turn; a background search only when no other kind is due this update.
+        kinds = ("plan", "shortcut", *(f"path{k}" for k in range(len(self._paths))))
+        order = [kinds[(self._turn + k) % len(kinds)] for k in range(len(kinds))] + ["explore"]
+        for k, kind in enumerate(order):
+            family = "path" if kind.startswith("path") else kind
+            if not self._worth(kind, cert, active, p) or not self.credit.affordable(family):
                 continue
-            self._turn = (self._turn + k + 1) % len(kinds)
+            self._turn = (self._turn + min(k, len(kinds) - 1) + 1) % len(kinds)
             t0 = time.perf_counter()
             found = self._candidate(kind, cert, world, p)
             accept = False
@@ -405,8 +413,10 @@ class ElasticStrip:
                 # repulsion would push away from at once is no better than the detour it made;
                 # the plan, once clear of every obstacle's influence (see routes.py).
                 least = p.d0 if found.route.origin == RouteOrigin.PLAN else min(p.d0, clear)
-                accept = cheaper(cost, active, p.route_hysteresis, p.route_gain) and found_clear >= least
-            self.credit.spend(time.perf_counter() - t0)
+                accept = cheaper(cost, active, p.route_hysteresis, p.route_gain) and (
+                    found_clear >= least or not cert.valid  # anything certified beats a strip that is not
+                )
+            self.credit.spend(family, time.perf_counter() - t0)
             if found is not None and accept:
                 self.switches += 1
                 self._follow(found.route, found.certificate.Q, found.certificate.u, found.certificate)
@@ -433,20 +443,20 @@ class ElasticStrip:
                 and cheaper(float(np.linalg.norm(goal - q0)), active, p.route_hysteresis, p.route_gain)
             )
         if kind == "plan":
-            return not (self.route.origin == RouteOrigin.PLAN and cert.valid) or cheaper(
-                length(self._plan_route(cert).path.waypoints), active, p.route_hysteresis, p.route_gain
-            )
+            return cheaper(length(self._plan_route(cert).path.waypoints), active, p.route_hysteresis, p.route_gain)
         if kind.startswith("path") or kind == "explore":  # free-space paths: they would not keep a task
             if self.task.mode != "free":
                 return False
         if kind == "explore":
             straight = float(np.linalg.norm(goal - q0))
-            if self._explorer is None and (self._explore_wait > 0 or not cert.valid):
-                self._explore_wait = max(self._explore_wait - 1, 0)
+            wanted = cert.valid and p.explore_ratio > 0 and active > p.explore_ratio * max(straight, 1e-9)
+            if not wanted:
+                self._explorer = None  # no longer needed: the strip is short, or invalid (the supervisor's)
                 return False
-            return self._explorer is not None or (
-                p.explore_ratio > 0 and active > p.explore_ratio * max(straight, 1e-9)
-            )
+            if self._explorer is None and self._explore_wait > 0:
+                self._explore_wait -= 1
+                return False
+            return True
         return True
 
     def _plan_route(self, cert: Certificate) -> Route:
@@ -467,8 +477,13 @@ class ElasticStrip:
             return self._shortcut(cert, world, p)
         if kind == "plan":
             route = self._plan_route(cert)
-            n = max(2, int(round(self.n_initial * (1.0 - float(route.u[0])))))
-            return self._certified_candidate(route, np.linspace(0.0, 1.0, n), world, p)
+            r = np.linspace(0.0, 1.0, max(2, int(round(self.n_initial * (1.0 - float(route.u[0]))))))
+            if cert.valid and world.count:  # a certified strip returns to the plan only once it is clear (cheap first)
+                kin = self.certifier.kin.compute(route.path.at(r), jacobians=False)
+                A, B = self.certifier.spine_ends(kin)
+                if spine_distances(A, B, self._radius, world, p.d0).nearest().min() < p.d0:
+                    return None
+            return self._certified_candidate(route, r, world, p)
         if kind == "explore":
             return self._explore(cert, world, p)
         W = self._paths[int(kind[4:])]
@@ -517,11 +532,11 @@ class ElasticStrip:
                 cert.Q[0],
                 cert.Q[-1],
                 p,
-                seeds=None,
                 locked=self.locked,
                 seed=self.switches + len(self._paths),
+                batch=EXPLORE_BATCH,
             )
-        status = self._explorer.advance(max(self.credit.credit, 1e-4))
+        status = self._explorer.advance(min(max(self.credit.credit, 1e-4), EXPLORE_SLICE))
         if status == SearchStatus.PLANNING:
             return None
         if status == SearchStatus.FOUND and self._explorer.path is not None:

@@ -48,37 +48,61 @@ def _near_contact_case(robot, rng):
 
 
 @pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
-def test_exact_clearances_are_lower_bounds_of_the_real_distance(name, request):
-    """Every exact clearance is at most coal's distance between the real collision geometry and
-    the obstacle (a convex hull contains its mesh)."""
+def test_exact_clearances_are_lower_bounds_and_tight(name, request):
+    """Every exact clearance (GJK on the bodies' convex hulls) is at most coal's distance between
+    the real collision geometry and the obstacle, and within 0.1 mm of coal's distance between
+    the convex hull and the obstacle: spheres, boxes, capsules and cylinders, posed at random
+    1-10 cm from the robot."""
     import coal
 
     robot = request.getfixturevalue(name)
     certifier = Certifier(robot)
     rng = np.random.default_rng(5)
-    gm = robot.collision_model
-    model, data, gd = robot.model, robot.model.createData(), pin.GeometryData(gm)
-    checked = 0
-    for _ in range(20):
-        case = _near_contact_case(robot, rng)
-        if case is None:
-            continue
-        q0, _, ball = case
-        world = ObstacleSet.from_obstacles([ball])
-        kin = certifier.kin.compute(q0[None], jacobians=False)
+    gm, hulls = robot.collision_model, certifier.self_collision.hull_model
+    model, data = robot.model, robot.model.createData()
+    gd, hd = pin.GeometryData(gm), pin.GeometryData(hulls)
+    lo, hi = np.maximum(robot.lower, -2.5), np.minimum(robot.upper, 2.5)
+    checked = {"sphere": 0, "box": 0, "capsule": 0, "cylinder": 0}
+    for k in range(160):
+        q = np.clip(robot.q_nominal + rng.normal(size=robot.nq) * 0.3, lo, hi)
+        shape = list(checked)[k % 4]
+        p = _surface_points(robot, q, rng, 1)[0]
+        direction = rng.normal(size=3)
+        o = Obstacle(
+            name="o",
+            shape=shape,
+            position=p + direction / np.linalg.norm(direction) * rng.uniform(0.08, 0.2),
+            wxyz=rng.normal(size=4),
+            radius=float(rng.uniform(0.02, 0.06)),
+            size=rng.uniform(0.03, 0.12, 3),
+            length=float(rng.uniform(0.03, 0.12)),
+        )
+        world = ObstacleSet.from_obstacles([o])
+        kin = certifier.kin.compute(q[None], jacobians=False)
         A, B = certifier.spine_ends(kin)
         every = np.arange(robot.spines.count)
-        exact = certifier.exact.distances(q0[None], A, B, np.zeros_like(every), every, world)
-        pin.forwardKinematics(model, data, q0)
+        exact = certifier.exact.distances(kin.joint_pos, kin.joint_rot, A, B, np.zeros_like(every), every, world)
+        pin.forwardKinematics(model, data, q)
         pin.updateGeometryPlacements(model, data, gm, gd)
-        sphere, place = coal.Sphere(ball.radius), pin.SE3(np.eye(3), ball.position)
+        pin.updateGeometryPlacements(model, data, hulls, hd)
+        shape_g, place = world.coal_geometry(0), pin.SE3(np.array(world.rot[0]), np.array(world.centre[0]))
         for s in every.tolist():
             real = coal.distance(
-                gm.geometryObjects[s].geometry, gd.oMg[s], sphere, place, coal.DistanceRequest(), coal.DistanceResult()
+                gm.geometryObjects[s].geometry, gd.oMg[s], shape_g, place, coal.DistanceRequest(), coal.DistanceResult()
             )
-            assert exact[s] <= real + 1e-9, (name, s, exact[s], real)
-            checked += 1
-    assert checked > 100
+            hull = coal.distance(
+                hulls.geometryObjects[s].geometry,
+                hd.oMg[s],
+                shape_g,
+                place,
+                coal.DistanceRequest(),
+                coal.DistanceResult(),
+            )
+            assert exact[s] <= max(real, 0.0) + 1e-9, (name, shape, s, exact[s], real)  # <= 0 when touching
+            if certifier.exact.offsets[s + 1] > certifier.exact.offsets[s] and 0.0 < hull < 0.5:
+                assert exact[s] >= hull - 1e-4, (name, shape, s, exact[s], hull)  # GJK converged
+                checked[shape] += 1
+    assert all(v > 20 for v in checked.values()), checked
 
 
 @pytest.mark.parametrize("name", ["mobile_ur5", "panda"])

@@ -1,0 +1,246 @@
+"""Distances between a convex body and an obstacle primitive, by GJK, as proven lower bounds.
+
+The exact level of the certificate (:mod:`estrip_core.exact`) needs the distance between a
+robot body's convex hull (a vertex set) and a sphere, box, capsule or cylinder, for a few dozen
+(configuration, body) entries per update. GJK (Gilbert, Johnson, Keerthi 1988) finds it from
+support points of the Minkowski difference C = body - obstacle: its iterate v (the point of the
+current simplex nearest the origin) bounds the distance from above, and every support point
+w = s_C(-v) bounds it from below, since every point c of C has ``c . v >= w . v``, so
+``|c| >= (w . v) / |v|``. The kernel returns the best such lower bound: sound whether or not the
+iteration converged, and within ``tol`` of the distance when it did.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import jit
+from .obstacles import _HALF, _HALF_LENGTH, _KIND, _RADIUS, BOX, CAPSULE, SPHERE
+from .vec3 import dot, sub
+
+#: GJK iterations at most (polytope-primitive pairs converge in a handful).
+ITERATIONS = 32
+
+
+@jit
+def _scale(s, a):
+    return (s * a[0], s * a[1], s * a[2])
+
+
+@jit
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@jit
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@jit
+def _obstacle_support(ob, d):
+    """The point of obstacle ``ob`` (a packed row as a tuple) farthest along world direction d."""
+    kind = int(ob[_KIND])
+    c = (ob[0], ob[1], ob[2])
+    n = math.sqrt(dot(d, d))
+    u = (d[0] / n, d[1] / n, d[2] / n) if n > 1e-300 else (1.0, 0.0, 0.0)
+    if kind == SPHERE:
+        return _add(c, _scale(ob[_RADIUS], u))
+    # the direction in the obstacle's frame: R^T d (R row-major in columns 3..11)
+    l0 = ob[3] * d[0] + ob[6] * d[1] + ob[9] * d[2]
+    l1 = ob[4] * d[0] + ob[7] * d[1] + ob[10] * d[2]
+    l2 = ob[5] * d[0] + ob[8] * d[1] + ob[11] * d[2]
+    if kind == BOX:
+        p = (
+            ob[_HALF] if l0 >= 0.0 else -ob[_HALF],
+            ob[_HALF + 1] if l1 >= 0.0 else -ob[_HALF + 1],
+            ob[_HALF + 2] if l2 >= 0.0 else -ob[_HALF + 2],
+        )
+    elif kind == CAPSULE:
+        p = (0.0, 0.0, ob[_HALF_LENGTH] if l2 >= 0.0 else -ob[_HALF_LENGTH])
+    else:  # CYLINDER
+        rho = math.sqrt(l0 * l0 + l1 * l1)
+        r = ob[_RADIUS]
+        p = (
+            r * l0 / rho if rho > 1e-300 else 0.0,
+            r * l1 / rho if rho > 1e-300 else 0.0,
+            ob[_HALF_LENGTH] if l2 >= 0.0 else -ob[_HALF_LENGTH],
+        )
+    world = (
+        ob[3] * p[0] + ob[4] * p[1] + ob[5] * p[2],
+        ob[6] * p[0] + ob[7] * p[1] + ob[8] * p[2],
+        ob[9] * p[0] + ob[10] * p[1] + ob[11] * p[2],
+    )
+    out = _add(c, world)
+    if kind == CAPSULE:
+        out = _add(out, _scale(ob[_RADIUS], u))
+    return out
+
+
+@jit
+def _body_support(V, first, last, R, t, d):
+    """The vertex of V[first:last] (body frame), placed by rotation R (3x3 array) and
+    translation t, farthest along world direction d (in the world)."""
+    l0 = R[0, 0] * d[0] + R[1, 0] * d[1] + R[2, 0] * d[2]
+    l1 = R[0, 1] * d[0] + R[1, 1] * d[1] + R[2, 1] * d[2]
+    l2 = R[0, 2] * d[0] + R[1, 2] * d[1] + R[2, 2] * d[2]
+    best, k_best = -np.inf, first
+    for k in range(first, last):
+        s = V[k, 0] * l0 + V[k, 1] * l1 + V[k, 2] * l2
+        if s > best:
+            best, k_best = s, k
+    v = (V[k_best, 0], V[k_best, 1], V[k_best, 2])
+    return (
+        R[0, 0] * v[0] + R[0, 1] * v[1] + R[0, 2] * v[2] + t[0],
+        R[1, 0] * v[0] + R[1, 1] * v[1] + R[1, 2] * v[2] + t[1],
+        R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2] + t[2],
+    )
+
+
+@jit
+def _closest_segment(S, n):
+    """The point of segment S[0], S[1] nearest the origin; keeps in S only the vertices it needs.
+    Returns (point, count)."""
+    a, b = (S[0, 0], S[0, 1], S[0, 2]), (S[1, 0], S[1, 1], S[1, 2])
+    ab = sub(b, a)
+    L2 = dot(ab, ab)
+    t = -dot(a, ab) / L2 if L2 > 1e-300 else 0.0
+    if t <= 0.0:
+        return a, 1
+    if t >= 1.0:
+        for x in range(3):
+            S[0, x] = S[1, x]
+        return b, 1
+    return _add(a, _scale(t, ab)), 2
+
+
+@jit
+def _closest_triangle(S):
+    """The point of triangle S[0..2] nearest the origin (Ericson 5.1.5, p the origin); keeps in
+    S only the vertices of the feature it lies on. Returns (point, count)."""
+    a = (S[0, 0], S[0, 1], S[0, 2])
+    b = (S[1, 0], S[1, 1], S[1, 2])
+    c = (S[2, 0], S[2, 1], S[2, 2])
+    ab, ac, ap = sub(b, a), sub(c, a), _scale(-1.0, a)
+    d1, d2 = dot(ab, ap), dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return a, 1
+    bp = _scale(-1.0, b)
+    d3, d4 = dot(ab, bp), dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        for x in range(3):
+            S[0, x] = b[x]
+        return b, 1
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return _add(a, _scale(v, ab)), 2  # edge ab: S[0], S[1]
+    cp = _scale(-1.0, c)
+    d5, d6 = dot(ab, cp), dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        for x in range(3):
+            S[0, x] = c[x]
+        return c, 1
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        for x in range(3):
+            S[1, x] = c[x]
+        return _add(a, _scale(w, ac)), 2  # edge ac
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        for x in range(3):
+            S[0, x] = b[x]
+            S[1, x] = c[x]
+        return _add(b, _scale(w, sub(c, b))), 2  # edge bc
+    denom = 1.0 / (va + vb + vc)
+    v, w = vb * denom, vc * denom
+    return _add(a, _add(_scale(v, ab), _scale(w, ac))), 3
+
+
+@jit
+def _outside(p, q, r, s):
+    """Whether the origin and point s lie on opposite sides of plane (p, q, r) (or the origin on it)."""
+    n = _cross(sub(q, p), sub(r, p))
+    side_o = -dot(n, p)
+    side_s = dot(n, sub(s, p))
+    return side_o * side_s <= 0.0
+
+
+@jit
+def _closest_tetrahedron(S, T):
+    """The point of tetrahedron S[0..3] nearest the origin; keeps in S the vertices of the
+    feature it lies on (T: scratch). Returns (point, count); count 4: the origin is inside."""
+    pts = (
+        (S[0, 0], S[0, 1], S[0, 2]),
+        (S[1, 0], S[1, 1], S[1, 2]),
+        (S[2, 0], S[2, 1], S[2, 2]),
+        (S[3, 0], S[3, 1], S[3, 2]),
+    )
+    best, best_d2, best_n = (0.0, 0.0, 0.0), np.inf, 4
+    faces = ((0, 1, 2, 3), (0, 1, 3, 2), (0, 2, 3, 1), (1, 2, 3, 0))
+    for f in faces:
+        p, q, r, s = pts[f[0]], pts[f[1]], pts[f[2]], pts[f[3]]
+        if not _outside(p, q, r, s):
+            continue
+        for x in range(3):
+            T[0, x], T[1, x], T[2, x] = p[x], q[x], r[x]
+        point, count = _closest_triangle(T)
+        d2 = dot(point, point)
+        if d2 < best_d2:
+            best_d2, best, best_n = d2, point, count
+            for k in range(count):
+                for x in range(3):
+                    T[3 + k, x] = T[k, x]
+    if best_n == 4:
+        return best, 4
+    for k in range(best_n):
+        for x in range(3):
+            S[k, x] = T[3 + k, x]
+    return best, best_n
+
+
+@jit
+def body_obstacle_lower_bound(V, first, last, R, t, ob, tol):
+    """A lower bound [m] on the distance between the convex hull of V[first:last] (body frame,
+    placed by R, t) and obstacle ``ob`` (a packed row tuple; sphere, box, capsule or cylinder):
+    the best separating-plane bound of GJK's iterations, within ``tol`` of the distance when
+    they converge; 0 when the two touch or overlap."""
+    S = np.empty((4, 3))
+    T = np.empty((6, 3))
+    c = (ob[0], ob[1], ob[2])
+    d0 = sub(t, c)
+    if dot(d0, d0) < 1e-24:
+        d0 = (1.0, 0.0, 0.0)
+    w = sub(_body_support(V, first, last, R, t, _scale(-1.0, d0)), _obstacle_support(ob, d0))
+    for x in range(3):
+        S[0, x] = w[x]
+    n = 1
+    v = w
+    lower = 0.0
+    for _ in range(ITERATIONS):
+        vn = math.sqrt(dot(v, v))
+        if vn < 1e-12:
+            return 0.0
+        minus = _scale(-1.0, v)
+        w = sub(_body_support(V, first, last, R, t, minus), _obstacle_support(ob, v))
+        bound = dot(v, w) / vn
+        if bound > lower:
+            lower = bound
+        if vn - lower <= tol:
+            break
+        for x in range(3):
+            S[n, x] = w[x]
+        n += 1
+        if n == 2:
+            v, n = _closest_segment(S, n)
+        elif n == 3:
+            v, n = _closest_triangle(S)
+        else:
+            v, n = _closest_tetrahedron(S, T)
+            if n == 4:
+                return 0.0
+    return lower
