@@ -6,16 +6,18 @@ consecutive configurations, the protective hulls' bubbles as one batched translu
 mesh, and the obstacles as solid shapes under transform gizmos. Consecutive hulls are coloured
 by connectedness: green connected, red not.
 
-Only the publisher thread calls :meth:`SceneView.update`; drag callbacks arrive on viser's
-thread pool and go straight to the Inbox.
+Only the publisher thread touches these nodes. The drag and click handlers are given once, at
+construction; they run on viser's threads and write to the Inbox only (a refused pose is a
+restore request there, which the publisher carries out from the next snapshot's controls).
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -24,6 +26,7 @@ import viser
 from estrip_core import Obstacle, Robot, StripState
 
 from .geometry import BodyMesh, obstacle_mesh, placements, robot_meshes
+from .inbox import Controls
 
 log = logging.getLogger("estrip.app")
 
@@ -93,11 +96,27 @@ def ghost_indices(n: int, k: int = GHOSTS) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, k + 2).round().astype(int)[1:-1])
 
 
-class SceneView:
-    """Owns the scene nodes of one viser server."""
+#: Called with a pose a client sent for an obstacle's gizmo: (obstacle name, position (3,) [m] and
+#: wxyz (4,) as sent, unchecked, the client or None). Runs on viser's event loop, in message order,
+#: after viser has relayed that pose to the other browsers.
+DragHandler = Callable[[str, np.ndarray, np.ndarray, "viser.ClientHandle | None"], None]
 
-    def __init__(self, server: viser.ViserServer):
+#: Called with an obstacle's name when a client clicks its shape (viser's thread pool).
+ClickHandler = Callable[[str], None]
+
+
+class SceneView:
+    """Owns the scene nodes of one viser server; only the publisher thread calls it after construction.
+
+    Args:
+        server: the viser server.
+        on_drag: given every gizmo's pose updates (registered once per gizmo, when it is created).
+        on_click: given clicks on obstacle shapes.
+    """
+
+    def __init__(self, server: viser.ViserServer, on_drag: DragHandler, on_click: ClickHandler):
         self.server = server
+        self._on_drag, self._on_click = on_drag, on_click
         scene = server.scene
         scene.add_grid("/grid", width=8, height=6, cell_size=0.5, position=(1.5, 0.0, 0.0))
         sphere = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
@@ -121,11 +140,10 @@ class SceneView:
         self.ghost_nodes: list[tuple[BodyMesh, viser.BatchedMeshHandle]] = []
         self._robot_key: tuple[str, bool] | None = None
         self._robot: Robot | None = None
-        self._data = None
+        self._data: tuple[Any, Any, Any] | None = None  # pin Data, visual and collision GeometryData
         self.obstacles: dict[str, tuple[Obstacle, viser.TransformControlsHandle, viser.MeshHandle]] = {}
         self.selected: str | None = None
-        self._broken: set[str] = set()  # gizmos holding a rejected pose: recreated next frame
-        self._broken_lock = threading.Lock()
+        self._restores: dict[str, int] = {}  # Controls.restores as last acted on
 
     # -- robot -----------------------------------------------------------------------------
     def set_robot(self, robot: Robot, light_geometry: bool) -> None:
@@ -194,65 +212,53 @@ class SceneView:
             set_props(h, batched_positions=pos[:, m.index], batched_wxyzs=wxyz[:, m.index])
 
     # -- obstacles -------------------------------------------------------------------------
-    def sync_obstacles(
-        self,
-        obstacles: tuple[Obstacle, ...],
-        moving: bool,
-        on_drag: Callable[[str, np.ndarray, np.ndarray, object], None],
-        on_click: Callable[[str], None],
-        rebuild: bool = False,
-        placed: tuple[Obstacle, ...] = (),
-    ) -> None:
-        """Create gizmos for new obstacles, remove gone ones, and move scripted ones.
+    def sync_obstacles(self, shown: tuple[Obstacle, ...], controls: Controls, rebuild: bool = False) -> None:
+        """Create gizmos for new obstacles, remove gone ones, move scripted ones, put refused ones back.
 
-        A gizmo is only moved from here while its obstacle follows a script (``moving``);
-        otherwise the gizmo *is* the obstacle's pose and writing it back would fight the user.
-        ``rebuild`` recreates every gizmo (a new scene was loaded: poses come from the file).
-        ``placed`` are the obstacles as placed now (the Inbox): a gizmo recreated after a refused
-        pose takes its pose from there, not from ``obstacles`` (the loop's snapshot can be an
-        update behind a pose accepted just before: the gizmo, and the next drag's start, would
-        put the obstacle back there).
+        Args:
+            shown: the obstacles as the loop's update saw them (scripted ones where their script
+                has them): what is drawn.
+            controls: the controls that update was computed from: the obstacles as placed, whether
+                scripted motion plays, and the refused poses (``restores``).
+            rebuild: recreate every gizmo (a new scene was loaded: poses come from the file).
+
+        A gizmo is only moved from here while its obstacle follows a script, or to undo a refused
+        pose; otherwise the gizmo *is* the obstacle's pose and writing it back would fight the
+        user. A gizmo put back or recreated takes the pose of ``controls.obstacles``: the refusal
+        and that pose are one Inbox value, so the pose is never older than the refusal (the next
+        drag then starts from where the obstacle really is).
         """
-        now = {o.name: o for o in placed}
-        with self._broken_lock:
-            broken, self._broken = self._broken, set()
-        names = {o.name for o in obstacles} if not rebuild else set()
-        for name in [n for n in self.obstacles if n not in names or n in broken]:
+        placed = {o.name: o for o in controls.obstacles}
+        refused = {n for n, k in controls.restores.items() if self._restores.get(n, 0) != k}
+        self._restores = dict(controls.restores)
+        names = {o.name for o in shown} if not rebuild else set()
+        for name in [n for n in self.obstacles if n not in names]:
             _, ctl, _ = self.obstacles.pop(name)
             _remove(ctl)
-        for o in obstacles:
+        for o in shown:
+            scripted = controls.animate and o.motion is not None
+            latest = placed.get(o.name)
+            pose = o if scripted or latest is None or not _same_shape(latest, o) else latest
             entry = self.obstacles.get(o.name)
             if entry is not None and _same_shape(entry[0], o):
                 _, ctl, mesh = entry
-                try:
-                    if moving and o.motion is not None:
-                        ctl.position, ctl.wxyz = o.position, o.wxyz
-                    self.obstacles[o.name] = (o, ctl, mesh)
-                    continue
-                except Exception:  # noqa: BLE001 - a gizmo a client left in a bad state: recreate it
-                    log.warning("recreating the gizmo of %s", o.name, exc_info=True)
+                if o.name not in refused or _holds_pose(ctl):
+                    try:
+                        if scripted or o.name in refused:
+                            ctl.position, ctl.wxyz = pose.position, pose.wxyz
+                        self.obstacles[o.name] = (o, ctl, mesh)
+                        continue
+                    except Exception:  # noqa: BLE001 - a gizmo a client left in a bad state: recreate it
+                        log.warning("recreating the gizmo of %s", o.name, exc_info=True)
+                # else: viser stored the refused pose as sent (another shape or type): its pose
+                # setters fail on it, so the gizmo is recreated.
             if entry is not None:
                 _remove(entry[1])
-            latest = now.get(o.name)
-            if latest is not None and _same_shape(latest, o) and not (moving and o.motion is not None):
-                o = latest
-            self.obstacles[o.name] = self._add_obstacle(o, on_drag, on_click)
+            self.obstacles[o.name] = self._add_obstacle(pose)
         for name, (_, _, mesh) in self.obstacles.items():
             mesh.color = SELECTED_COLOR if name == self.selected else OBSTACLE_COLOR
 
-    def invalidate(self, name: str) -> None:
-        """A client sent a pose that was refused: recreate this gizmo at the obstacle's real pose
-        on the next frame (any thread). Assigning to it is not safe: viser has already stored
-        the client's value, whatever its shape."""
-        with self._broken_lock:
-            self._broken.add(name)
-
-    def _add_obstacle(
-        self,
-        o: Obstacle,
-        on_drag: Callable[[str, np.ndarray, np.ndarray, object], None],
-        on_click: Callable[[str], None],
-    ) -> tuple[Obstacle, viser.TransformControlsHandle, viser.MeshHandle]:
+    def _add_obstacle(self, o: Obstacle) -> tuple[Obstacle, viser.TransformControlsHandle, viser.MeshHandle]:
         scene = self.server.scene
         size = o.radius if o.shape != "box" else float(np.max(o.size)) / 2
         ctl = scene.add_transform_controls(
@@ -260,17 +266,21 @@ class SceneView:
         )
         vertices, faces = obstacle_mesh(o)
         mesh = scene.add_mesh_simple(f"/obstacles/{o.name}/shape", vertices, faces, color=OBSTACLE_COLOR)
-        name = o.name
+        name, on_drag, on_click = o.name, self._on_drag, self._on_click
 
         # async: viser then runs a gizmo's callbacks in message order on its event loop (a
         # thread-pool callback could commit an older pose after a newer one). The pose read
         # here is the one this message carried; the drag's end (phase "end") commits it again.
+        # The handler runs just after this message's handling (call_soon keeps the order): after
+        # viser has relayed the pose to the other browsers, so a restore the handler asks for
+        # is always queued after that relay and overrides it everywhere.
         @ctl.on_update
-        async def _(event) -> None:
-            on_drag(name, np.array(event.target.position), np.array(event.target.wxyz), event.client)
+        async def _(event: viser.TransformControlsEvent) -> None:
+            pose = np.array(event.target.position), np.array(event.target.wxyz)
+            asyncio.get_running_loop().call_soon(on_drag, name, *pose, event.client)
 
         @mesh.on_click
-        def _(event) -> None:
+        def _(event: viser.SceneNodePointerEvent) -> None:
             on_click(name)
 
         return o, ctl, mesh
@@ -331,11 +341,17 @@ def set_props(handle: viser.SceneNodeHandle, **props: np.ndarray) -> None:
         impl.api._queue_scene_message(viser._messages.SceneNodeUpdateMessage(impl.name, updates))
 
 
-def _remove(handle) -> None:
+def _remove(handle: viser.SceneNodeHandle) -> None:
     try:
         handle.remove()
     except Exception:  # noqa: BLE001 - already gone with its client state
         log.debug("removing a scene node failed", exc_info=True)
+
+
+def _holds_pose(ctl: viser.TransformControlsHandle) -> bool:
+    """Whether the gizmo's stored pose is float (3,) and (4,): its setters can overwrite it in place."""
+    p, q = np.asarray(ctl.position), np.asarray(ctl.wxyz)
+    return p.shape == (3,) and q.shape == (4,) and p.dtype.kind == "f" and q.dtype.kind == "f"
 
 
 def _same_shape(a: Obstacle, b: Obstacle) -> bool:

@@ -119,20 +119,25 @@ def robot_meshes(geometry_model: pin.GeometryModel) -> list[BodyMesh]:
         rgb = np.clip(np.asarray(obj.meshColor[:3], float), 0, 1)
         if rgb.max() < 0.05:  # unset colour (black): a neutral grey reads better
             rgb = np.array([0.55, 0.58, 0.62])
+        r, g, b = (int(c) for c in (255 * rgb).round())
         out.append(
             BodyMesh(
                 name=obj.name,
                 index=index,
                 vertices=np.asarray(mesh.vertices, np.float32),
                 faces=np.asarray(mesh.faces, np.uint32),
-                color=tuple(int(c) for c in (255 * rgb).round()),
+                color=(r, g, b),
             )
         )
     return out
 
 
 def placements(
-    model: pin.Model, geometry_model: pin.GeometryModel, q: np.ndarray, data=None, geometry_data=None
+    model: pin.Model,
+    geometry_model: pin.GeometryModel,
+    q: np.ndarray,
+    data: pin.Data | None = None,
+    geometry_data: pin.GeometryData | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """World poses of every geometry object at configurations ``q``.
 

@@ -1,17 +1,19 @@
 """The Inbox: where GUI and drag callbacks leave what the user wants, for the loop to read.
 
-Callbacks run on viser's thread pool, concurrently with each other and with the loop. They never
-touch the strip; they replace whole values here under a lock held for microseconds (a dragged
-pose is one value: position and orientation together, never one then the other). The loop takes
-one consistent :class:`Controls` snapshot per update: latest value wins.
+Callbacks run on viser's threads, concurrently with each other and with the loop. They never
+touch the strip or the 3D scene; they replace whole values here under a lock held for
+microseconds (a dragged pose is one value: position and orientation together, never one then the
+other; a refused pose is a request to put its gizmo back). The loop takes one consistent
+:class:`Controls` value per update and hands it on in its snapshot: latest value wins.
 """
 
 from __future__ import annotations
 
 import itertools
 import threading
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -53,6 +55,11 @@ class Controls:
         build: the newest pending build request, or None.
         executing: whether the robot moves along the strip (play / pause).
         replan: number of replanning requests so far.
+        restores: per obstacle name, how many poses sent for its gizmo were refused so far. The
+            publisher puts a gizmo back at its obstacle's pose (from these controls) when its
+            count grows: the refusing callback itself never touches the gizmo.
+        version: increases with every change of any field (the panel shows values from the
+            newest controls it has seen, never from older ones).
     """
 
     obstacles: tuple[Obstacle, ...]
@@ -63,6 +70,8 @@ class Controls:
     build: BuildRequest | None
     executing: bool = False
     replan: int = 0
+    restores: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
+    version: int = 0
 
 
 def check_pose(position: Any, wxyz: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -88,7 +97,11 @@ def check_pose(position: Any, wxyz: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Inbox:
-    """Thread-safe store of the user's latest wishes. Every method holds the lock briefly."""
+    """Thread-safe store of the user's latest wishes. Every method holds the lock briefly.
+
+    Each change replaces the whole :class:`Controls` value (``version`` one higher; ``world_version``
+    too when the obstacles change), so a snapshot is never half of one change.
+    """
 
     def __init__(self, obstacles: tuple[Obstacle, ...], params: StripParams, animate: bool = True):
         self._lock = threading.Lock()
@@ -102,23 +115,23 @@ class Inbox:
         with self._lock:
             return self._c
 
-    def _update(self, **changes) -> Controls:
-        with self._lock:
-            if "obstacles" in changes:
-                changes["world_version"] = self._c.world_version + 1
-            self._c = replace(self._c, **changes)
-            return self._c
+    def _commit(self, **changes: Any) -> Controls:
+        """Replace the controls with ``changes`` applied (call with the lock held)."""
+        if "obstacles" in changes:
+            changes["world_version"] = self._c.world_version + 1
+        self._c = replace(self._c, version=self._c.version + 1, **changes)
+        return self._c
 
     # -- gains -------------------------------------------------------------------------------
-    def set_param(self, name: str, value: float) -> StripParams:
-        """Replace one gain. Raises ParameterError (nothing changes) for a bad name or value."""
+    def set_param(self, name: str, value: float) -> Controls:
+        """Replace one gain; returns the new controls. Raises ParameterError (nothing changes) for a
+        bad name or value."""
         with self._lock:
-            params = self._c.params.replace(**{name: value})
-            self._c = replace(self._c, params=params)
-            return params
+            return self._commit(params=self._c.params.replace(**{name: value}))
 
     def set_params(self, params: StripParams) -> None:
-        self._update(params=params)
+        with self._lock:
+            self._commit(params=params)
 
     # -- obstacles ---------------------------------------------------------------------------
     def move_obstacle(self, name: str, position: Any, wxyz: Any) -> Obstacle:
@@ -136,26 +149,32 @@ class Inbox:
                     break
             else:
                 raise SceneError(f"no obstacle named {name!r}")
-            self._c = replace(self._c, obstacles=tuple(obstacles), world_version=self._c.world_version + 1)
+            self._commit(obstacles=tuple(obstacles))
             return obstacles[i]
 
-    def add_obstacle(self, obstacle: Obstacle) -> None:
-        """Add an obstacle; its name must be new. Raises SceneError otherwise."""
+    def refuse_pose(self, name: str) -> None:
+        """A pose sent for the gizmo of ``name`` was refused: ask the publisher to put that gizmo
+        back where the obstacle is, for every browser (the obstacle itself does not change)."""
+        with self._lock:
+            restores = dict(self._c.restores)
+            restores[name] = restores.get(name, 0) + 1
+            self._commit(restores=MappingProxyType(restores))
+
+    def add_obstacle(self, obstacle: Obstacle) -> Controls:
+        """Add an obstacle; its name must be new (SceneError otherwise). Returns the new controls."""
         check_pose(obstacle.position, obstacle.wxyz)
         with self._lock:
             if any(o.name == obstacle.name for o in self._c.obstacles):
                 raise SceneError(f"an obstacle named {obstacle.name!r} exists already")
-            self._c = replace(
-                self._c, obstacles=(*self._c.obstacles, obstacle), world_version=self._c.world_version + 1
-            )
+            return self._commit(obstacles=(*self._c.obstacles, obstacle))
 
-    def remove_obstacle(self, name: str) -> None:
-        """Remove obstacle ``name``. Raises SceneError when there is none."""
+    def remove_obstacle(self, name: str) -> Controls:
+        """Remove obstacle ``name`` (SceneError when there is none). Returns the new controls."""
         with self._lock:
             kept = tuple(o for o in self._c.obstacles if o.name != name)
             if len(kept) == len(self._c.obstacles):
                 raise SceneError(f"no obstacle named {name!r}")
-            self._c = replace(self._c, obstacles=kept, world_version=self._c.world_version + 1)
+            return self._commit(obstacles=kept)
 
     def unique_name(self, stem: str) -> str:
         """A fresh obstacle name ``stem_N``."""
@@ -168,25 +187,27 @@ class Inbox:
 
     # -- modes and commands --------------------------------------------------------------------
     def set_animate(self, on: bool) -> None:
-        self._update(animate=bool(on))
+        with self._lock:
+            self._commit(animate=bool(on))
 
     def set_executing(self, on: bool) -> None:
-        self._update(executing=bool(on))
+        with self._lock:
+            self._commit(executing=bool(on))
 
     def request_replan(self) -> None:
         with self._lock:
-            self._c = replace(self._c, replan=self._c.replan + 1)
+            self._commit(replan=self._c.replan + 1)
 
     def request_reset(self) -> None:
         """Back to the plan; the robot stops there (play starts it again)."""
         with self._lock:
-            self._c = replace(self._c, reset=self._c.reset + 1, executing=False)
+            self._commit(reset=self._c.reset + 1, executing=False)
 
     def request_build(self, label: str, build: Callable[[], Any], keep_world: bool) -> int:
         """Ask the loop to build and adopt a new setup; a newer request supersedes this one."""
         with self._lock:
             ident = next(self._ids)
-            self._c = replace(self._c, build=BuildRequest(ident, label, build, keep_world))
+            self._commit(build=BuildRequest(ident, label, build, keep_world))
             return ident
 
     def finish_build(self, ident: int, obstacles: tuple[Obstacle, ...] | None, params: StripParams | None) -> None:
@@ -197,7 +218,6 @@ class Inbox:
                 changes["build"] = None
             if obstacles is not None:  # a preset: its world
                 changes["obstacles"] = tuple(obstacles)
-                changes["world_version"] = self._c.world_version + 1
             if params is not None:
                 changes["params"] = params
-            self._c = replace(self._c, **changes)
+            self._commit(**changes)

@@ -1,10 +1,11 @@
 """The StripLoop: the one thread that owns the elastic strip and steps it as fast as it can.
 
-Each iteration reads one :class:`~app.inbox.Controls` value, advances the scripted obstacles in
-wall-clock time, calls ``strip.step(world, params)`` and publishes a frozen
-:class:`LoopSnapshot`. Nothing here waits for the UI: a robot or scene switch is built on a
-worker thread while the old strip keeps running, and an exception inside a step is caught,
-reported in the snapshot, and followed by a reset of the strip.
+Each iteration reads one :class:`~estrip_app.inbox.Controls` value, advances the scripted
+obstacles in wall-clock time, calls ``strip.step(world, params)`` and publishes a frozen
+:class:`LoopSnapshot` that carries those controls on to the publisher. Nothing here waits for
+the UI: a robot or scene switch is built on a worker thread while the old strip keeps running,
+and an exception inside a step is caught, reported in the snapshot, and followed by a reset of
+the strip.
 """
 
 from __future__ import annotations
@@ -14,113 +15,14 @@ import math
 import threading
 import time
 from concurrent.futures import Future
-from dataclasses import dataclass, replace
 
-from estrip_core import (
-    ElasticStrip,
-    Obstacle,
-    ObstacleSet,
-    Robot,
-    Scene,
-    StripParams,
-    StripState,
-    TaskSpec,
-    default_plan,
-    load_robot,
-)
+from estrip_core import Obstacle, ObstacleSet, Scene, StripState
 
 from .inbox import BuildRequest, Controls, Inbox
+from .setups import Setup
+from .snapshot import LoopSnapshot
 
 log = logging.getLogger("estrip.app")
-
-
-@dataclass(frozen=True)
-class Setup:
-    """What the loop runs.
-
-    Attributes:
-        scene: the scene it came from (plan, n_configs, task; its obstacles and gains are the
-            starting point the user then edits).
-        robot: the loaded robot (shared, read-only).
-        strip: the strip; only the loop thread touches it.
-    """
-
-    scene: Scene
-    robot: Robot
-    strip: ElasticStrip
-
-
-def build_setup(scene: Scene) -> Setup:
-    """Load the scene's robot and build its strip (slow: call off the loop).
-
-    Raises:
-        EstripError: the robot does not load or the plan does not fit it.
-    """
-    robot = load_robot(scene.robot)
-    return Setup(scene=scene, robot=robot, strip=scene.make_strip(robot))
-
-
-def scene_for_robot(name: str, scene: Scene, obstacles: tuple[Obstacle, ...], params: StripParams) -> Scene:
-    """``scene`` moved to robot ``name`` with the world as it is now (for the robot dropdown)."""
-    if name == scene.robot:
-        return replace(scene, obstacles=obstacles, params=params)
-    robot = load_robot(name)
-    return replace(
-        scene,
-        robot=name,
-        path=default_plan(robot),
-        n_configs=max(scene.n_configs, 16),
-        task=TaskSpec(),
-        obstacles=obstacles,
-        params=params,
-        name=f"{scene.name}-{name}",
-    )
-
-
-@dataclass(frozen=True)
-class LoopSnapshot:
-    """What the loop shows the world after an update (frozen; the publisher and tests read it).
-
-    Attributes:
-        seq: update counter since start.
-        generation: increases each time a new setup (robot, scene, task) is adopted.
-        robot: the robot being run.
-        scene: the scene being run.
-        state: the strip's latest state (None before the first update of a setup).
-        obstacles: the obstacles as the update saw them, scripted ones at time ``t``.
-        params: the gains used.
-        animate: whether scripted motion is playing.
-        t: scripted-motion time [s].
-        loop_hz: smoothed update rate [Hz].
-        error: the latest error message (a failed step, a failed build), or None.
-        error_seq: increases with each new error.
-        error_time: ``time.monotonic()`` of the latest error.
-        building: label of a setup being built, or None.
-        insertions, removals: configurations inserted and removed since the setup was adopted.
-        executing: whether the robot is moving along the strip.
-        at_goal: whether the robot has reached the goal.
-        speed: execution speed [joint-space path length per second].
-    """
-
-    seq: int
-    generation: int
-    robot: Robot
-    scene: Scene
-    state: StripState | None
-    obstacles: tuple[Obstacle, ...]
-    params: StripParams
-    animate: bool
-    t: float
-    loop_hz: float
-    error: str | None
-    error_seq: int
-    building: str | None
-    insertions: int = 0
-    removals: int = 0
-    error_time: float = 0.0
-    executing: bool = False
-    at_goal: bool = False
-    speed: float = 0.0
 
 
 #: Execution speed when the scene gives none [joint-space path length per second].
@@ -340,9 +242,8 @@ class StripLoop:
             robot=self._setup.robot,
             scene=self._setup.scene,
             state=state,
+            controls=c,
             obstacles=self._world_obstacles if self._world is not None else c.obstacles,
-            params=c.params,
-            animate=c.animate,
             t=self._t,
             loop_hz=self._hz,
             error=self._error,
@@ -351,7 +252,6 @@ class StripLoop:
             building=pending,
             insertions=self._insertions,
             removals=self._removals,
-            executing=c.executing,
             at_goal=self._setup.strip.at_goal,
             speed=execution_speed(self._setup.scene),
         )

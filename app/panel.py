@@ -1,8 +1,11 @@
 """The GUI panel: gains, scene and robot choice, obstacles, display options and the status area.
 
-Widgets are created once per server and shared by every browser. Their callbacks run on
-viser's thread pool; they validate what a client sent, then replace whole values in the Inbox
-(or ask the loop for a new setup). A rejected value is put back and the sender told why.
+Widgets are created once per server and shared by every browser. Their callbacks (and the
+gizmos' drag callback, :meth:`Panel.on_drag`) run on viser's threads; they validate what a
+client sent, then replace whole values in the Inbox (or ask the loop for a new setup). A
+rejected value is put back and the sender told why; a rejected pose becomes a restore request
+in the Inbox, which the publisher carries out. The methods under "from the publisher" run on
+the publisher thread and read only the snapshot they are given, never the Inbox.
 """
 
 from __future__ import annotations
@@ -10,23 +13,36 @@ from __future__ import annotations
 import json
 import logging
 import math
+import reprlib
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
+from enum import Enum
+from typing import Any, Literal
 
 import numpy as np
 import viser
 
-from estrip_core import EstripError, Obstacle, ParameterError, StripParams, load_scene, robot_names
-from estrip_core.errors import shown
-from estrip_core.scene import shipped_scenes
-from estrip_core.task import TASK_MODES
+from estrip_core import (
+    TASK_MODES,
+    EstripError,
+    Obstacle,
+    ParameterError,
+    PlannerStatus,
+    Scene,
+    Status,
+    StripParams,
+    load_scene,
+    robot_names,
+    shipped_scenes,
+)
 
 from .drawing import Display
-from .inbox import Inbox
-from .loop import LoopSnapshot, build_setup, scene_for_robot
+from .inbox import Controls, Inbox
+from .setups import build_setup, scene_for_robot
+from .snapshot import LoopSnapshot
 
 log = logging.getLogger("estrip.app")
 
@@ -39,14 +55,44 @@ GAIN_SLIDERS: dict[str, tuple[str, float, float, float]] = {
     "step": ("step size h", 0.5, 50.0, 0.5),
 }
 
-STATUS_COLORS = {
-    "valid": "#2b8a3e",
-    "invalid": "#c92a2a",
-    "replanning": "#e8590c",
-    "task_suspended": "#d9a400",
-    "error": "#c92a2a",
-    "loop_stopped": "#212529",
+
+class AppStatus(str, Enum):
+    """What the badge says when there is no strip state to report (the app's own words)."""
+
+    STARTING = "starting"
+    """No update of this setup yet."""
+    ERROR = "error"
+    """The latest update failed (the strip was reset); the error is recent."""
+    LOOP_STOPPED = "loop_stopped"
+    """The loop thread is gone: nothing shown is current."""
+
+
+#: Badge colour of each status the panel shows (a status not listed is grey).
+STATUS_COLORS: dict[Status | AppStatus, str] = {
+    Status.VALID: "#2b8a3e",
+    Status.INVALID: "#c92a2a",
+    Status.REPLANNING: "#e8590c",
+    Status.TASK_SUSPENDED: "#d9a400",
+    AppStatus.ERROR: "#c92a2a",
+    AppStatus.LOOP_STOPPED: "#212529",
 }
+
+#: The planner states the metrics mention only through the badge (a replan or failure is spelled out).
+QUIET_PLANNER = (PlannerStatus.IDLE, PlannerStatus.PLANNING)
+
+_SHORT = reprlib.Repr()
+_SHORT.maxstring = _SHORT.maxother = 60
+_SHORT.maxlist = _SHORT.maxdict = _SHORT.maxtuple = 4
+_SHORT.maxlevel = 2
+
+
+def quoted(value: object) -> str:
+    """``repr(value)`` shortened to one short line: for notifications that quote what a client sent."""
+    return _SHORT.repr(value)
+
+
+#: Colours of the notifications the panel sends (a refusal, a hint).
+NoticeColor = Literal["red", "yellow"]
 
 #: Seconds an error stays in the status area.
 ERROR_SECONDS = 20.0
@@ -61,10 +107,11 @@ STALE_SECONDS = 1.0
 def status_html(snap: LoopSnapshot, loop_alive: bool = True) -> str:
     """The coloured status badge a person reads at a glance."""
     state = snap.state
+    status: Status | AppStatus
     if not loop_alive:
-        status = "loop_stopped"
+        status = AppStatus.LOOP_STOPPED
     elif state is None:
-        status = "error" if snap.error and snap.error_seq and _recent(snap) else "starting"
+        status = AppStatus.ERROR if snap.error and snap.error_seq and _recent(snap) else AppStatus.STARTING
     else:
         status = state.status
     color = STATUS_COLORS.get(status, "#868e96")
@@ -73,16 +120,16 @@ def status_html(snap: LoopSnapshot, loop_alive: bool = True) -> str:
         extra = " · holding last certified strip"
     if snap.building:
         extra += f" · loading {snap.building}…"
-    if state is not None and state.planner == "planning":
+    if state is not None and state.planner == PlannerStatus.PLANNING:
         extra += " · planning a new path"
     if snap.at_goal:
         extra += " · at the goal"
     elif snap.executing:
         extra += " · executing"
-    label = status.replace("_", " ").upper()
+    label = status.value.replace("_", " ").upper()
     return (
         f'<div style="padding:6px 10px;border-radius:6px;background:{color};color:white;'
-        f'font-weight:600;font-family:sans-serif" data-status="{status}">{label}'
+        f'font-weight:600;font-family:sans-serif" data-status="{status.value}">{label}'
         f'<span style="font-weight:400">{extra}</span></div>'
     )
 
@@ -109,10 +156,10 @@ def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, rem
             body += f"  \n**task** {mode}: error {state.task_error * 1e3:.2f} mm"
             if state.task_error_rot is not None:
                 body += f", {state.task_error_rot * 1e3:.2f} mrad"
-            if state.status == "task_suspended":
+            if state.status == Status.TASK_SUSPENDED:
                 body += f" (suspended on {int(np.count_nonzero(state.task_suspended))} configurations)"
-        if state.replans or state.planner not in ("idle", "planning"):
-            body += f"  \n**replans** {state.replans} · planner {state.planner}"
+        if state.replans or state.planner not in QUIET_PLANNER:
+            body += f"  \n**replans** {state.replans} · planner {state.planner.value}"
     if snap.error and _recent(snap):
         body += f"  \n⚠ {snap.error}"
     return f"**{snap.scene.robot}** · {snap.scene.name}  \n{body}"
@@ -126,6 +173,7 @@ class Panel:
         inbox: where accepted values go.
         latest: returns the loop's newest snapshot (for the scene and robot being run).
         on_display: called with the new :class:`Display` when a display checkbox changes.
+        display: what is shown at start.
     """
 
     def __init__(
@@ -170,6 +218,9 @@ class Panel:
                 h.on_update(self._param_callback(name, lo, hi))
                 self.sliders[name] = h
             self._accepted: dict[str, float] = {n: float(h.value) for n, h in self.sliders.items()}
+            # Controls.version at which each slider's value was taken: a snapshot older than that
+            # must not put it back (sync_to).
+            self._accepted_version: dict[str, int] = dict.fromkeys(self.sliders, 0)
 
         with gui.add_folder("Scene"):
             presets = list(shipped_scenes())
@@ -205,7 +256,9 @@ class Panel:
             self.save.on_click(self._on_save)
 
         with gui.add_folder("Obstacles"):
-            self.selected = gui.add_dropdown("selected", options=self._obstacle_options(), initial_value="(none)")
+            controls = inbox.snapshot()
+            self._options_world = controls.world_version  # Controls.world_version of the options shown
+            self.selected = gui.add_dropdown("selected", options=_obstacle_options(controls), initial_value="(none)")
             self.add_sphere = gui.add_button("add sphere")
             self.add_sphere.on_click(lambda e: self._add("sphere", e.client))
             self.add_box = gui.add_button("add box")
@@ -219,14 +272,14 @@ class Panel:
                 label = {"lines": "strip lines", "light_geometry": "light geometry (collision meshes)"}.get(
                     field, field
                 )
-                h = gui.add_checkbox(label, initial_value=getattr(display, field))
-                h.on_update(self._display_callback(field))
-                self.show[field] = h
+                box = gui.add_checkbox(label, initial_value=getattr(display, field))
+                box.on_update(self._display_callback(field))
+                self.show[field] = box
         self._stale: dict[str, tuple[object, float]] = {}  # widget -> (value shown, since when)
 
     # -- helpers -----------------------------------------------------------------------------
     @staticmethod
-    def tell(client: viser.ClientHandle | None, title: str, body: str, color: str = "red") -> None:
+    def tell(client: viser.ClientHandle | None, title: str, body: str, color: NoticeColor = "red") -> None:
         """Tell the client that sent something why it was not taken (no client: log only)."""
         log.info("%s: %s", title, body)
         if client is not None:
@@ -235,20 +288,23 @@ class Panel:
             except Exception:  # noqa: BLE001 - the client may be gone already
                 log.debug("could not notify a client", exc_info=True)
 
-    def _obstacle_options(self) -> list[str]:
-        return ["(none)", *(o.name for o in self.inbox.snapshot().obstacles)]
-
-    def refresh_obstacles(self) -> None:
-        """Keep the selection dropdown's options in step with the obstacles."""
-        options = self._obstacle_options()
-        if list(self.selected.options) != options:
-            current = self.selected.value
-            self.selected.options = options
-            if current in options:
-                self.selected.value = current
+    def refresh_obstacles(self, controls: Controls) -> None:
+        """Keep the selection dropdown's options in step with the obstacles of ``controls`` (from
+        a callback, the Inbox's; from the publisher, a snapshot's): controls older than the ones
+        shown already are ignored, so a snapshot never takes back an obstacle just added."""
+        with self._lock:
+            if controls.world_version < self._options_world:
+                return
+            self._options_world = controls.world_version
+            options = _obstacle_options(controls)
+            if list(self.selected.options) != options:
+                current = self.selected.value
+                self.selected.options = options
+                if current in options:
+                    show_value(self.selected, current)
 
     # -- callbacks ---------------------------------------------------------------------------
-    def _param_callback(self, name: str, lo: float, hi: float):
+    def _param_callback(self, name: str, lo: float, hi: float) -> Callable[[viser.GuiEvent], None]:
         def callback(event: viser.GuiEvent) -> None:
             value = event.target.value
             with self._lock:
@@ -257,8 +313,9 @@ class Panel:
                     v = float(value)
                     if not math.isfinite(v) or v < lo or v > hi:
                         raise ParameterError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
-                    self.inbox.set_param(name, v)
+                    controls = self.inbox.set_param(name, v)
                     self._accepted[name] = v
+                    self._accepted_version[name] = controls.version
                     return
                 except (ParameterError, TypeError, ValueError) as exc:
                     error = str(exc)
@@ -268,7 +325,7 @@ class Panel:
 
         return callback
 
-    def _display_callback(self, field: str):
+    def _display_callback(self, field: str) -> Callable[[viser.GuiEvent], None]:
         def callback(event: viser.GuiEvent) -> None:
             self.display = replace(self.display, **{field: bool(event.target.value)})
             self._on_display(self.display)
@@ -281,7 +338,7 @@ class Panel:
             return  # put back (or re-synced) by the app itself
         presets = shipped_scenes()
         if name not in presets:  # only the shipped files: never a path from a client
-            self.tell(event.client, "unknown preset", f"{shown(name)} is not a shipped scene")
+            self.tell(event.client, "unknown preset", f"{quoted(name)} is not a shipped scene")
             event.target.value = self._preset  # for every browser: viser has shown them the name
             return
         try:
@@ -300,7 +357,7 @@ class Panel:
         if name == snap.scene.robot and (event.client is None or self.inbox.snapshot().build is None):
             return
         if name not in robot_names():
-            self.tell(event.client, "unknown robot", f"{shown(name)} is not one of {', '.join(robot_names())}")
+            self.tell(event.client, "unknown robot", f"{quoted(name)} is not one of {', '.join(robot_names())}")
             event.target.value = snap.scene.robot
             return
         c = self.inbox.snapshot()
@@ -316,7 +373,7 @@ class Panel:
         if mode == running and (event.client is None or self.inbox.snapshot().build is None):
             return
         if mode not in TASK_MODES:
-            self.tell(event.client, "unknown task mode", f"{shown(mode)} is not one of {', '.join(TASK_MODES)}")
+            self.tell(event.client, "unknown task mode", f"{quoted(mode)} is not one of {', '.join(TASK_MODES)}")
             event.target.value = snap.scene.task.mode
             return
         c = self.inbox.snapshot()
@@ -335,7 +392,7 @@ class Panel:
         if self.play.label != label:
             self.play.label = label
 
-    def current_scene(self):
+    def current_scene(self) -> Scene:
         """The scene as the user has it now: robot and plan being run, obstacles as placed, gains."""
         snap, c = self.latest(), self.inbox.snapshot()
         scripted = c.animate
@@ -347,6 +404,16 @@ class Panel:
         text = json.dumps(scene.to_dict(), indent=1)
         if event.client is not None:
             event.client.send_file_download(f"{scene.name}.json", text.encode(), save_immediately=True)
+
+    def on_drag(self, name: str, position: Any, wxyz: Any, client: viser.ClientHandle | None) -> None:
+        """A gizmo moved (viser's event loop, in message order): its whole pose into the Inbox, or,
+        refused, a request there to put the gizmo back (the publisher does it; nothing here
+        touches the gizmo)."""
+        try:
+            self.inbox.move_obstacle(name, position, wxyz)
+        except Exception as exc:  # noqa: BLE001 - a bad pose is the client's problem, not ours
+            self.inbox.refuse_pose(name)
+            self.tell(client, f"{name} not moved", str(exc))
 
     def _add(self, shape: str, client: viser.ClientHandle | None) -> None:
         snap = self.latest()
@@ -360,12 +427,12 @@ class Panel:
         else:
             o = Obstacle(name=name, shape="box", size=np.array([0.3, 0.3, 0.3]), position=position)
         try:
-            self.inbox.add_obstacle(o)
+            controls = self.inbox.add_obstacle(o)
         except EstripError as exc:
             self.tell(client, f"cannot add {shape}", str(exc))
             return
-        self.refresh_obstacles()
-        self.selected.value = name
+        self.refresh_obstacles(controls)
+        show_value(self.selected, name)
 
     def _on_remove(self, event: viser.GuiEvent) -> None:
         name = self.selected.value
@@ -376,24 +443,24 @@ class Panel:
             self.inbox.remove_obstacle(name)
         except EstripError as exc:
             self.tell(event.client, "cannot remove", str(exc))
-        self.refresh_obstacles()
-        self.selected.value = "(none)"
+        self.refresh_obstacles(self.inbox.snapshot())
+        show_value(self.selected, "(none)")
 
     def select(self, name: str) -> None:
         """A click on an obstacle selects it."""
-        self.refresh_obstacles()
+        self.refresh_obstacles(self.inbox.snapshot())
         if name in self.selected.options:
-            self.selected.value = name
+            show_value(self.selected, name)
 
     # -- from the publisher ------------------------------------------------------------------
-    def reconcile(self, now: float) -> None:
+    def reconcile(self, snap: LoopSnapshot, now: float) -> None:
         """Put back widget values the app never took. Viser stores a client's value and shows it
         to every browser first, then runs no callback at all if that client has left meanwhile
         (a NaN gain or a bogus preset sent just before disconnecting): such a value is put back
-        once it has stood unchanged for ``STALE_SECONDS`` (a callback in flight is not raced)."""
-        c = self.inbox.snapshot()
-        snap = self.latest()
-        wanted: dict[str, tuple[object, object]] = {
+        once it has stood unchanged for ``STALE_SECONDS`` (a callback in flight is not raced;
+        a snapshot a few updates behind a value just taken is not either)."""
+        c = snap.controls
+        wanted: dict[str, tuple[viser.GuiInputHandle[Any], object]] = {
             f"gain {n}": (h, self._accepted[n]) for n, h in self.sliders.items()
         }
         wanted["animate"] = (self.animate, c.animate)
@@ -416,27 +483,29 @@ class Panel:
                 self._stale[key] = (value, now)
             elif now - seen[1] >= STALE_SECONDS:
                 del self._stale[key]
-                log.info("putting back %s (%s was shown, never taken)", key, shown(value))
-                handle.value = good
+                log.info("putting back %s (%s was shown, never taken)", key, quoted(value))
+                show_value(handle, good)
 
     def sync_to(self, snap: LoopSnapshot) -> None:
-        """After a new setup: show its robot, task mode and gains (programmatic, no client)."""
+        """After a new setup: show its robot, task mode and gains (programmatic, no client), the
+        gains from the controls of ``snap``."""
         if self.robot.value != snap.scene.robot:
-            self.robot.value = snap.scene.robot
+            show_value(self.robot, snap.scene.robot)
         mode = snap.scene.task.mode
         if mode in TASK_MODES and self.task_mode.value != mode:
-            self.task_mode.value = mode
+            show_value(self.task_mode, mode)
         # Only gains that changed by something other than their slider (a preset) are shown;
         # under the lock that slider callbacks hold, so a value just moved is never put back.
         with self._lock:
-            params = self.inbox.snapshot().params
+            controls = snap.controls
             for name, h in self.sliders.items():
                 lo, hi = GAIN_SLIDERS[name][1:3]
-                v = float(np.clip(getattr(params, name), lo, hi))
-                if v != self._accepted[name]:
+                v = float(np.clip(getattr(controls.params, name), lo, hi))
+                if v != self._accepted[name] and controls.version >= self._accepted_version[name]:
                     self._accepted[name] = v
-                    h.value = v
-        self.refresh_obstacles()
+                    self._accepted_version[name] = controls.version
+                    show_value(h, v)
+        self.refresh_obstacles(snap.controls)
 
     def show_status(self, snap: LoopSnapshot, display_hz: float, now: float, loop_alive: bool = True) -> None:
         """Update the status area (inside the publisher's ``server.atomic()``)."""
@@ -453,6 +522,16 @@ class Panel:
             return
         a = np.array(h)
         self.plot.data = (a[:, 0] - now, a[:, 1], a[:, 2])
+
+
+def show_value(handle: viser.GuiInputHandle[Any], value: object) -> None:
+    """``handle.value = value``: the value is sent to every browser. (viser 1.1 declares the
+    setter of ``value`` apart from its getter, so type checkers take it as read-only.)"""
+    handle.value = value  # type: ignore[misc]
+
+
+def _obstacle_options(controls: Controls) -> list[str]:
+    return ["(none)", *(o.name for o in controls.obstacles)]
 
 
 def _same(a: object, b: object) -> bool:

@@ -1,8 +1,11 @@
 """The Publisher: about 30 times a second, the loop's latest snapshot goes to every browser.
 
-It updates existing nodes inside one short ``server.atomic()`` (so a client never sees half a
-frame), and viser replaces an unsent property update with a newer one, so a slow client gets
-the latest state rather than a backlog. The loop never waits for it.
+It is the only thread that touches the scene nodes after start-up, and it draws only from the
+loop's snapshots (the strip's state and the controls it was computed from), never from the
+Inbox: what one frame shows belongs to one update. It updates existing nodes inside one short
+``server.atomic()`` (so a client never sees half a frame), and viser replaces an unsent property
+update with a newer one, so a slow client gets the latest state rather than a backlog. The loop
+never waits for it.
 """
 
 from __future__ import annotations
@@ -10,12 +13,12 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import Protocol
 
-import numpy as np
 import viser
 
 from .drawing import Display, SceneView
-from .loop import LoopSnapshot, StripLoop
+from .loop import LoopSnapshot
 from .panel import Panel
 
 log = logging.getLogger("estrip.app")
@@ -27,19 +30,30 @@ PLOT_PERIOD = 0.25
 ERROR_LOG_PERIOD = 10.0
 
 
+class SnapshotSource(Protocol):
+    """What the publisher reads: the loop's newest snapshot and whether the loop still runs
+    (:class:`~estrip_app.loop.StripLoop` is one)."""
+
+    @property
+    def latest(self) -> LoopSnapshot: ...
+
+    @property
+    def running(self) -> bool: ...
+
+
 class Publisher:
     """The display thread.
 
     Args:
         server: the viser server.
-        loop: the strip loop whose snapshots are shown.
+        loop: the strip loop whose snapshots are shown (nothing else of it is read).
         view: the 3D scene nodes.
         panel: the GUI panel.
         rate_hz: display rate [Hz].
     """
 
     def __init__(
-        self, server: viser.ViserServer, loop: StripLoop, view: SceneView, panel: Panel, rate_hz: float = 30.0
+        self, server: viser.ViserServer, loop: SnapshotSource, view: SceneView, panel: Panel, rate_hz: float = 30.0
     ):
         self.server, self.loop, self.view, self.panel = server, loop, view, panel
         self.period = 1.0 / rate_hz
@@ -66,7 +80,7 @@ class Publisher:
     def _run(self) -> None:
         generation = -1
         error_seq = 0
-        world_version = None
+        world_version: int | None = None
         window_start = time.perf_counter()
         window_frames = 0
         last_plot = 0.0
@@ -80,10 +94,9 @@ class Publisher:
                 if new_setup:
                     generation = snap.generation
                     self.panel.sync_to(snap)
-                version = self.loop.inbox.snapshot().world_version
-                if version != world_version:
-                    world_version = version
-                    self.panel.refresh_obstacles()
+                if snap.controls.world_version != world_version:
+                    world_version = snap.controls.world_version
+                    self.panel.refresh_obstacles(snap.controls)
                 fresh = self.last_published is None or snap.seq != self.last_published.seq
                 if not self.loop.running:  # say so, once a second, instead of a frozen VALID
                     with self.server.atomic():
@@ -94,14 +107,7 @@ class Publisher:
                     self._display_dirty.clear()
                     self.view.selected = self.panel.selected.value
                     with self.server.atomic():
-                        self.view.sync_obstacles(
-                            snap.obstacles,
-                            snap.animate,
-                            self._on_drag,
-                            self.panel.select,
-                            rebuild=new_setup,
-                            placed=self.loop.inbox.snapshot().obstacles,
-                        )
+                        self.view.sync_obstacles(snap.obstacles, snap.controls, rebuild=new_setup)
                         self.view.update(snap.state, display, snap.params.d0)
                         self.panel.show_status(snap, self.display_hz, t0, self.loop.running)
                         self.panel.show_execution(snap)
@@ -110,7 +116,7 @@ class Publisher:
                 if t0 - last_plot > PLOT_PERIOD:
                     last_plot = t0
                     self.panel.show_plot(t0)
-                    self.panel.reconcile(t0)
+                    self.panel.reconcile(snap, t0)
                 if snap.error_seq != error_seq:
                     error_seq = snap.error_seq
                     self.panel.sync_to(snap)  # a failed switch: the dropdowns show what still runs
@@ -133,30 +139,6 @@ class Publisher:
             suffix = f" (and {repeats} times since the last report)" if repeats > 0 else ""
             log.error("publishing a frame failed%s", suffix, exc_info=exc)
             self._last_error, self._last_error_logged, self._errors_logged = key, now, self.errors
-
-    def _on_drag(self, name: str, position, wxyz, client) -> None:
-        """A gizmo moved (viser's event loop, in order): one whole pose into the Inbox, or put it back."""
-        try:
-            self.loop.inbox.move_obstacle(name, position, wxyz)
-        except Exception as exc:  # noqa: BLE001 - a bad pose is the client's problem, not ours
-            self.panel.tell(client, f"{name} not moved", str(exc))
-            self._restore_gizmo(name, position, wxyz)
-
-    def _restore_gizmo(self, name: str, position, wxyz) -> None:
-        """Put a gizmo back where its obstacle really is, for every browser. A pose of the right
-        shape is simply overwritten; one of another shape (viser has stored it already, and
-        its setters then fail) makes the publisher recreate the gizmo on its next frame."""
-        entry = self.view.obstacles.get(name)
-        current = next((o for o in self.loop.inbox.snapshot().obstacles if o.name == name), None)
-        if entry is None or current is None:
-            return
-        if np.shape(position) == (3,) and np.shape(wxyz) == (4,):
-            try:
-                entry[1].position, entry[1].wxyz = current.position, current.wxyz
-                return
-            except Exception:  # noqa: BLE001
-                log.debug("restoring the gizmo of %s failed", name, exc_info=True)
-        self.view.invalidate(name)
 
     def _notify_all(self, title: str, body: str) -> None:
         for client in list(self.server.get_clients().values()):

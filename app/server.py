@@ -1,5 +1,9 @@
 """The application object: one viser server, one Inbox, one StripLoop, one Publisher.
 
+It wires the one-way data path once, at start: the panel's widgets and the scene view's gizmos
+get their callbacks (which write to the Inbox), the loop reads the Inbox and publishes
+snapshots, the publisher draws those snapshots into the view and the panel's status.
+
 Tests use it in-process on port 0::
 
     app = EstripApp(AppConfig(port=0))
@@ -17,21 +21,17 @@ from pathlib import Path
 
 import viser
 
-from estrip_core import Scene, load_scene
-from estrip_core.scene import shipped_scenes
-
 from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
-from .loop import StripLoop, build_setup, scene_for_robot
+from .loop import StripLoop
 from .panel import Panel
 from .publisher import Publisher
+from .setups import build_setup, initial_scene
+from .snapshot import LoopSnapshot
 from .watchdog import StalledClientWatchdog, abort_all
 
 log = logging.getLogger("estrip.app")
-
-#: The scene ``estrip-app`` opens without ``--scene``.
-DEFAULT_SCENE = "crossing"
 
 
 @dataclass(frozen=True)
@@ -62,14 +62,6 @@ class AppConfig:
     stall_timeout_s: float = 20.0
 
 
-def initial_scene(config: AppConfig) -> Scene:
-    """The scene to open, with ``config.robot`` applied. Raises EstripError for a bad file or robot."""
-    scene = load_scene(config.scene if config.scene is not None else shipped_scenes()[DEFAULT_SCENE])
-    if config.robot is not None and config.robot != scene.robot:
-        scene = scene_for_robot(config.robot, scene, scene.obstacles, scene.params)
-    return scene
-
-
 class EstripApp:
     """The running app. ``start()`` returns once the server listens; it never waits for a browser."""
 
@@ -95,22 +87,26 @@ class EstripApp:
 
     def start(self) -> EstripApp:
         """Load the scene (raises EstripError for a bad one, before anything listens), then serve."""
-        scene = initial_scene(self.config)
+        scene = initial_scene(self.config.scene, self.config.robot)
         install_malformed_client_filter()
         setup = build_setup(scene)
-        self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
-        self.loop = StripLoop(self.inbox, setup, max_rate_hz=self.config.max_rate_hz)
-        self.server = viser.ViserServer(host=self.config.host, port=self.config.port, label="Elastic Strips")
-        self.server.scene.set_up_direction("+z")
+        inbox = self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
+        loop = self.loop = StripLoop(inbox, setup, max_rate_hz=self.config.max_rate_hz)
+        server = self.server = viser.ViserServer(host=self.config.host, port=self.config.port, label="Elastic Strips")
+        server.scene.set_up_direction("+z")
         self._camera()
-        self.view = SceneView(self.server)
         display = Display(light_geometry=self.config.light_geometry)
-        self.publisher = None
-        self.panel = Panel(self.server, self.inbox, lambda: self.loop.latest, self._display_changed, display)
-        self.publisher = Publisher(self.server, self.loop, self.view, self.panel, rate_hz=self.config.display_hz)
-        self.watchdog = StalledClientWatchdog(self.server, self.config.stall_timeout_s).start()
-        self.loop.start()
-        self.publisher.start()
+
+        def latest() -> LoopSnapshot:
+            return loop.latest
+
+        # Callbacks are handed out here, once: widgets and gizmos -> the panel's callbacks -> the Inbox.
+        panel = self.panel = Panel(server, inbox, latest, self._display_changed, display)
+        view = self.view = SceneView(server, on_drag=panel.on_drag, on_click=panel.select)
+        publisher = self.publisher = Publisher(server, loop, view, panel, rate_hz=self.config.display_hz)
+        self.watchdog = StalledClientWatchdog(server, self.config.stall_timeout_s).start()
+        loop.start()
+        publisher.start()
         log.info("serving %s on %s", scene.name, self.url)
         return self
 

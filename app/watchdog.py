@@ -81,6 +81,8 @@ class StalledClientWatchdog:
             if client_id not in connections:
                 del self._backlogs[client_id]
         loop = self.server._websock_server._background_event_loop
+        if loop is None:  # not serving yet (or any more): no connection to sample
+            return
         for client_id, connection in connections.items():
             transport = connection.transport
             size = transport.get_write_buffer_size() if not transport.is_closing() else 0

@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.server import AppConfig, EstripApp  # noqa: E402
+from estrip_app.server import AppConfig, EstripApp  # noqa: E402
 from tests.app.viser_ws import ViserClient  # noqa: E402
 
 ON_PATH, AWAY = (1.5, 0.35, 0.8), (1.5, 1.5, 0.8)

@@ -73,8 +73,8 @@ def _cache_dir() -> bool:
     setting): other numba code compiled after this import caches there too, harmlessly.
     """
     candidates: list[tuple[Path, bool]] = []  # (base, must be private)
-    if numba.config.CACHE_DIR:
-        candidates.append((Path(numba.config.CACHE_DIR), False))
+    if numba.config.CACHE_DIR:  # type: ignore[attr-defined]  # numba.config sets its settings at import
+        candidates.append((Path(numba.config.CACHE_DIR), False))  # type: ignore[attr-defined]
     candidates.append((Path(__file__).parent / "__pycache__", False))
     cache_home = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
     if os.path.isabs(cache_home):
@@ -89,7 +89,7 @@ def _cache_dir() -> bool:
         if private and not _private(base):
             continue
         if _writable(base / name):
-            numba.config.CACHE_DIR = str(base / name)
+            numba.config.CACHE_DIR = str(base / name)  # type: ignore[attr-defined]
             return True
     return False  # compile in every process: slower to start, the same results
 

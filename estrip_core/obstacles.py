@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -175,7 +176,7 @@ class ObstacleSet:
         for i, o in enumerate(obstacles):
             centre[i] = o.position_at(t)
             rot[i] = wxyz_to_matrix(o.wxyz)
-        arrays = {
+        arrays: dict[str, Any] = {
             "names": tuple(o.name for o in obstacles),
             "kind": np.array([SHAPES.index(o.shape) for o in obstacles], dtype=int),
             "centre": centre,

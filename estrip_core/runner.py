@@ -45,7 +45,7 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
     update_ms: list[float] = []
     insertions = removals = 0
     min_clearance = math.inf
-    state: StripState | None = None
+    state: StripState  # the latest update (updates_per_step >= 1: set before it is read)
     for k in range(n_steps):
         t = (k + 1) * scene.dt
         world = ObstacleSet.from_obstacles(scene.obstacles, t)

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from app.server import AppConfig, EstripApp
+from estrip_app.server import AppConfig, EstripApp
 
 from .viser_ws import ViserClient
 

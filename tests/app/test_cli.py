@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from app.server import AppConfig, EstripApp
+from estrip_app.server import AppConfig, EstripApp
 from estrip_core import load_scene, run_scene
 
 from .viser_ws import ViserClient
@@ -23,7 +23,7 @@ from .viser_ws import ViserClient
 def start_cli(*args: str) -> tuple[subprocess.Popen, str]:
     """Start ``estrip-app`` and return it with the URL it printed."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "app.main", "--port", "0", "--light", *args],
+        [sys.executable, "-m", "estrip_app.main", "--port", "0", "--light", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -70,7 +70,7 @@ def test_cli_serves_and_stops_cleanly_on_signal(sig):
 )
 def test_cli_bad_input_is_one_line_and_exit_2(args, message, tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "app.main", "--port", "0", *args],
+        [sys.executable, "-m", "estrip_app.main", "--port", "0", *args],
         capture_output=True,
         text=True,
         timeout=60,
@@ -86,7 +86,7 @@ def test_cli_malformed_scene_file(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"robot": "mobile_ur5", "path": [[0] * 9], "bogus": 1}))
     r = subprocess.run(
-        [sys.executable, "-m", "app.main", "--port", "0", "--scene", str(bad)],
+        [sys.executable, "-m", "estrip_app.main", "--port", "0", "--scene", str(bad)],
         capture_output=True,
         text=True,
         timeout=60,
@@ -161,7 +161,7 @@ def _listeners(port: int) -> set[str]:
 
 
 def test_the_default_bind_is_loopback_only():
-    from app.main import parse_args
+    from estrip_app.main import parse_args
 
     assert parse_args([]).host == "127.0.0.1" and AppConfig().host == "127.0.0.1"
     app = EstripApp(AppConfig(port=0, light_geometry=True)).start()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from app.geometry import matrix_to_wxyz, placements
+from estrip_app.geometry import matrix_to_wxyz, placements
 
 
 def _rss_mb() -> float:

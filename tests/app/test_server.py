@@ -246,16 +246,16 @@ def test_robot_switch_and_a_failing_robot_load(app, client, monkeypatch):
     client.wait_for(lambda c: len([n for n in c.nodes if n.startswith("/robot/")]) == n_bodies, 5)
     assert app.loop.latest.state.configurations.shape[1] == 6
 
-    import app.loop as loop_module
+    import estrip_app.setups as setups_module
 
-    real = loop_module.load_robot
+    real = setups_module.load_robot
 
     def broken(name):
         if name == "panda":
             raise RuntimeError("mesh files missing")
         return real(name)
 
-    monkeypatch.setattr(loop_module, "load_robot", broken)
+    monkeypatch.setattr(setups_module, "load_robot", broken)
     client.set_gui("robot", "panda")
     wait_until(lambda: app.loop.latest.error and "panda" in app.loop.latest.error, timeout=10)
     assert app.loop.latest.robot.name == "ur5"  # the previous robot keeps running

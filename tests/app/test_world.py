@@ -12,8 +12,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from app.inbox import Inbox
-from app.loop import StripLoop, build_setup
+from estrip_app.inbox import Inbox
+from estrip_app.loop import StripLoop
+from estrip_app.setups import build_setup
 from estrip_core import load_scene
 from estrip_core.scene import shipped_scenes
 

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.server import AppConfig, EstripApp
+from estrip_app.server import AppConfig, EstripApp
 
 from .test_browser import CHROMIUM, FLAGS
 

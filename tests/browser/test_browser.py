@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.server import AppConfig, EstripApp
+from estrip_app.server import AppConfig, EstripApp
 from estrip_core.obstacles import wxyz_to_matrix
 
 CHROMIUM = os.environ.get("ESTRIP_CHROMIUM", "/usr/bin/chromium")

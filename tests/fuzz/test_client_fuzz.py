@@ -21,9 +21,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from app.inbox import WORKSPACE_LIMIT
-from app.panel import GAIN_SLIDERS
-from app.server import AppConfig, EstripApp
+from estrip_app.inbox import WORKSPACE_LIMIT
+from estrip_app.panel import GAIN_SLIDERS
+from estrip_app.server import AppConfig, EstripApp
 from estrip_core.scene import shipped_scenes
 
 from ..app.conftest import wait_until

@@ -421,7 +421,7 @@ def test_estrip_app_with_a_bad_scene_exits_2_with_one_line(tmp_path, case):
     else:
         path.write_bytes(SPECIAL_FILES["deep nesting"])
     proc = subprocess.run(
-        [sys.executable, "-m", "app.main", "--port", "0", "--scene", str(path)],
+        [sys.executable, "-m", "estrip_app.main", "--port", "0", "--scene", str(path)],
         capture_output=True,
         text=True,
         cwd=ROOT,

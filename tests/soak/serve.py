@@ -1,4 +1,4 @@
-"""The app under soak, in its own process: the real :class:`~app.server.EstripApp`, plus a recorder.
+"""The app under soak, in its own process: the real :class:`~estrip_app.server.EstripApp`, plus a recorder.
 
     python -m tests.soak.serve --port P --record FILE [--scene FILE] [--sample-hz 4]
 
@@ -27,8 +27,8 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from app.logs import configure_logging
-from app.server import AppConfig, EstripApp
+from estrip_app.logs import configure_logging
+from estrip_app.server import AppConfig, EstripApp
 
 from .users import PAUSE, next_action
 

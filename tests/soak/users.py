@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.panel import GAIN_SLIDERS
+from estrip_app.panel import GAIN_SLIDERS
 
 #: Where users drop obstacles: a box around the shipped scenes' paths [m].
 DRAG_LOW = np.array([-0.5, -1.5, 0.0])
