@@ -1,8 +1,10 @@
-"""A regular (non-editable) install, as in the Docker image, finds the shipped scenes.
+"""A regular (non-editable) install, as in the Docker image, finds the shipped scenes and the app.
 
 The wheel is built from a copy of the sources with pip (build isolation: pip fetches setuptools
 as ``pip install .`` does), unpacked, and imported from a folder that has no ``static/`` beside
-it: ``shipped_scenes()`` must then list the scenes packaged as ``estrip_core/scenes``.
+it: ``shipped_scenes()`` must then list the scenes packaged as ``estrip_core/scenes``, and the
+app's sources (the ``app/`` folder) must be the package ``estrip_app`` that the ``estrip-app``
+entry point names, with no top-level ``app`` package.
 """
 
 from __future__ import annotations
@@ -40,13 +42,19 @@ def test_wheel_ships_the_scenes_and_shipped_scenes_finds_them(tmp_path):
         assert sorted(n.split("/")[-1] for n in names if n.startswith("estrip_core/scenes/")) == expected
         for scene in expected:
             assert z.read(f"estrip_core/scenes/{scene}") == (ROOT / "static" / "scenes" / scene).read_bytes()
-        assert {n.split("/")[0] for n in names} <= {"estrip_core", "app", wheel.name.split("-py")[0] + ".dist-info"}
+        dist_info = wheel.name.split("-py")[0] + ".dist-info"
+        assert {n.split("/")[0] for n in names} == {"estrip_core", "estrip_app", dist_info}
+        app_sources = sorted(p.name for p in (ROOT / "app").glob("*.py"))
+        assert sorted(n.split("/")[-1] for n in names if n.startswith("estrip_app/")) == app_sources
+        entry_points = z.read(f"{dist_info}/entry_points.txt").decode()
+        assert "estrip-app = estrip_app.main:main" in entry_points
         site = tmp_path / "site"
         z.extractall(site)
 
     probe = (
-        "import json, estrip_core, estrip_core.scene as s; "
-        "print(json.dumps([estrip_core.__file__, str(s.shipped_scenes_dir()), sorted(s.shipped_scenes())]))"
+        "import json, importlib.util, estrip_core, estrip_core.scene as s, estrip_app.main as m; "
+        "print(json.dumps([estrip_core.__file__, str(s.shipped_scenes_dir()), sorted(s.shipped_scenes()), "
+        "m.__file__, importlib.util.find_spec('app') is None]))"
     )
     run = subprocess.run(
         [sys.executable, "-c", probe],
@@ -57,7 +65,9 @@ def test_wheel_ships_the_scenes_and_shipped_scenes_finds_them(tmp_path):
         timeout=120,
     )
     assert run.returncode == 0, run.stderr
-    module, scenes_dir, found = json.loads(run.stdout.strip().splitlines()[-1])
+    module, scenes_dir, found, app_main, no_app = json.loads(run.stdout.strip().splitlines()[-1])
     assert Path(module).parent == site / "estrip_core", "imported the source tree, not the unpacked wheel"
     assert Path(scenes_dir) == site / "estrip_core" / "scenes"
     assert found == [n.removesuffix(".json") for n in expected]
+    assert Path(app_main) == site / "estrip_app" / "main.py"
+    assert no_app, "a top-level 'app' package is importable beside the wheel's"
