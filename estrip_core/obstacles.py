@@ -14,6 +14,7 @@ import functools
 import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -256,7 +257,7 @@ class ObstacleSet:
         for i, o in enumerate(obstacles):
             centre[i] = o.position_at(t)
             rot[i] = wxyz_to_matrix(o.wxyz)
-        arrays: dict = {
+        arrays: dict[str, Any] = {
             "names": tuple(o.name for o in obstacles),
             "kind": np.array([SHAPES.index(o.shape) for o in obstacles], dtype=int),
             "centre": centre,
