@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .errors import EstripError, SceneError, shown
+from .joints import gripper_joints
 from .meshes import load_mesh, load_points, points_geometry
 from .obstacles import SHAPES, Obstacle
 from .params import StripParams
@@ -88,7 +89,8 @@ class Scene:
         updates_per_step: strip updates per time step.
         name: a label (the file stem by default).
         locked_joints: joints held at their planned values (the scene's ``locked_joints`` and
-            the robot mapping's), checked against the robot's joints.
+            the robot mapping's), checked against the robot's joints; the strip holds the
+            robot's gripper joints (fingers) as well, always.
     """
 
     robot: str | RobotSpec
@@ -117,7 +119,10 @@ class Scene:
             robot: the scene's robot, already loaded (None: ``load_robot(self.robot)``).
         """
         robot = robot if robot is not None else load_robot(self.robot)
-        return ElasticStrip(robot, self.path, self.n_configs, self.params, task=self.task.build(robot))
+        held = dict.fromkeys([*gripper_joints(robot), *self.locked_joints])  # the fingers are always held
+        return ElasticStrip(
+            robot, self.path, self.n_configs, self.params, task=self.task.build(robot), locked_joints=list(held)
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The scene as a JSON-ready dict in the file format (round-trips through ``parse_scene``; the
