@@ -61,6 +61,7 @@ class Certificate:
     insertions: int
     self_distance: SelfDistances
     edges: np.ndarray | None = None
+    first: np.ndarray | None = None  # (n0 - 1,) connectedness of the given pairs, before any insertion
 
     @property
     def valid(self) -> bool:
@@ -143,7 +144,7 @@ class Certifier:
             passed = d_i + d_j - 2.0 * margin > L
             level[p[passed], s[passed]] = hulls.max_level + 1  # certified by the exact distances
             ok = (level >= 0).all(axis=1)
-        return ok & self_d.connected(i, j, margin)
+        return ok & self_d.connected(i, j, margin, kin.J, np.concatenate([A, B], axis=1))
 
     def _exact(self, kin: KinematicsBatch, hulls: ProtectiveHulls, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
         """The bodies' exact clearances (:mod:`estrip_core.exact`), computed once per entry."""
@@ -203,6 +204,7 @@ class Certifier:
         i = np.flatnonzero(is_edge)
         connected = np.ones(len(Q) - 1, dtype=bool)
         connected[i] = self._pairs(Q, kin, A, B, hulls, self_d, i, i + 1, margin)
+        first = connected.copy()
         inserted = 0
         for _ in range(params.insert_rounds):
             room = params.max_configs - len(Q)
@@ -246,7 +248,7 @@ class Certifier:
             check = np.concatenate([first, first + 1])
             connected[check] = self._pairs(Q, kin, A, B, hulls, self_d, check, check + 1, margin)
             inserted += len(bad)
-        return Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d, is_edge)
+        return Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d, is_edge, first)
 
     def free(self, cert: Certificate, rows: np.ndarray) -> np.ndarray:
         """Is each configuration ``rows`` of ``cert`` free by itself? shape (len(rows),)."""
@@ -263,6 +265,9 @@ def _inherit(prior: Certificate | None, Q: np.ndarray, u: np.ndarray) -> Anchors
     those of the same parameter, else the nearer (in joint space) of the two around it."""
     if prior is None or len(prior.u) == 0:
         return None
+    if len(prior.u) == len(u) and np.array_equal(prior.u, u):  # the same configurations, moved a little
+        a = prior.self_distance.anchors
+        return Anchors(a.q.copy(), a.d.copy())
     pu = prior.u
     hi = np.searchsorted(pu, u).clip(0, len(pu) - 1)
     lo = (hi - 1).clip(0, len(pu) - 1)

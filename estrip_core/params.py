@@ -69,9 +69,9 @@ class StripParams:
     """Planner time [s] before a replanning attempt gives up."""
     replan_slice: float = 0.004
     """Planner time per strip update [s]: planning runs in slices, the updates go on."""
-    replan_margin: float = 0.01
+    replan_margin: float = 0.04
     """Extra clearance [m] every motion the planner adds keeps (less next to an obstacle already
-    closer than twice this)."""
+    closer than twice this, and halved each time the search runs long without a path)."""
     route_share: float = 0.05
     """Fraction of the strip's update time spent on alternative routes (candidate checks and
     background searches), in [0, 1); 0 switches them off."""

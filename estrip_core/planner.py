@@ -45,6 +45,9 @@ BATCH = 24
 #: Steps of a connection attempt from the other tree toward a new node.
 CONNECT_STEPS = 6
 
+#: Iterations without a path after which the search halves its margin.
+MARGIN_PATIENCE = 25
+
 
 class _Tree:
     """One tree of the search: nodes, each node's parent, the certified configurations from its
@@ -282,6 +285,8 @@ class RRTConnect:
 
     def _iterate(self, t0: float) -> None:
         self.iterations += 1
+        if self.iterations % MARGIN_PATIENCE == 0 and self.margin > 1e-4:
+            self.margin *= 0.5  # a long search: the passage may be narrower than the margin
         t = self._grow_tree
         tree, other = self.trees[t], self.trees[1 - t]
         S = self._samples(self.batch)

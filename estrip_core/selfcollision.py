@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from .distance import segment_segment
 from .jit import jit
-from .kinematics import joint_kinds, motion_bound_coefficients, support_matrix
+from .kinematics import MotionBound, joint_kinds, motion_bound_coefficients, support_matrix
 from .robot import Robot
 from .vec3 import at
 
@@ -90,6 +90,46 @@ def _anchored_bound(Q, rel_joint, rel, anchor_q, anchor_d, out):
                 out[c, p] = bound
 
 
+@jit
+def _relative_kernel(C, J, Q, X, pairs, own, revolute, radius, ci, cj, pk, out):
+    """See :meth:`SelfCollision.relative_motion_at`."""
+    S = radius.shape[0]
+    nv = C.shape[1]
+    for e in range(ci.shape[0]):
+        a, b, k = ci[e], cj[e], pk[e]
+        total = 0.0
+        for side in range(2):
+            body = pairs[k, side]
+            farthest = 0.0
+            for end in (body, S + body):
+                L, downstream = 0.0, 0.0
+                for v in range(nv - 1, -1, -1):
+                    c = C[end, v]
+                    if not own[k, side, v] or c == 0.0:
+                        continue
+                    dq = abs(Q[b, v] - Q[a, v])
+                    lever = c
+                    if dq > 0.0 and revolute[v]:
+                        ends = 0.0
+                        for g in (a, b):
+                            w0, w1, w2 = J[g, 3, v], J[g, 4, v], J[g, 5, v]
+                            p0, p1, p2 = X[g, end, 0], X[g, end, 1], X[g, end, 2]
+                            u0 = J[g, 0, v] + w1 * p2 - w2 * p1
+                            u1 = J[g, 1, v] + w2 * p0 - w0 * p2
+                            u2 = J[g, 2, v] + w0 * p1 - w1 * p0
+                            ends += math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+                        lever = min(c, 0.5 * (ends + downstream))
+                    L += lever * dq
+                    downstream += c * dq
+                farthest = max(farthest, L)
+            turn = 0.0
+            for v in range(nv):
+                if own[k, side, v] and revolute[v]:
+                    turn += abs(Q[b, v] - Q[a, v])
+            total += farthest + radius[body] * turn
+        out[e] = total
+
+
 class SelfCollision:
     """Self-collision distances and certificates for one robot."""
 
@@ -124,12 +164,25 @@ class SelfCollision:
                     rel[k, v] += C_body[body, v]
         self._rel = rel
         self._rel_joints = [np.flatnonzero(r > 0) for r in rel]
+        # For the tight bound (see relative_motion_at): which joints move each body of each pair
+        # and not the other, (P, 2, nv), and which joints are revolute.
+        own = np.zeros((self.count, 2, model.nv), dtype=bool)
+        for k, (a, b) in enumerate(pairs):
+            sa = set(model.supports[int(sp.joint[a])]) if sp.joint[a] else {0}
+            sb = set(model.supports[int(sp.joint[b])]) if sp.joint[b] else {0}
+            for side, joints in ((0, sa - sb), (1, sb - sa)):
+                for j in joints - {0}:
+                    own[k, side, model.joints[j].idx_v] = True
+        self._own = own
+        self._revolute = ~prismatic
+        ends = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
+        self._C_ends = ends.C  # (2S, nv) chain lengths of the spine ends (root prismatic joints are common)
         # Pairs that move relative to each other through one joint only and are certified free
         # over its whole range can never collide: they are dropped (soundly, see _never_collide).
         keep = [k for k in range(self.count) if not self._never_collide(robot, k)]
         dropped = sorted(set(range(self.count)) - set(keep))
         self.pruned = [(gm.geometryObjects[int(a)].name, gm.geometryObjects[int(b)].name) for a, b in pairs[dropped]]
-        self.pairs, self._rel = pairs[keep], rel[keep]
+        self.pairs, self._rel, self._own = pairs[keep], rel[keep], own[keep]
         self._rel_joints = [self._rel_joints[k] for k in keep]
         self.count = len(keep)
         self._hulls = _hull_model(gm, self.pairs)
@@ -216,6 +269,36 @@ class SelfCollision:
     def relative_motion(self, dQ: np.ndarray) -> np.ndarray:
         """Bound on how far the two bodies of each pair move relative to each other, (P', P) [m]."""
         return np.abs(dQ) @ self._rel.T
+
+    def relative_motion_at(
+        self, Q: np.ndarray, J: np.ndarray, X: np.ndarray, ci: np.ndarray, cj: np.ndarray, pk: np.ndarray
+    ) -> np.ndarray:
+        """A tighter bound of the same for the motions Q[ci] -> Q[cj] of pairs pk, shape (k,) [m].
+
+        Each body moves relative to the other only through its own joints (below their common
+        ancestor); a point of it moves at most ``sum_v lever_v |dq_v|``, with each revolute
+        joint's lever the point's distance from the axis at the motion's ends (from the WORLD
+        Jacobians J (n, 6, nv)) widened by what the joints after it can change it, as
+        :class:`~estrip_core.kinematics.MotionBound` bounds the spine ends X (n, 2S, 3); any
+        point of the body is within r of its spine (speed affine along it, so at most the
+        ends'), plus r times its angular speed.
+        """
+        out = np.empty(len(ci))
+        _relative_kernel(
+            self._C_ends,
+            np.ascontiguousarray(J, dtype=np.float64),
+            np.ascontiguousarray(Q, dtype=np.float64),
+            np.ascontiguousarray(X, dtype=np.float64),
+            self.pairs,
+            self._own,
+            self._revolute,
+            self._sp.radius,
+            np.ascontiguousarray(ci, dtype=np.int64),
+            np.ascontiguousarray(cj, dtype=np.int64),
+            np.ascontiguousarray(pk, dtype=np.int64),
+            out,
+        )
+        return out
 
     def exact(self, Q: np.ndarray, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
         """Convex-hull distances [m] (lower bounds of the real meshes' distance) of pairs pi in
@@ -327,18 +410,30 @@ class SelfDistances:
             d = self.d if rows is None else self.d[rows]
         return np.all(d > 0.0, axis=1)
 
-    def connected(self, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    def connected(
+        self,
+        i: np.ndarray,
+        j: np.ndarray,
+        margin: float = 0.0,
+        J: np.ndarray | None = None,
+        X: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Is the straight motion from Q[i] to Q[j] free of self-collision? shape (len(i),).
 
         Certified when ``d_i + d_j > L_a + L_b`` for every pair (module docstring), with
-        ``margin`` [m] of extra clearance demanded on each side. Where the current bounds do
-        not certify, they are refined by coal.
+        ``margin`` [m] of extra clearance demanded on each side. Where the chain-length bound of
+        L does not certify, the tighter one from the configurations' Jacobians ``J`` and spine
+        ends ``X`` is tried (when given), then the distances are refined by coal.
         """
         if self.d.shape[1] == 0:
             return np.ones(len(i), dtype=bool)
         L = self._owner.relative_motion(self.Q[j] - self.Q[i])
         ok = self.d[i] + self.d[j] - 2.0 * margin > L
         bad_k, bad_p = np.nonzero(~ok)
+        if len(bad_k) and J is not None and X is not None:
+            L[bad_k, bad_p] = self._owner.relative_motion_at(self.Q, J, X, i[bad_k], j[bad_k], bad_p)
+            ok[bad_k, bad_p] = self.d[i[bad_k], bad_p] + self.d[j[bad_k], bad_p] - 2.0 * margin > L[bad_k, bad_p]
+            bad_k, bad_p = np.nonzero(~ok)
         if len(bad_k):
             self._refine(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]))
             ok[bad_k, bad_p] = self.d[i[bad_k], bad_p] + self.d[j[bad_k], bad_p] - 2.0 * margin > L[bad_k, bad_p]

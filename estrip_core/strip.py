@@ -121,6 +121,14 @@ class StripState:
 #: Fraction of an uncertifiable deformation step tried before the previous strip is kept.
 BACKTRACK = 0.1
 
+#: Rounds of putting back the configurations around failing pairs (a partial deformation).
+PARTIAL_ROUNDS = 2
+
+#: How a configuration's trust (the fraction of its displacement it takes) falls when a partial
+#: deformation puts it back, and grows again when it moves certified; below the least value it is
+#: 0 (the configuration stays put) until it is tried again, every TRUST_RETRY updates.
+TRUST_FALL, TRUST_GROWTH, TRUST_LEAST, TRUST_RETRY = 0.5, 1.25, 1.0 / 32.0, 16
+
 #: Planner paths kept as candidate routes.
 KEPT_PATHS = 3
 
@@ -180,6 +188,7 @@ class _Reference:
     spacing: np.ndarray  # (n-1, J) d_j^i of the unmodified trajectory (the route) [m]
     task: TaskReference  # planned configurations (n, nq) and the planned task there
     u: np.ndarray  # (n,) the configurations' plan parameters
+    posture: np.ndarray  # (n, nq) where the posture potential pulls (§2.7), before the task's posture
 
 
 @dataclass
@@ -295,6 +304,7 @@ class ElasticStrip:
         self._cert: Certificate | None = cert  # the last adopted certificate (its exact distances anchor the next)
         self._connected: np.ndarray | None = None if cert is None else cert.connected  # its pairs
         self._valid = False  # whether the current strip was certified by the last update
+        self._trust = np.ones(len(Q))  # fraction of its displacement each configuration takes
         self._ref_cache: tuple[Route, bytes, _Reference] | None = None
         if route.origin == RouteOrigin.PLAN and route.path is self.plan:
             self.servo.reset(route.plan_parameter(r))
@@ -312,10 +322,14 @@ class ElasticStrip:
             q = self.plan.at(u)
             kin = self._plan_kin.compute(q, jacobians=False)
             task = self.servo.reference(q, kin)
+            posture = q
             if self.route.path is not self.plan:
-                kin = self._plan_kin.compute(self.route.path.at(r), jacobians=False)
+                q_route = self.route.path.at(r)
+                kin = self._plan_kin.compute(q_route, jacobians=False)
+                if self.task.mode == "free":  # free of a task, the strip keeps its own route's shape
+                    posture = q_route
             spacing = forces.plan_spacing(self._control_points(kin))
-            self._ref_cache = (self.route, key, _Reference(spacing, task, u))
+            self._ref_cache = (self.route, key, _Reference(spacing, task, u, posture))
         return self._ref_cache[2]
 
     def _plan_spacing(self, r: np.ndarray) -> np.ndarray:
@@ -394,19 +408,27 @@ class ElasticStrip:
         if p.route_share <= 0.0 or np.array_equal(cert.Q[0], cert.Q[-1]):  # off, or at the goal
             return cert
         self.credit.share = p.route_share
-        active, clear = self._cost(cert, world, p) if cert.valid else (np.inf, -np.inf)
+        # The pre-checks compare lengths with the strip's cost as the last evaluation had it
+        # (one update old, no distances computed for it); a switch compares the real costs.
+        span = np.inf
+        if cert.valid:
+            ev = self._eval
+            span = length(cert.Q)
+            if ev is not None and ev.clearance is not None and len(ev.Q) > 1:
+                span = max(span, route_cost(ev.Q, ev.clearance.min(axis=2), ev.d0))
         # In turn; a background search only when no other kind is due this update.
         kinds = ("plan", "shortcut", *(f"path{k}" for k in range(len(self._paths))))
         order = [kinds[(self._turn + k) % len(kinds)] for k in range(len(kinds))] + ["explore"]
         for k, kind in enumerate(order):
             family = "path" if kind.startswith("path") else kind
-            if not self._worth(kind, cert, active, p) or not self.credit.affordable(family):
+            if not self._worth(kind, cert, span, p) or not self.credit.affordable(family):
                 continue
             self._turn = (self._turn + min(k, len(kinds) - 1) + 1) % len(kinds)
             t0 = time.perf_counter()
             found = self._candidate(kind, cert, world, p)
             accept = False
             if found is not None:
+                active, clear = self._cost(cert, world, p) if cert.valid else (np.inf, -np.inf)
                 cost, found_clear = self._cost(found.certificate, world, p)
                 found = replace(found, cost=cost)
                 # Never closer to the obstacles than the strip is, or than d0: a route the
@@ -433,7 +455,9 @@ class ElasticStrip:
         return route_cost(cert.Q, d, p.d0), float(d.min())
 
     def _worth(self, kind: str, cert: Certificate, active: float, p: StripParams) -> bool:
-        """Whether a candidate of this kind could pay at all (cheap: lengths, a lower bound of costs)."""
+        """Whether a candidate of this kind could pay at all (cheap: ``active`` is the strip's
+        cost as last evaluated, and candidates are compared by their lengths, which their costs
+        are at least)."""
         q0, goal = cert.Q[0], cert.Q[-1]
         if kind == "shortcut":  # free mode only: a joint-space shortcut does not keep a task between configurations
             return (
@@ -593,7 +617,7 @@ class ElasticStrip:
 
     def _drop(self, keep: np.ndarray) -> None:
         """Keep only the configurations ``keep`` (increasing indices)."""
-        self._Q, self._r, self._born = self._Q[keep], self._r[keep], self._born[keep]
+        self._Q, self._r, self._born, self._trust = self._Q[keep], self._r[keep], self._born[keep], self._trust[keep]
         self._eval, self._connected = None, None
 
     def spine_ends(self) -> tuple[np.ndarray, np.ndarray]:
@@ -651,12 +675,50 @@ class ElasticStrip:
         return ev
 
     def _certified_step(self, dQ: np.ndarray, world: ObstacleSet, p: StripParams) -> tuple[Certificate, bool]:
-        """The certificate of the deformed strip, or of a tenth of the step, or of the previous
-        strip (then ``held``); the deformed one, uncertified, when none is certified."""
+        """The certificate of the deformed strip; else of the deformation where it connects; else
+        of a tenth of the step; else of the previous strip (then ``held``); the deformed one,
+        uncertified, when none is certified.
+
+        The second is the paper's own order (§2.6: each configuration is altered in turn and
+        kept only where its hulls still connect to its neighbours'): the configurations around
+        the pairs that fail go back to where they were, a few rounds, and the rest moves on, so
+        a strip that is blocked in one place keeps deforming everywhere else."""
         Q, r = self._Q, self._r
-        cert = self._certify(np.clip(Q + dQ, self._lower, self._upper), r, world, p)
+        # Each configuration takes the fraction of its displacement it has earned: one that a
+        # partial deformation put back takes less next time (a trust region per configuration),
+        # rather than trying the same failing deformation every update.
+        if self._updates % TRUST_RETRY == 0:
+            self._trust = np.maximum(self._trust, TRUST_LEAST)
+        dQ = dQ * self._trust[:, None]
+        moved = np.clip(Q + dQ, self._lower, self._upper)
+        cert = self._certify(moved, r, world, p)
         if cert.valid:
+            self._trust = np.minimum(self._trust * TRUST_GROWTH, 1.0)  # a still configuration stays still
             return cert, False
+        once = p.replace(insert_rounds=0)
+        step = moved.copy()
+        ok = cert.first if cert.first is not None else self._certify(step, r, world, once).connected
+        reverted = np.zeros(len(Q), dtype=bool)
+        for _ in range(PARTIAL_ROUNDS):
+            bad = np.flatnonzero(~ok)
+            if len(bad) == 0:
+                break
+            revert = np.unique(np.concatenate([bad, bad + 1]))
+            if np.array_equal(step[revert], Q[revert]):
+                break  # what fails does not move: reverting more would not help
+            step[revert] = Q[revert]
+            reverted[revert] = True
+            ok = self._certify(step, r, world, once).connected
+        if not np.array_equal(step, Q):
+            partial = self._certify(step, r, world, p)
+            if partial.valid:
+                self._trust = np.where(
+                    reverted,
+                    np.maximum(self._trust * TRUST_FALL, TRUST_LEAST),
+                    np.minimum(self._trust * TRUST_GROWTH, 1.0),
+                )
+                return partial, False
+        self._trust = np.maximum(self._trust * TRUST_FALL, TRUST_LEAST)
         shorter = self._certify(np.clip(Q + BACKTRACK * dQ, self._lower, self._upper), r, world, p)
         if shorter.valid:
             return shorter, False
@@ -766,7 +828,9 @@ class ElasticStrip:
         """
         self._updates += 1
         old = np.searchsorted(self._r, cert.u).clip(0, len(self._r) - 1)  # both increasing
-        born = np.where(self._r[old] == cert.u, self._born[old], self._updates)
+        same = self._r[old] == cert.u
+        born = np.where(same, self._born[old], self._updates)
+        self._trust = np.where(same, self._trust[old], 1.0)  # a midpoint starts trusted
         n = len(cert.Q)
         self._born = born
         floor = max(p.min_configs, 2)
@@ -788,6 +852,7 @@ class ElasticStrip:
         keep[chosen] = False
         idx = np.flatnonzero(keep)
         self._born = born[idx]
+        self._trust = self._trust[idx]
         # A new pair (k-1, k+1) was certified above; every other pair keeps its answer.
         adjacent = np.diff(idx) == 1
         return cert.take(idx, np.where(adjacent, cert.connected[idx[:-1]], True)), n - len(idx)
@@ -862,7 +927,7 @@ class ElasticStrip:
         torque += forces.joint_limit_torque(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
         K += forces.joint_limit_stiffness(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
         if p.k_posture > 0:  # the posture potential of §2.7, V = k/2 |q_des - q|^2
-            torque += forces.posture_torque(Q, self.servo.desired_posture(ref.task.q), p.k_posture)
+            torque += forces.posture_torque(Q, self.servo.desired_posture(ref.posture), p.k_posture)
             K += p.k_posture * np.eye(Q.shape[1])[None]
         dQ = forces.joint_displacement(kin.M, K, torque, p.step, p.max_step)
         dQ = self.servo.task_consistent(kin, Q, ref.u, ref.task, dQ, ev.world, ev.nearest, p)

@@ -130,3 +130,44 @@ def test_anchored_bounds_stay_below_the_real_distance(name):
             if scale == 0.002:
                 tight += int(np.sum((bound > 0) & (np.abs(bound - exact0) < 0.02)))
     assert checked > 1000 and tight > 100  # the bound is used, not vacuous
+
+
+@pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
+def test_the_tight_relative_motion_bounds_how_far_a_pair_closes_in(name):
+    """Along the straight motion q0 -> q1 the distance of a pair's bodies (coal, real meshes)
+    never drops below its value at either end minus the Jacobian-lever bound of their relative
+    motion, which is never looser than the chain-length bound and usually much tighter."""
+    from estrip_core.kinematics import BatchKinematics
+    from estrip_core.spines import world_ends
+
+    robot = load_robot(name)
+    sc = SelfCollision(robot)
+    gm = robot.collision_model
+    model, data, gd = robot.model, robot.model.createData(), pin.GeometryData(gm)
+    index = [gm.findCollisionPair(pin.CollisionPair(int(a), int(b))) for a, b in sc.pairs]
+    rng = np.random.default_rng(8)
+    lo, hi = np.maximum(robot.lower, -3.0), np.minimum(robot.upper, 3.0)
+    batch = BatchKinematics(robot, 2)
+    ratios = []
+    for _ in range(20):
+        q0 = rng.uniform(lo, hi)
+        q1 = np.clip(q0 + rng.normal(size=robot.nq) * rng.choice([0.02, 0.1, 0.3]), lo, hi)
+        Q = np.stack([q0, q1])
+        kin = batch.compute(Q, jacobians=True)
+        A, B = world_ends(robot.spines, kin.joint_pos, kin.joint_rot)
+        X = np.concatenate([A, B], axis=1)
+        every = np.arange(sc.count)
+        tight = sc.relative_motion_at(Q, kin.J, X, np.zeros_like(every), np.ones_like(every), every)
+        loose = sc.relative_motion((q1 - q0)[None])[0]
+        assert np.all(tight <= loose + 1e-12)
+        d = []
+        for s in np.linspace(0.0, 1.0, 41):
+            pin.forwardKinematics(model, data, q0 + s * (q1 - q0))
+            pin.updateGeometryPlacements(model, data, gm, gd)
+            d.append([pin.computeDistance(gm, gd, k).min_distance for k in index])
+        d = np.array(d)  # (41, P)
+        floor = np.maximum(d[0] - tight, d[-1] - tight)
+        assert np.all(d.min(axis=0) >= floor - 1e-6), np.max(floor - d.min(axis=0))
+        moved = loose > 1e-4
+        ratios.append(np.median(tight[moved] / loose[moved]))
+    assert np.median(ratios) < 0.8
