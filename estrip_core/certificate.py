@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .exact import ExactClearance
-from .hulls import MAX_LEVEL, ProtectiveHulls
+from .hulls import MAX_LEVEL, ProtectiveHulls, grown
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, joint_kinds, support_matrix
 from .obstacles import ObstacleSet
 from .params import StripParams
@@ -119,8 +119,6 @@ class Certifier:
         self,
         Q: np.ndarray,
         kin: KinematicsBatch,
-        A: np.ndarray,
-        B: np.ndarray,
         hulls: ProtectiveHulls,
         self_d: SelfDistances,
         i: np.ndarray,
@@ -132,6 +130,7 @@ class Certifier:
         A spine whose bubbles do not certify the motion gets the exact test of
         :mod:`estrip_core.exact`, ``d_i + d_j - 2 margin > L``, with the body's exact clearances.
         """
+        A, B = hulls.A, hulls.B
         S = A.shape[1]
         dev, arc = self.motion.bounds(Q, np.concatenate([A, B], axis=1), i, j, kin.J)
         ok, level = hulls.connected(i, j, np.maximum(dev[:, :S], dev[:, S:]), margin)
@@ -203,52 +202,57 @@ class Certifier:
         is_edge = np.ones(len(Q) - 1, dtype=bool) if edges is None else np.asarray(edges, dtype=bool).copy()
         i = np.flatnonzero(is_edge)
         connected = np.ones(len(Q) - 1, dtype=bool)
-        connected[i] = self._pairs(Q, kin, A, B, hulls, self_d, i, i + 1, margin)
+        rows = _Rows(Q, u, kin)
+        connected[i] = self._pairs(rows.Q, rows.kin, hulls, self_d, i, i + 1, margin)
         first = connected.copy()
+        # Midpoints are appended (physical rows in the order they came); ``seq`` is the strip's
+        # order of the rows, so a round copies nothing that is already there.
+        seq = np.arange(len(Q))
         inserted = 0
         for _ in range(params.insert_rounds):
-            room = params.max_configs - len(Q)
+            room = params.max_configs - len(seq)
             if connected.all() or room <= 0:
                 break
             bad = np.flatnonzero(~connected)
             # Insertion refines a certificate; it cannot help where a configuration itself
             # collides, so only pairs of individually free configurations are split.
-            rows = np.unique(np.concatenate([bad, bad + 1]))
-            free = np.zeros(len(Q), dtype=bool)
-            free[rows] = self._free(kin, hulls, self_d, rows)
+            ends = np.unique(np.concatenate([bad, bad + 1]))
+            free = np.zeros(len(seq), dtype=bool)
+            free[ends] = self._free(rows.kin, hulls, self_d, seq[ends])
             bad = bad[free[bad] & free[bad + 1]][:room]
             if len(bad) == 0:
                 break
             # The joint-space midpoint lies on the straight motion between its neighbours, so
             # inserting it refines the certificate without changing the trajectory. With a task,
             # it is moved onto the task (one servo step); it is certified afresh below.
-            u_mid = 0.5 * (u[bad] + u[bad + 1])
-            mid = 0.5 * (Q[bad] + Q[bad + 1])
+            a_row, b_row = seq[bad], seq[bad + 1]
+            Qa, Qb = rows.Q[a_row], rows.Q[b_row]
+            u_mid = 0.5 * (rows.u[a_row] + rows.u[b_row])
+            mid = 0.5 * (Qa + Qb)
             if onto_task is not None:
                 mid = onto_task(mid, u_mid)
             kin_mid = self._mid_kin.compute(mid, jacobians=True)
             A_mid, B_mid = self.spine_ends(kin_mid)
-            near = np.where(
-                np.linalg.norm(mid - Q[bad], axis=1) <= np.linalg.norm(mid - Q[bad + 1], axis=1), bad, bad + 1
-            )
-            self_mid = self.self_collision.distances(mid, A_mid, B_mid, self_d.anchors.take(near))
-            at = bad + 1  # each midpoint goes right after its pair's first configuration
-            order = np.insert(np.arange(len(Q)), at, len(Q) + np.arange(len(bad)))
-            Q = np.concatenate([Q, mid])[order]
-            u = np.concatenate([u, u_mid])[order]
-            kin = kin.merged(kin_mid, order)
-            hulls = hulls.merged(A_mid, B_mid, order)
-            A, B = hulls.A, hulls.B
-            self_d = self_d.merged(self_mid, Q, order)
+            near = np.where(np.linalg.norm(mid - Qa, axis=1) <= np.linalg.norm(mid - Qb, axis=1), a_row, b_row)
+            new = rows.append(mid, u_mid, kin_mid)
+            hulls.append(A_mid, B_mid)
+            self_d.append(self.self_collision.distances(mid, A_mid, B_mid, self_d.anchors.take(near)))
             # Pair k of the old sequence is pair k + (splits before k) of the new one; a split
             # pair becomes two, both checked now; every other pair keeps its answer.
-            first = bad + np.arange(len(bad))
-            connected = np.insert(connected, at, False)
-            is_edge = np.insert(is_edge, at, True)
-            check = np.concatenate([first, first + 1])
-            connected[check] = self._pairs(Q, kin, A, B, hulls, self_d, check, check + 1, margin)
+            split = bad + np.arange(len(bad))
+            seq = np.insert(seq, bad + 1, new)
+            connected = np.insert(connected, bad + 1, False)
+            is_edge = np.insert(is_edge, bad + 1, True)
+            check = np.concatenate([split, split + 1])
+            connected[check] = self._pairs(rows.Q, rows.kin, hulls, self_d, seq[check], seq[check + 1], margin)
             inserted += len(bad)
-        return Certificate(Q, u, kin, A, B, hulls, connected, inserted, self_d, is_edge, first)
+        if inserted == 0:
+            return Certificate(Q, u, kin, A, B, hulls, connected, 0, self_d, is_edge, first)
+        hulls = hulls.take(seq)
+        return Certificate(
+            rows.Q[seq], rows.u[seq], rows.kin.take(seq), hulls.A, hulls.B, hulls, connected, inserted,
+            self_d.take(seq), is_edge, first,
+        )  # fmt: skip
 
     def free(self, cert: Certificate, rows: np.ndarray) -> np.ndarray:
         """Is each configuration ``rows`` of ``cert`` free by itself? shape (len(rows),)."""
@@ -257,7 +261,38 @@ class Certifier:
     def connected(self, cert: Certificate, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Are configurations i[p] and j[p] of ``cert`` connected, with ``margin`` [m] to spare?
         Shape (P,). For pairs that are not consecutive (a removal, a shortcut)."""
-        return self._pairs(cert.Q, cert.kin, cert.A, cert.B, cert.hulls, cert.self_distance, i, j, margin)
+        return self._pairs(cert.Q, cert.kin, cert.hulls, cert.self_distance, i, j, margin)
+
+
+class _Rows:
+    """The configurations of a certificate under construction, their parameters and kinematics,
+    in physical rows that grow by appending (see :func:`hulls.grown`)."""
+
+    def __init__(self, Q: np.ndarray, u: np.ndarray, kin: KinematicsBatch):
+        self.n = len(Q)
+        self._Q, self._u = Q.copy(), np.array(u, dtype=float)
+        self._pos, self._rot, self._J = kin.joint_pos, kin.joint_rot, kin.J
+
+    @property
+    def Q(self) -> np.ndarray:
+        return self._Q[: self.n]
+
+    @property
+    def u(self) -> np.ndarray:
+        return self._u[: self.n]
+
+    @property
+    def kin(self) -> KinematicsBatch:
+        n = self.n
+        return KinematicsBatch(self._pos[:n], self._rot[:n], self._J[:n], None)
+
+    def append(self, Q: np.ndarray, u: np.ndarray, kin: KinematicsBatch) -> np.ndarray:
+        k, n = len(Q), self.n
+        for name, value in (("_Q", Q), ("_u", u), ("_pos", kin.joint_pos), ("_rot", kin.joint_rot), ("_J", kin.J)):
+            setattr(self, name, grown(getattr(self, name), n + k))
+            getattr(self, name)[n : n + k] = value
+        self.n = n + k
+        return np.arange(n, n + k)
 
 
 def _inherit(prior: Certificate | None, Q: np.ndarray, u: np.ndarray) -> Anchors | None:

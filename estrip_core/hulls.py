@@ -147,47 +147,78 @@ def _bubbles_kernel(A, B, obs, max_level, store, level, centre, radius, config, 
                     b += 1
 
 
+def grown(a: np.ndarray, rows: int) -> np.ndarray:
+    """``a`` with room for at least ``rows`` rows (its capacity doubled when short; rows kept)."""
+    if len(a) >= rows:
+        return a
+    out = np.empty((max(rows, 2 * len(a)), *a.shape[1:]), dtype=a.dtype)
+    out[: len(a)] = a
+    return out
+
+
 class ProtectiveHulls:
     """Lazily refined protective hulls of n configurations (spine ends A, B of shape (n, S, 3)).
 
     Bubble radii are computed on demand, level by level, only where a coarser level did not
-    certify, and at most once per (configuration, spine, level).
+    certify, and at most once per (configuration, spine, level). Configurations can be appended
+    (:meth:`append`, for inserted midpoints): the rows are physical, in the order they came; a
+    certificate keeps the order of the strip separately.
     """
 
     def __init__(
         self, A: np.ndarray, B: np.ndarray, radius: np.ndarray, obstacles: ObstacleSet, max_level: int = MAX_LEVEL
     ):
-        self.A, self.B = np.ascontiguousarray(A, dtype=np.float64), np.ascontiguousarray(B, dtype=np.float64)
+        self._A, self._B = np.array(A, dtype=np.float64), np.array(B, dtype=np.float64)
         self.r = np.ascontiguousarray(radius, dtype=np.float64)
         self.obstacles = obstacles
         self.max_level = max_level
-        self.length = np.linalg.norm(self.B[0] - self.A[0], axis=-1)  # (S,), rigid: the same in every configuration
+        self.length = np.linalg.norm(self._B[0] - self._A[0], axis=-1)  # (S,), rigid: the same in every configuration
         n, S = A.shape[:2]
+        self.n = n
         # Bubble radii of every level, level L in columns _offset(L) .. _offset(L + 1) - 1 (NaN: not computed).
         self._store = np.full((n, S, _offset(max_level + 1)), np.nan)
-        self.level = np.zeros((n, S), dtype=np.int64)  # finest level requested per (config, spine), for display
-        #: Exact clearance [m] of each body, where the certificate asked for it (NaN: not computed).
-        self.exact = np.full((n, S), np.nan)
+        self._level = np.zeros((n, S), dtype=np.int64)  # finest level requested per (config, spine), for display
+        self._exact = np.full((n, S), np.nan)
+
+    @property
+    def A(self) -> np.ndarray:
+        """Spine starts [m], shape (n, S, 3)."""
+        return self._A[: self.n]
+
+    @property
+    def B(self) -> np.ndarray:
+        """Spine ends [m], shape (n, S, 3)."""
+        return self._B[: self.n]
+
+    @property
+    def level(self) -> np.ndarray:
+        """The finest bubble level requested per (configuration, spine), shape (n, S) (for display)."""
+        return self._level[: self.n]
+
+    @property
+    def exact(self) -> np.ndarray:
+        """Exact clearance [m] of each body, where the certificate asked for it (NaN: not
+        computed), shape (n, S); written in place."""
+        return self._exact[: self.n]
+
+    def append(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """Add the hulls of k more configurations (spine ends (k, S, 3)); returns their rows (k,)."""
+        k, n = len(A), self.n
+        for name in ("_A", "_B", "_store", "_level", "_exact"):
+            setattr(self, name, grown(getattr(self, name), n + k))
+        self._A[n : n + k], self._B[n : n + k] = A, B
+        self._store[n : n + k] = np.nan
+        self._level[n : n + k] = 0
+        self._exact[n : n + k] = np.nan
+        self.n = n + k
+        return np.arange(n, n + k)
 
     def take(self, idx: np.ndarray) -> ProtectiveHulls:
         """The hulls of configurations ``idx`` only, with every bubble already computed."""
         out = ProtectiveHulls(self.A[idx], self.B[idx], self.r, self.obstacles, self.max_level)
-        out._store = self._store[idx]
-        out.level = self.level[idx]
-        out.exact = self.exact[idx]
-        return out
-
-    def merged(self, A: np.ndarray, B: np.ndarray, order: np.ndarray) -> ProtectiveHulls:
-        """These hulls and those of k more configurations with spine ends ``A``, ``B`` (k, S, 3),
-        in the row order ``order`` of the n + k rows (new rows are n..n+k-1); the bubbles
-        computed so far are kept."""
-        A_all = np.concatenate([self.A, A])[order]
-        B_all = np.concatenate([self.B, B])[order]
-        out = ProtectiveHulls(A_all, B_all, self.r, self.obstacles, self.max_level)
-        k = len(A)
-        out._store = np.concatenate([self._store, np.full((k, *self._store.shape[1:]), np.nan)])[order]
-        out.level = np.concatenate([self.level, np.zeros((k, self.level.shape[1]), np.int64)])[order]
-        out.exact = np.concatenate([self.exact, np.full((k, self.exact.shape[1]), np.nan)])[order]
+        out._store = self._store[: self.n][idx]
+        out._level = self.level[idx]
+        out._exact = self.exact[idx]
         return out
 
     @staticmethod
@@ -203,7 +234,7 @@ class ProtectiveHulls:
         """Bubble radii of level L for (config, spine) index pairs, shape (m, 2**L)."""
         ci = np.ascontiguousarray(ci, dtype=np.int64)
         si = np.ascontiguousarray(si, dtype=np.int64)
-        _radii_kernel(self.A, self.B, self.obstacles.packed, ci, si, L, self._store, self.level)
+        _radii_kernel(self.A, self.B, self.obstacles.packed, ci, si, L, self._store, self._level)
         return self._store[ci, si, _offset(L) : _offset(L + 1)]
 
     def connected(
@@ -235,7 +266,7 @@ class ProtectiveHulls:
             float(margin),
             int(self.max_level),
             self._store,
-            self.level,
+            self._level,
             level,
         )
         return (level >= 0).all(axis=1), level
@@ -251,7 +282,7 @@ class ProtectiveHulls:
             self.obstacles.packed,
             self.max_level,
             self._store,
-            self.level,
+            self._level,
             centre,
             radius,
             config,

@@ -48,20 +48,6 @@ class KinematicsBatch:
             None if self.M is None else self.M[idx],
         )
 
-    def merged(self, other: KinematicsBatch, order: np.ndarray) -> KinematicsBatch:
-        """These configurations and ``other``'s, in the row order ``order`` of the n + k rows
-        (``other``'s are n..n+k-1); a field either lacks is dropped."""
-
-        def merge(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
-            return None if a is None or b is None else np.concatenate([a, b])[order]
-
-        return KinematicsBatch(
-            np.concatenate([self.joint_pos, other.joint_pos])[order],
-            np.concatenate([self.joint_rot, other.joint_rot])[order],
-            merge(self.J, other.J),
-            merge(self.M, other.M),
-        )
-
 
 def support_matrix(model: pin.Model) -> np.ndarray:
     """``S[j, k]`` is 1 when velocity index k moves joint j's frame, shape (njoints, nv)."""

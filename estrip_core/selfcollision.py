@@ -30,6 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from .distance import segment_segment
+from .hulls import grown
 from .jit import jit
 from .kinematics import MotionBound, joint_kinds, motion_bound_coefficients, support_matrix
 from .robot import Robot
@@ -359,33 +360,58 @@ class SelfDistances:
         capsule: tuple[np.ndarray, np.ndarray, np.ndarray],
         anchors: Anchors,
     ):
-        self._owner, self.Q = owner, Q
-        self.d = d
-        self.exact = np.zeros(d.shape, dtype=bool)
-        #: The unrefined capsule terms (d (n, P), pa, pb (n, P, 3)), for link-link repulsion.
-        self.capsule = capsule
-        self.anchors = anchors
+        self._owner = owner
+        self.n = len(Q)
+        self._Q, self._d = np.array(Q, dtype=float), d
+        self._exact = np.zeros(d.shape, dtype=bool)
+        self._capsule = [np.asarray(x) for x in capsule]
+        self._aq, self._ad = anchors.q, anchors.d
+
+    # Rows can be appended (inserted midpoints), so the arrays have spare capacity: read them
+    # through these views of the first n rows (writes go through).
+    @property
+    def Q(self) -> np.ndarray:
+        return self._Q[: self.n]
+
+    @property
+    def d(self) -> np.ndarray:
+        """The distance lower bounds [m], shape (n, P)."""
+        return self._d[: self.n]
+
+    @property
+    def exact(self) -> np.ndarray:
+        """Where ``d`` is coal's distance of the convex hulls, shape (n, P)."""
+        return self._exact[: self.n]
+
+    @property
+    def capsule(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The unrefined capsule terms (d (n, P), pa, pb (n, P, 3)), for link-link repulsion."""
+        return (self._capsule[0][: self.n], self._capsule[1][: self.n], self._capsule[2][: self.n])
+
+    @property
+    def anchors(self) -> Anchors:
+        return Anchors(self._aq[: self.n], self._ad[: self.n])
 
     def take(self, idx: np.ndarray) -> SelfDistances:
         """The rows of configurations ``idx``."""
         out = SelfDistances(
             self._owner, self.Q[idx], self.d[idx], tuple(x[idx] for x in self.capsule), self.anchors.take(idx)
         )
-        out.exact = self.exact[idx]
+        out._exact = self.exact[idx]
         return out
 
-    def merged(self, other: SelfDistances, Q: np.ndarray, order: np.ndarray) -> SelfDistances:
-        """These rows and ``other``'s, in the row order ``order`` of the n + k rows (``other``'s
-        are n..n+k-1); ``Q`` is the merged sequence."""
-
-        def merge(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-            return np.concatenate([a, b])[order]
-
-        capsule = tuple(merge(a, b) for a, b in zip(self.capsule, other.capsule, strict=True))
-        anchors = Anchors(merge(self.anchors.q, other.anchors.q), merge(self.anchors.d, other.anchors.d))
-        out = SelfDistances(self._owner, Q, merge(self.d, other.d), capsule, anchors)  # type: ignore[arg-type]
-        out.exact = merge(self.exact, other.exact)
-        return out
+    def append(self, other: SelfDistances) -> np.ndarray:
+        """Add ``other``'s rows (k more configurations); returns their rows (k,)."""
+        k, n = other.n, self.n
+        names = ("_Q", "_d", "_exact", "_aq", "_ad")
+        for name in names:
+            setattr(self, name, grown(getattr(self, name), n + k))
+            getattr(self, name)[n : n + k] = getattr(other, name)[:k]
+        for x in range(3):
+            self._capsule[x] = grown(self._capsule[x], n + k)
+            self._capsule[x][n : n + k] = other._capsule[x][:k]
+        self.n = n + k
+        return np.arange(n, n + k)
 
     def _refine(self, ci: np.ndarray, pi: np.ndarray) -> None:
         """Entries (ci, pi) to the exact convex-hull distance (coal), each computed once; they
