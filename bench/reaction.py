@@ -176,6 +176,71 @@ def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every
     }
 
 
+def run_ompl(robot, layout: Layout, frames: int, every: int, timeout: float = 2.0) -> dict | None:
+    """OMPL's RRT-Connect from scratch on every ``every``-th frame: a coal validity checker on the
+    real collision meshes (self-collision included), edges checked at 1/200 of the space's extent,
+    the path simplified. None when OMPL is not installed."""
+    try:
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+    except ImportError:
+        return None
+    ou.setLogLevel(ou.LOG_NONE)
+    nq = robot.nq
+    arm = ~np.isin(np.arange(nq), [7, 8])  # the fingers are held, as the strip holds them
+    dims = np.flatnonzero(arm)
+    space = ob.RealVectorStateSpace(len(dims))
+    bounds = ob.RealVectorBounds(len(dims))
+    for k, d in enumerate(dims):
+        bounds.setLow(k, float(robot.lower[d]))
+        bounds.setHigh(k, float(robot.upper[d]))
+    space.setBounds(bounds)
+    times, jumps, colliding, failed = [], [], 0, 0
+    previous = None
+    for frame in range(1, frames, every):
+        obstacles = layout.world(frame)
+        judge = Judge(robot, obstacles)
+        ss = og.SimpleSetup(space)
+
+        def full(state) -> np.ndarray:
+            q = layout.start.copy()
+            q[dims] = [state[k] for k in range(len(dims))]
+            return q
+
+        ss.setStateValidityChecker(lambda state, judge=judge: not judge.collides(full(state)))
+        start, goal = space.allocState(), space.allocState()
+        for k, d in enumerate(dims):
+            start[k], goal[k] = float(layout.start[d]), float(layout.goal[d])
+        ss.setStartAndGoalStates(start, goal)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(0.005)
+        ss.setPlanner(og.RRTConnect(si))
+        t0 = time.perf_counter()
+        solved = ss.solve(timeout) and ss.haveExactSolutionPath()
+        if solved:
+            ss.simplifySolution()
+        times.append(1e3 * (time.perf_counter() - t0))
+        if not solved:
+            failed += 1
+            continue
+        path = ss.getSolutionPath()
+        Q = np.array([full(path.getState(i)) for i in range(path.getStateCount())])
+        colliding += judge.strip_collides(Q, samples=40)
+        if previous is not None:
+            jumps.append(jump(previous, Q))
+        previous = Q
+    t = np.asarray(times)
+    return {
+        "planning_ms_median": round(float(np.median(t)), 1),
+        "planning_ms_p90": round(float(np.percentile(t, 90)), 1),
+        "jump_rad_median": round(float(np.median(jumps)), 3) if jumps else None,
+        "frames": len(times),
+        "failed": failed,
+        "colliding": colliding,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--layouts", type=int, default=3)
@@ -183,6 +248,7 @@ def main() -> None:
     ap.add_argument("--max-updates", type=int, default=200)
     ap.add_argument("--check-every", type=int, default=10, help="judge every k-th certified frame")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ompl-every", type=int, default=10, help="OMPL plans every k-th frame (0: not at all)")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args()
     robot = load_robot(ROBOT)
@@ -191,6 +257,8 @@ def main() -> None:
     for k in range(args.layouts):
         layout = make_layout(robot, rng)
         row = {"layout": k, "estrip": run_estrip(robot, layout, args.frames, args.max_updates, args.check_every)}
+        if args.ompl_every:
+            row["ompl"] = run_ompl(robot, layout, args.frames, args.ompl_every)
         print(json.dumps(row), flush=True)
         rows.append(row)
     if args.json:

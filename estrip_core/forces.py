@@ -296,3 +296,102 @@ def _cholesky_solve(A, b):
                 s -= A[c, m, i] * b[c, m]
             b[c, i] = s / A[c, i, i]
     return True
+
+
+# -- the fused update: every force of an update and its step, in two compiled calls -----------------
+
+
+@jit
+def _contraction_rows_kernel(J, support, P, joint, d, k_c, torque, K):
+    """:func:`contraction_force` and :func:`add_contraction` in one pass (F formed per point)."""
+    g = np.empty(J.shape[2])
+    n = P.shape[0]
+    for c in range(1, n - 1):  # the held ends feel no internal force
+        for r in range(P.shape[1]):
+            total = d[c - 1, r] + d[c, r]
+            ratio = d[c - 1, r] / total if total > _STILL else 0.5
+            f0 = k_c * (ratio * (P[c + 1, r, 0] - P[c - 1, r, 0]) - (P[c, r, 0] - P[c - 1, r, 0]))
+            f1 = k_c * (ratio * (P[c + 1, r, 1] - P[c - 1, r, 1]) - (P[c, r, 1] - P[c - 1, r, 1]))
+            f2 = k_c * (ratio * (P[c + 1, r, 2] - P[c - 1, r, 2]) - (P[c, r, 2] - P[c - 1, r, 2]))
+            p0, p1, p2, j = P[c, r, 0], P[c, r, 1], P[c, r, 2], joint[r]
+            _add_row(J, support, c, j, p0, p1, p2, 1.0, 0.0, 0.0, f0, k_c, g, torque, K)
+            _add_row(J, support, c, j, p0, p1, p2, 0.0, 1.0, 0.0, f1, k_c, g, torque, K)
+            _add_row(J, support, c, j, p0, p1, p2, 0.0, 0.0, 1.0, f2, k_c, g, torque, K)
+
+
+def add_contraction_forces(torque, K, J, support, P, joint, d, k_c: float) -> None:
+    """Add the torque and stiffness of the contraction forces (§2.5) at control points P
+    (n, C, 3) on joints ``joint`` (C,), with the planned spacing d (n-1, C): the compiled form of
+    ``add_contraction(..., contraction_force(P, d, k_c), k_c)``."""
+    _contraction_rows_kernel(
+        _f64(J), _f64(support), _f64(P), np.ascontiguousarray(joint, np.int64), _f64(d), float(k_c), torque, K
+    )
+
+
+@jit
+def _potentials_and_step(Q, lower, upper, k_l, margin, Q_des, k_p, M, K, torque, step, max_step, A, dq):
+    """Add the joint-limit and posture potentials to ``torque`` and ``K`` (in place), then solve
+    ``(M + step K) dq = step torque`` (Cholesky, in the scratch A) and scale dq to ``max_step``.
+    Returns False at the first matrix that is not positive definite (the caller decides)."""
+    n, nv = Q.shape
+    for c in range(n):
+        for k in range(nv):
+            lo, hi = Q[c, k] - lower[k], upper[k] - Q[c, k]
+            if lo < margin:
+                torque[c, k] += k_l * (margin - lo)
+            if hi < margin:
+                torque[c, k] -= k_l * (margin - hi)
+            if lo < margin or hi < margin:
+                K[c, k, k] += k_l
+            if k_p > 0.0:
+                torque[c, k] += k_p * (Q_des[c, k] - Q[c, k])
+                K[c, k, k] += k_p
+        for k in range(nv):
+            for m in range(nv):
+                A[c, k, m] = M[c, k, m] + step * K[c, k, m]
+            dq[c, k] = step * torque[c, k]
+    if not _cholesky_solve(A, dq):
+        return False
+    _cap(dq, max_step)
+    return True
+
+
+@jit
+def _cap(dq, max_step):
+    """Scale each configuration's displacement (n, nv) so that no joint moves more than max_step."""
+    for c in range(dq.shape[0]):
+        peak = 0.0
+        for k in range(dq.shape[1]):
+            peak = max(peak, abs(dq[c, k]))
+        if peak > max_step:
+            scale = max_step / peak
+            for k in range(dq.shape[1]):
+                dq[c, k] *= scale
+
+
+def potentials_and_step(
+    Q,
+    lower,
+    upper,
+    k_limit: float,
+    margin: float,
+    Q_desired,
+    k_posture: float,
+    M,
+    K,
+    torque,
+    step: float,
+    max_step: float,
+) -> np.ndarray:
+    """:func:`joint_displacement` with the joint-limit (:func:`joint_limit_torque`,
+    :func:`joint_limit_stiffness`) and posture (:func:`posture_torque`, stiffness
+    ``k_posture I``) potentials added to ``torque`` and ``K`` first (in place), compiled."""
+    n, nv = Q.shape
+    dq, A = np.empty((n, nv)), np.empty((n, nv, nv))
+    M64 = _f64(M)
+    if _potentials_and_step(
+        _f64(Q), _f64(lower), _f64(upper), float(k_limit), float(margin), _f64(Q_desired), float(k_posture),
+        M64, K, torque, float(step), float(max_step), A, dq,
+    ):  # fmt: skip
+        return dq
+    return joint_displacement(M64, K, torque, step, max_step)  # not positive definite: LU decides

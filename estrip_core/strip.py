@@ -118,6 +118,9 @@ class StripState:
         return len(self.configurations)
 
 
+#: A configuration keeps its inertia until it has moved this much in some joint [rad or m].
+INERTIA_TOLERANCE = 0.05
+
 #: Fraction of an uncertifiable deformation step tried before the previous strip is kept.
 BACKTRACK = 0.1
 
@@ -305,6 +308,7 @@ class ElasticStrip:
         self._connected: np.ndarray | None = None if cert is None else cert.connected  # its pairs
         self._valid = False  # whether the current strip was certified by the last update
         self._trust = np.ones(len(Q))  # fraction of its displacement each configuration takes
+        self._M_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (r, where computed, A(q))
         self._ref_cache: tuple[Route, bytes, _Reference] | None = None
         if route.origin == RouteOrigin.PLAN and route.path is self.plan:
             self.servo.reset(route.plan_parameter(r))
@@ -738,7 +742,10 @@ class ElasticStrip:
     ) -> StripState:
         """Adopt ``cert``'s strip, evaluate it for the next update's forces, and say how it stands."""
         self._Q, self._r, self._cert, self._connected = cert.Q, cert.u, cert, cert.connected
-        self._eval = self._evaluate(self._Q, world, p, kin=cert.kin, self_terms=cert.self_distance.capsule)
+        kin = cert.kin if cert.kin.M is not None else replace(cert.kin, M=self._inertia(cert.Q, cert.u))
+        self._eval = self._evaluate(
+            self._Q, world, p, kin=kin, self_terms=cert.self_distance.capsule, ends=(cert.A, cert.B)
+        )
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
         self._valid = valid
@@ -790,12 +797,14 @@ class ElasticStrip:
         kin: KinematicsBatch | None = None,
         reuse: _Evaluation | None = None,
         self_terms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        ends: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> _Evaluation:
         """Kinematics, inertia, obstacle and self distances of strip Q in ``world``.
 
         ``kin``: Q's kinematics with Jacobians, already computed (by the certificate); ``reuse``:
         an evaluation of the same Q in another world, whose Q-only terms are kept. Either saves
-        a kinematics pass per update. ``self_terms``: Q's capsule self-distances, likewise.
+        a kinematics pass per update. ``self_terms``: Q's capsule self-distances, likewise, and
+        ``ends`` its spine ends.
         """
         batch = self.certifier.kin
         if reuse is not None:
@@ -804,7 +813,7 @@ class ElasticStrip:
             kin = batch.compute(Q, jacobians=True, inertia=True)
         elif kin.M is None:
             kin = KinematicsBatch(kin.joint_pos, kin.joint_rot, kin.J, batch.inertia(Q))
-        A, B = self.certifier.spine_ends(kin)
+        A, B = ends if ends is not None else self.certifier.spine_ends(kin)
         if reuse is not None:
             self_d, self_pa, self_pb = reuse.self_d, reuse.self_pa, reuse.self_pb
         elif self_terms is not None:
@@ -816,6 +825,28 @@ class ElasticStrip:
         # Forces need exact distances only inside d0; farther pairs get a cheap lower bound.
         d = spine_distances(A, B, self._radius, world, p.d0)
         return _Evaluation(Q, world, p.d0, kin, d.clearance, d.normal, d.point, self_d, self_pa, self_pb)
+
+    def _inertia(self, Q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The joint-space inertia A(q) of configurations Q at route parameters r, (n, nv, nv):
+        a configuration that has moved less than ``INERTIA_TOLERANCE`` in every joint since its
+        inertia was computed keeps it (A only shapes the deformation's dynamics, §2.6; the
+        certificate does not depend on it, and a task's null space is exact for any A)."""
+        fresh = np.ones(len(Q), dtype=bool)
+        where = Q.copy()  # the configuration each row's inertia was computed at
+        M = None
+        if self._M_cache is not None:
+            r0, Q0, M0 = self._M_cache
+            old = np.searchsorted(r0, r).clip(0, len(r0) - 1)
+            same = (r0[old] == r) & (np.abs(Q - Q0[old]).max(axis=1) <= INERTIA_TOLERANCE)
+            M = np.empty((len(Q), *M0.shape[1:]))
+            M[same], where[same] = M0[old[same]], Q0[old[same]]
+            fresh = ~same
+        if M is None:
+            M = self.certifier.kin.inertia(Q)
+        elif fresh.any():
+            M[fresh] = self.certifier.kin.inertia(Q[fresh])
+        self._M_cache = (r.copy(), where, M)
+        return M
 
     def _remove_redundant(self, cert: Certificate, p: StripParams) -> tuple[Certificate, int]:
         """Drop configurations whose neighbours' hulls are connected (§2.6); returns the
@@ -911,8 +942,7 @@ class ElasticStrip:
         ref = self._reference(r)
         # Internal contraction forces at the joint frame origins (§2.5).
         P = self._control_points(kin)
-        F_int = forces.contraction_force(P, ref.spacing, p.k_c)
-        forces.add_contraction(torque, K, J, support, P, self._control_joint, F_int, p.k_c)
+        forces.add_contraction_forces(torque, K, J, support, P, self._control_joint, ref.spacing, p.k_c)
         # External repulsive forces at each spine's closest point to each obstacle (§2.5).
         if ev.clearance is not None:
             rows = (ev.point.reshape(n, -1, 3), ev.normal.reshape(n, -1, 3), ev.clearance.reshape(n, -1))
@@ -924,12 +954,12 @@ class ElasticStrip:
             d0 = np.where(self._repel, np.minimum(p.d0_self, self._self_d0_cap), -np.inf)
             a, b = self._spine_joint[self._self.pairs[:, 0]], self._spine_joint[self._self.pairs[:, 1]]
             forces.add_self_repulsion(torque, K, J, support, ev.self_pa, ev.self_pb, ev.self_d, a, b, p.k_r, d0)
-        torque += forces.joint_limit_torque(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
-        K += forces.joint_limit_stiffness(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
-        if p.k_posture > 0:  # the posture potential of §2.7, V = k/2 |q_des - q|^2
-            torque += forces.posture_torque(Q, self.servo.desired_posture(ref.posture), p.k_posture)
-            K += p.k_posture * np.eye(Q.shape[1])[None]
-        dQ = forces.joint_displacement(kin.M, K, torque, p.step, p.max_step)
+        # The joint-limit potential and the posture potential of §2.7 (V = k/2 |q_des - q|^2),
+        # then the step through the dynamic model, in one compiled call.
+        dQ = forces.potentials_and_step(
+            Q, self._lower, self._upper, p.k_limit, p.limit_margin, self.servo.desired_posture(ref.posture),
+            p.k_posture, kin.M, K, torque, p.step, p.max_step,
+        )  # fmt: skip
         dQ = self.servo.task_consistent(kin, Q, ref.u, ref.task, dQ, ev.world, ev.nearest, p)
         dQ[0] = dQ[-1] = 0.0  # start and goal are held
         return dQ

@@ -198,3 +198,35 @@ def test_joint_displacement_solves_spd_systems_and_falls_back_otherwise():
     indefinite[3] = np.diag(np.linspace(-1.0, 1.0, 9) + 0.05)  # not positive definite: LU instead
     got = F.joint_displacement(indefinite, K, tau, step=0.01, max_step=np.inf)
     np.testing.assert_allclose(got, np.linalg.solve(indefinite, 0.01 * tau[..., None])[..., 0], rtol=1e-9)
+
+
+def test_the_fused_update_equals_its_reference_parts(mobile_ur5):
+    """The compiled contraction rows and the compiled potentials-and-step give what the array
+    forms (contraction_force + add_contraction; joint-limit and posture torques and
+    stiffness + joint_displacement) give, on random strips, including configurations at their
+    limits and an indefinite system that falls back to LU."""
+    robot = mobile_ur5
+    rng = np.random.default_rng(12)
+    n, nv = 7, robot.model.nv
+    lo, hi = robot.lower, robot.upper
+    Q = np.clip(robot.q_nominal + rng.normal(size=(n, nv)) * 0.5, lo, hi)
+    Q[2, 5] = lo[5] + 0.01  # inside the joint-limit margin
+    kin = BatchKinematics(robot, n).compute(Q, jacobians=True, inertia=True)
+    support = support_matrix(robot.model)
+    P = kin.joint_pos[:, 1:]
+    joint = np.arange(1, robot.model.njoints)
+    d = rng.uniform(0.0, 0.3, (n - 1, P.shape[1]))
+    d[0, 0] = d[1, 0] = 0.0  # a still control point
+    want_t, want_K = np.zeros((n, nv)), np.zeros((n, nv, nv))
+    F.add_contraction(want_t, want_K, kin.J, support, P, joint, F.contraction_force(P, d, 1.7), 1.7)
+    got_t, got_K = np.zeros((n, nv)), np.zeros((n, nv, nv))
+    F.add_contraction_forces(got_t, got_K, kin.J, support, P, joint, d, 1.7)
+    np.testing.assert_allclose(got_t, want_t, atol=1e-12)
+    np.testing.assert_allclose(got_K, want_K, atol=1e-12)
+    Q_des = np.clip(Q + rng.normal(size=Q.shape) * 0.1, lo, hi)
+    for M in (kin.M, -kin.M):  # the second is indefinite: LU
+        tau = want_t + F.joint_limit_torque(Q, lo, hi, 1.3, 0.1) + F.posture_torque(Q, Q_des, 0.05)
+        K = want_K + F.joint_limit_stiffness(Q, lo, hi, 1.3, 0.1) + 0.05 * np.eye(nv)[None]
+        want = F.joint_displacement(M, K, tau, 10.0, 0.02)
+        got = F.potentials_and_step(Q, lo, hi, 1.3, 0.1, Q_des, 0.05, M, want_K.copy(), want_t.copy(), 10.0, 0.02)
+        np.testing.assert_allclose(got, want, atol=1e-12)
