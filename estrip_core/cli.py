@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import stat
 import sys
+import tempfile
 from pathlib import Path
 
 from .errors import EstripError
@@ -28,26 +30,99 @@ class _Progress:
         self.stream.flush()
 
 
-def write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that ``path`` is either its old self or the whole new file.
+def _kind(mode: int) -> str:
+    """What a non-regular file is, for an error message."""
+    for test, name in (
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return name
+    return "a special file"
 
-    The text goes to a temporary file beside it, which then replaces it (one rename): an
-    interrupted run (Ctrl-C, a full disk, a kill) never leaves a truncated result file.
+
+def regular_target(path: Path) -> Path:
+    """The regular file that writing ``path`` means: ``path`` itself, or the file its symlink points to.
+
+    Only regular files (or a new file) are written. A directory, a device, a FIFO or a socket is
+    refused, also at the end of a symlink; so is a symlink to nothing (its target is not a file
+    anyone asked for) or a symlink loop.
+
+    Raises:
+        EstripError: naming the path and what it is.
+    """
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return path
+    except OSError as exc:
+        raise EstripError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
+    if stat.S_ISLNK(st.st_mode):
+        target = Path(os.path.realpath(path))
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            raise EstripError(
+                f"cannot write {str(path)!r}: a symlink to {str(target)!r}, which does not exist (name the file itself)"
+            ) from None
+        except OSError as exc:  # a loop, a component without permission
+            raise EstripError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
+        path = target
+    if not stat.S_ISREG(st.st_mode):
+        raise EstripError(f"cannot write {str(path)!r}: {_kind(st.st_mode)}, not a regular file")
+    return path
+
+
+def check_writable(path: Path) -> Path:
+    """:func:`regular_target` of ``path``, whose directory must exist and be writable: checked
+    before a run, so that a long run does not end in a result it cannot keep."""
+    target = regular_target(path)
+    parent = target.parent
+    if not parent.is_dir():
+        raise EstripError(f"cannot write {str(path)!r}: no directory {str(parent)!r}")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise EstripError(f"cannot write {str(path)!r}: the directory {str(parent)!r} is not writable")
+    return target
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to the regular file ``path`` so that it is either its old self or the whole new file.
+
+    The text goes to a new temporary file beside it, which then replaces it (one rename): an
+    interrupted run (Ctrl-C, a full disk, a kill) never leaves a truncated result file. A
+    symlink is written through (its target is replaced, the link stays); anything that is not a
+    regular file is refused before anything is written (:func:`regular_target`), so a rename
+    never replaces a directory entry that is not a result file. An existing file keeps its
+    permission bits.
 
     Raises:
         EstripError: naming the file, when it cannot be written.
     """
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    target = regular_target(path)
     try:
-        with open(tmp, "w", encoding="utf-8") as f:
+        old_mode = stat.S_IMODE(os.stat(target).st_mode)
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        old_mode = 0o666 & ~umask
+    tmp: str | None = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+        with open(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
+            os.fchmod(f.fileno(), old_mode)
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, target)
+        tmp = None
     except OSError as exc:
         raise EstripError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
     finally:
-        tmp.unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
 
 
 def _cmd_robots(_: argparse.Namespace) -> int:
@@ -62,6 +137,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .runner import run_scene
     from .scene import load_scene
 
+    if args.out:
+        check_writable(Path(args.out))  # before the run: its result would be lost
     scene = load_scene(args.scene)
     result = run_scene(scene, progress=_Progress())
     if args.out:
@@ -113,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("robots", help="list the robot names").set_defaults(func=_cmd_robots)
     run = sub.add_parser("run", help="run a scene headless")
     run.add_argument("scene", help="scene file (JSON)")
-    run.add_argument("--out", help="write the result file (JSON) here")
+    run.add_argument("--out", help="write the result file (JSON) here (a regular file; a symlink is written through)")
     run.set_defaults(func=_cmd_run)
     bench = sub.add_parser("bench", help="time the certified strip update against the Pinocchio floor")
     bench.add_argument("--json", action="store_true", help="print the results as JSON")

@@ -8,6 +8,18 @@ from dataclasses import dataclass, fields
 
 from .errors import ParameterError
 
+#: Longest planner slice a strip update may be asked to wait for [s]: every update (the app's
+#: loop, a headless run) waits for its slice, so it stays a fraction of a second. (A slice ends
+#: after the tree extension under way: one more extension, measured 20-70 ms, may follow.)
+MAX_REPLAN_SLICE = 0.1
+
+#: Longest replanning attempt before it gives up [s] (planning time; the search trees grow
+#: meanwhile, and the robot holds). Five minutes: ten times the default.
+MAX_REPLAN_BUDGET = 300.0
+
+#: The time-like fields and their upper bounds [s].
+TIME_LIMITS = {"replan_slice": MAX_REPLAN_SLICE, "replan_budget": MAX_REPLAN_BUDGET}
+
 
 @dataclass(frozen=True)
 class StripParams:
@@ -66,9 +78,10 @@ class StripParams:
     replan_after: int = 10
     """Consecutive uncertified updates before the global planner is started; 0 disables it."""
     replan_budget: float = 30.0
-    """Planner time [s] before a replanning attempt gives up."""
+    """Planner time [s] before a replanning attempt gives up (at most ``MAX_REPLAN_BUDGET``)."""
     replan_slice: float = 0.004
-    """Planner time per strip update [s]: planning runs in slices, the updates go on."""
+    """Planner time per strip update [s]: planning runs in slices, the updates go on (at most
+    ``MAX_REPLAN_SLICE``: the update waits for it)."""
     replan_margin: float = 0.04
     """Clearance [m] the planned path's spines keep from obstacles."""
 
@@ -88,6 +101,9 @@ class StripParams:
             if v < 0 or (f.name in positive and v == 0):
                 raise ParameterError(f"{f.name} must be {'> 0' if f.name in positive else '>= 0'}, got {v}")
             object.__setattr__(self, f.name, float(v))
+        for name, limit in TIME_LIMITS.items():
+            if getattr(self, name) > limit:
+                raise ParameterError(f"{name} must be at most {limit:g} s, got {getattr(self, name):g}")
         for name in ("k_task", "task_ramp"):
             if getattr(self, name) > 1.0:
                 raise ParameterError(f"{name} must be in [0, 1], got {getattr(self, name)}")

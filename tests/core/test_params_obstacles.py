@@ -7,6 +7,7 @@ import pytest
 
 from estrip_core import Obstacle, ObstacleSet, ParameterError, SceneError, StripParams
 from estrip_core.obstacles import wxyz_to_matrix
+from estrip_core.params import MAX_REPLAN_BUDGET, MAX_REPLAN_SLICE, TIME_LIMITS
 
 
 @pytest.mark.parametrize(
@@ -36,6 +37,23 @@ def test_bad_parameters_are_rejected_with_the_field_name(change):
     with pytest.raises(ParameterError) as err:
         StripParams(**change)
     assert any(name in str(err.value) for name in change)
+
+
+@pytest.mark.parametrize("name", sorted(TIME_LIMITS))
+def test_time_like_gains_are_capped_so_no_update_blocks_long(name):
+    """A strip update waits for its planner slice: 3 s each once made one update take 3 s."""
+    limit = TIME_LIMITS[name]
+    assert getattr(StripParams(**{name: limit}), name) == limit  # the cap itself is allowed
+    for value in (limit * 1.01, 3.0 if name == "replan_slice" else 3000.0, 1e6):
+        with pytest.raises(ParameterError, match=rf"^{name} must be at most {limit:g} s, got "):
+            StripParams(**{name: value})
+        with pytest.raises(ParameterError, match=name):
+            StripParams().replace(**{name: value})  # the app's path (Inbox.set_param) too
+
+
+def test_the_slice_cap_is_a_fraction_of_a_second():
+    assert MAX_REPLAN_SLICE <= 0.1 and StripParams().replan_slice <= MAX_REPLAN_SLICE
+    assert StripParams().replan_budget <= MAX_REPLAN_BUDGET
 
 
 def test_replace_validates_and_rejects_unknown_names():

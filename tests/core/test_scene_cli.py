@@ -71,6 +71,8 @@ MALFORMED = {
     "negative gain": (_with(gains={"d0": -1.0}), "d0"),
     "unknown gain": (_with(gains={"k_z": 1.0}), "k_z"),
     "duplicate names": (_with(obstacles=[GOOD["obstacles"][0], GOOD["obstacles"][0]]), "ball"),
+    "replan slice of 3 s": (_with(gains={"replan_slice": 3.0}), "replan_slice must be at most 0.1 s"),
+    "replan budget of a day": (_with(gains={"replan_budget": 86400}), "replan_budget must be at most 300 s"),
 }
 
 

@@ -9,7 +9,12 @@ The recorder thread writes JSON lines to ``FILE``: once a second a ``stats`` rec
 counter, published frames, RSS, error counters) and, ``--sample-hz`` times a second, a
 ``state`` record of the newest *published* snapshot, i.e. what the clients were shown: its
 status, every strip configuration, the robot's configuration and the obstacles exactly as the
-update placed them. The soak harness checks those states independently afterwards.
+update placed them. The soak harness checks those states independently afterwards. The stats
+also carry glibc's heap figures and the thread count (tests/soak/memtrace.py).
+
+With ``--trace-memory FILE`` tracemalloc runs from the start (slower: a diagnosis, not a soak
+figure): ``stats`` records then carry the Python heap's size (``traced_mb``), and FILE gets, every
+``--trace-every`` seconds, the allocation sites that grew most since ``--trace-baseline`` seconds.
 
 Logging goes to stderr as ``estrip-app`` configures it; SIGTERM stops it cleanly (exit 0).
 """
@@ -24,12 +29,14 @@ import signal
 import sys
 import threading
 import time
+import tracemalloc
 from pathlib import Path
 from typing import Any, TextIO
 
 from app.logs import configure_logging
 from app.server import AppConfig, EstripApp
 
+from . import memtrace
 from .users import PAUSE, next_action
 
 
@@ -99,9 +106,34 @@ def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event)
                 "frames": app.publisher.frames,
                 "publish_errors": app.publisher.errors,
                 "rss_mb": rss_mb(),
+                "threads": memtrace.os_threads(),
+                "malloc": memtrace.malloc_stats(),
             }
+            if tracemalloc.is_tracing():
+                stats["traced_mb"] = tracemalloc.get_traced_memory()[0] / 2**20
             out.write(json.dumps(stats) + "\n")
         out.flush()
+
+
+def trace_growth(out: Path, baseline_s: float, every_s: float, stop: threading.Event) -> None:
+    """Every ``every_s`` seconds after ``baseline_s``, write the sites that grew since then (JSON lines)."""
+    t0 = time.monotonic()
+    if stop.wait(baseline_s):
+        return
+    base = tracemalloc.take_snapshot()
+    with out.open("w") as f:
+        while not stop.wait(every_s):
+            now = tracemalloc.take_snapshot()
+            rec = {
+                "t": time.monotonic() - t0,
+                "rss_mb": rss_mb(),
+                "traced_mb": tracemalloc.get_traced_memory()[0] / 2**20,
+            }
+            rec["malloc"] = memtrace.malloc_stats()
+            rec["top"] = memtrace.top_growth(base, now)
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            del now
 
 
 def drive(app: EstripApp, seconds: float, users: int, seed: int, stop: threading.Event) -> None:
@@ -131,7 +163,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-animate", action="store_true", help="start with scripted motion paused")
     p.add_argument("--drive-for", type=float, default=0.0, help="play soak users in-process for this long [s]")
     p.add_argument("--drive-users", type=int, default=8, help="how many users --drive-for plays")
+    p.add_argument("--trace-memory", type=Path, default=None, help="run tracemalloc; write growing sites here")
+    p.add_argument("--trace-baseline", type=float, default=90.0, help="seconds before the baseline snapshot")
+    p.add_argument("--trace-every", type=float, default=60.0, help="seconds between growth reports")
+    p.add_argument("--trace-frames", type=int, default=8, help="traceback depth tracemalloc keeps")
     a = p.parse_args(argv)
+    if a.trace_memory is not None:
+        tracemalloc.start(a.trace_frames)
     configure_logging()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -139,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     app = EstripApp(AppConfig(port=a.port, scene=a.scene, light_geometry=True, animate=not a.no_animate)).start()
     app.wait_ready(30)
     logging.getLogger("estrip.soak").info("serving on %s, recording to %s", app.url, a.record)
+    if a.trace_memory is not None:
+        args = (a.trace_memory, a.trace_baseline, a.trace_every, stop)
+        threading.Thread(target=trace_growth, args=args, name="SoakMemoryTrace", daemon=True).start()
     if a.drive_for > 0:
         args = (app, a.drive_for, a.drive_users, 0, stop)
         threading.Thread(target=drive, args=args, name="SoakDriver", daemon=True).start()

@@ -240,6 +240,7 @@ def run_soak(
     scene: str | None = None,
     edits: bool = False,
     keep: bool = False,
+    trace_memory: bool = False,
 ) -> SoakReport:
     """Run one soak (see the module docstring) and return its figures."""
     work = Path(tempfile.mkdtemp(prefix="estrip-soak-"))
@@ -250,6 +251,10 @@ def run_soak(
     cmd += ["--drive-for", str(settle_s + unloaded_s + 0.5), "--drive-users", str(clients)]
     if scene is not None:
         cmd += ["--scene", scene]
+    if trace_memory:  # tracemalloc's growth report from the end of the warm-up, once a minute
+        keep = True
+        baseline = settle_s + unloaded_s + warmup_s + 5.0
+        cmd += ["--trace-memory", str(work / "growth.jsonl"), "--trace-baseline", str(baseline)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with log_path.open("w") as log_file:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log_file, stderr=subprocess.STDOUT, env=env)
@@ -366,9 +371,23 @@ def main(argv: list[str] | None = None) -> int:
         "falls below the reference, which is measured without additions)",
     )
     p.add_argument("--keep", action="store_true", help="keep the server log and record")
+    p.add_argument(
+        "--trace-memory",
+        action="store_true",
+        help="run the server under tracemalloc (slower) and keep its growth report (growth.jsonl)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     a = p.parse_args(argv)
-    report = run_soak(a.minutes, a.clients, a.seed, warmup_s=a.warmup, scene=a.scene, edits=a.edits, keep=a.keep)
+    report = run_soak(
+        a.minutes,
+        a.clients,
+        a.seed,
+        warmup_s=a.warmup,
+        scene=a.scene,
+        edits=a.edits,
+        keep=a.keep,
+        trace_memory=a.trace_memory,
+    )
     if a.json:
         print(json.dumps({**report.__dict__, "rss_growth_mb": report.rss_growth_mb, "ok": report.ok}, indent=2))
     else:
