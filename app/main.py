@@ -2,12 +2,15 @@
 
     estrip-app [--host 127.0.0.1] [--port 8080] [--robot NAME] [--scene FILE] [--light] [--max-rate HZ]
 
-SIGTERM and Ctrl-C stop it cleanly. A bad scene or robot is one line on stderr and exit code 2.
+The port defaults to the environment variable ``ESTRIP_PORT``, else 8080: the Docker image's
+HEALTHCHECK probes the same variable, so the two agree. SIGTERM and Ctrl-C stop it cleanly. A
+bad scene or robot is one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -21,13 +24,18 @@ from .server import AppConfig, EstripApp
 def parse_args(argv: list[str] | None) -> AppConfig:
     p = argparse.ArgumentParser(prog="estrip-app", description="Elastic strips, live in the browser (viser).")
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default: loopback; viser has no login)")
-    p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080)")
+    p.add_argument("--port", type=int, default=None, help="TCP port (default: $ESTRIP_PORT, else 8080)")
     p.add_argument("--robot", default=None, help="robot name (see 'estrip robots'); default: the scene's")
     p.add_argument("--scene", default=None, help="scene file (default: the shipped crossing scene)")
     p.add_argument("--light", action="store_true", help="show collision meshes instead of visual meshes")
     p.add_argument("--max-rate", type=float, default=None, metavar="HZ", help="cap the strip update rate")
     p.add_argument("--no-animate", action="store_true", help="start with scripted obstacle motion paused")
     a = p.parse_args(argv)
+    if a.port is None:
+        env = os.environ.get("ESTRIP_PORT", "").strip() or "8080"
+        if not (env.isascii() and env.isdigit() and int(env) <= 65535):
+            p.error(f"ESTRIP_PORT must be a port number in 0..65535, got {env!r}")
+        a.port = int(env)
     if not 0 <= a.port <= 65535:
         p.error(f"--port must be in 0..65535, got {a.port}")
     if a.max_rate is not None and not a.max_rate > 0:

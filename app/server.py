@@ -24,6 +24,7 @@ from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
 from .loop import StripLoop, build_setup, scene_for_robot
+from .memory import MallocTrimmer, limit_arenas
 from .panel import Panel
 from .publisher import Publisher
 from .watchdog import StalledClientWatchdog, abort_all
@@ -82,6 +83,7 @@ class EstripApp:
         self.view: SceneView | None = None
         self.inbox: Inbox | None = None
         self.watchdog: StalledClientWatchdog | None = None
+        self.trimmer: MallocTrimmer | None = None
 
     @property
     def port(self) -> int:
@@ -96,6 +98,7 @@ class EstripApp:
     def start(self) -> EstripApp:
         """Load the scene (raises EstripError for a bad one, before anything listens), then serve."""
         scene = initial_scene(self.config)
+        limit_arenas()  # before the threads: memory stays flat over days (app/memory.py)
         install_malformed_client_filter()
         setup = build_setup(scene)
         self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
@@ -109,6 +112,7 @@ class EstripApp:
         self.panel = Panel(self.server, self.inbox, lambda: self.loop.latest, self._display_changed, display)
         self.publisher = Publisher(self.server, self.loop, self.view, self.panel, rate_hz=self.config.display_hz)
         self.watchdog = StalledClientWatchdog(self.server, self.config.stall_timeout_s).start()
+        self.trimmer = MallocTrimmer().start()
         self.loop.start()
         self.publisher.start()
         log.info("serving %s on %s", scene.name, self.url)
@@ -145,6 +149,8 @@ class EstripApp:
             self.loop.stop()
         if self.watchdog is not None:
             self.watchdog.stop()
+        if self.trimmer is not None:
+            self.trimmer.stop()
         if self.server is not None:
             abort_all(self.server)  # a client that does not read would hold up the close handshake
             self.server.stop()

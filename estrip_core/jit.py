@@ -13,7 +13,10 @@ a flat profile. Compiled loops over the pairs do the same arithmetic without tha
   as in a container), and it notices a change to the file of a cached function only, not to
   the compiled helpers it calls from other files (an edited ``distance.clearance`` would leave
   the hull kernel running the old one). So the cache lives in a directory named after a hash
-  of every source file of this package: any edit starts a fresh cache.
+  of every source file of this package: any edit starts a fresh cache. A cache that can be
+  read but not written (compiled into an image run with a read-only root filesystem) is
+  copied into the first writable place (~2 MB, milliseconds) and used there, instead of
+  compiling everything again (:func:`_seed`).
 - ``nogil=True``: the kernels release the GIL, so the app's server thread runs meanwhile.
 - ``error_model="numpy"``: a division by zero gives inf/nan as in numpy instead of raising;
   every kernel guards its divisions, and a NaN input yields NaN distances, never an exception.
@@ -28,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -56,6 +60,37 @@ def _private(directory: Path) -> bool:
     return _writable(directory)
 
 
+def _has_cache(directory: Path) -> bool:
+    """Whether ``directory`` holds a numba cache (index files, ``*.nbi``)."""
+    try:
+        return directory.is_dir() and any(directory.rglob("*.nbi"))
+    except OSError:
+        return False
+
+
+def _seed(source: Path, dest: Path) -> None:
+    """Copy the files of the cache ``source`` that ``dest`` lacks into ``dest``.
+
+    numba loads cached code only from a directory it can write (its check creates a temporary
+    file there), so a read-only cache is of no use in place. Its relative layout is kept: the
+    copies are found as if they had been compiled in ``dest`` (numba checks each index against
+    the source file's modification time and size, which are the same). Each file is copied to
+    a temporary name and renamed, so that another process seeding at the same time never reads
+    half a file. A failure leaves ``dest`` without some entries: those are compiled, as before.
+    """
+    try:
+        for path in sorted(source.rglob("*")):
+            target = dest / path.relative_to(source)
+            if not path.is_file() or target.exists():
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+            shutil.copyfile(path, tmp)
+            os.replace(tmp, target)
+    except OSError:
+        pass
+
+
 def sources_hash() -> str:
     """A short hash of every Python source of this package (what the compiled code depends on)."""
     digest = hashlib.sha256()
@@ -69,7 +104,8 @@ def _cache_dir() -> bool:
 
     The base: ``NUMBA_CACHE_DIR`` when set, else the ``__pycache__`` beside the sources, else
     the user's cache directory, else a private per-user directory under the temporary
-    directory. Sets ``numba.config.CACHE_DIR`` for the process (numba has no per-function
+    directory. The first of them that holds a cache but is read-only seeds the one chosen
+    (:func:`_seed`). Sets ``numba.config.CACHE_DIR`` for the process (numba has no per-function
     setting): other numba code compiled after this import caches there too, harmlessly.
     """
     candidates: list[tuple[Path, bool]] = []  # (base, must be private)
@@ -85,12 +121,17 @@ def _cache_dir() -> bool:
     except OSError:  # no usable temporary directory
         pass
     name = f"estrip-{sources_hash()}"
+    seed: Path | None = None  # a cache found read-only
     for base, private in candidates:
         if private and not _private(base):
             continue
         if _writable(base / name):
+            if seed is not None:
+                _seed(seed, base / name)
             numba.config.CACHE_DIR = str(base / name)
             return True
+        if seed is None and _has_cache(base / name):
+            seed = base / name
     return False  # compile in every process: slower to start, the same results
 
 

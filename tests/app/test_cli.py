@@ -169,3 +169,64 @@ def test_the_default_bind_is_loopback_only():
         assert _listeners(app.port) == {"0100007F"}  # 127.0.0.1 only: no 0.0.0.0, no ::
     finally:
         app.stop()
+
+
+def test_the_port_defaults_to_estrip_port(monkeypatch):
+    """ESTRIP_PORT is the port the Docker image's HEALTHCHECK probes: estrip-app serves there
+    unless --port says otherwise."""
+    from app.main import parse_args
+
+    monkeypatch.delenv("ESTRIP_PORT", raising=False)
+    assert parse_args([]).port == 8080
+    monkeypatch.setenv("ESTRIP_PORT", "9123")
+    assert parse_args([]).port == 9123
+    assert parse_args(["--port", "9000"]).port == 9000  # an explicit --port wins
+    monkeypatch.setenv("ESTRIP_PORT", "")
+    assert parse_args([]).port == 8080
+
+
+@pytest.mark.parametrize("value", ["http", "-1", "65536", "80.5", "٨٠"])
+def test_a_bad_estrip_port_is_a_clear_error_and_exit_2(value):
+    r = subprocess.run(
+        [sys.executable, "-m", "app.main"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parents[2],
+        env={**os.environ, "ESTRIP_PORT": value},
+    )
+    assert r.returncode == 2, r.stderr
+    assert f"ESTRIP_PORT must be a port number in 0..65535, got {value!r}" in r.stderr
+    assert "Traceback" not in r.stderr and "open http" not in r.stdout
+
+
+def test_the_app_serves_on_estrip_port():
+    """The real command with only ESTRIP_PORT set: it listens there (as in the container)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.main", "--light"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+        env={**os.environ, "ESTRIP_PORT": str(port)},
+    )
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if "open http" in line:
+                assert f"http://127.0.0.1:{port}" in line, line
+                break
+        else:
+            raise AssertionError("estrip-app never printed its address")
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:
+            assert r.status == 200
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -63,6 +63,7 @@ def scene_received(c: ViserClient) -> tuple[list[str], int] | None:
 
 
 def probe(url: str, timeout: float, presets: list[str] | None) -> None:
+    t_start = time.monotonic()
     t = wait_http_200(url.rstrip("/") + "/", timeout)
     print(f"probe: HTTP 200 on / after {t:.1f} s")
     t0 = time.monotonic()
@@ -74,7 +75,7 @@ def probe(url: str, timeout: float, presets: list[str] | None) -> None:
         )
         c.wait_for(lambda c: 'data-status="valid"' in c.html(), timeout)
         hz = c.wait_for(loop_hz, timeout)
-        print(f"probe: status VALID, loop {hz:.0f} Hz")
+        print(f"probe: status VALID {time.monotonic() - t_start:.1f} s after the probe started, loop {hz:.0f} Hz")
         dropdown = c.wait_for(lambda c: c.gui_by_label_or_none("preset"), timeout)
         options = list(dropdown["props"]["options"])
         if presets is not None and sorted(options) != sorted(presets):

@@ -47,9 +47,12 @@ from estrip_core.obstacles import Obstacle
 
 from ..app.viser_ws import ViserClient
 from ..core.judge import Judge
-from .users import PAUSE, next_action, slider_label
+from .users import GAIN_RANGES, PAUSE, next_action, slider_label
 
 ROOT = Path(__file__).resolve().parents[2]
+
+#: The widgets a client uses (every client waits for all of them before it acts).
+WIDGETS = [*(slider_label(name) for name in GAIN_RANGES), "reset strip"]
 
 #: Log lines that mean an unhandled exception (or an error the app did not expect).
 BAD_LOG = ("Traceback", " ERROR ", "Exception in thread", "exception was never retrieved", "CRITICAL")
@@ -76,6 +79,8 @@ class SoakReport:
     rss_start_mb: float
     rss_max_mb: float
     rss_end_mb: float
+    malloc_end: dict[str, Any] | None
+    threads_end: int | None
     sessions: int
     actions: int
     frames_received: int
@@ -96,6 +101,12 @@ class SoakReport:
     def ok(self) -> bool:
         return not self.failures
 
+    def _malloc(self) -> str:
+        m = self.malloc_end
+        if not m:
+            return "unknown"
+        return f"{m['in_use_mb']:.1f} MB in use, {m['free_mb']:.1f} MB free but kept, {m['heaps']} arenas"
+
     def text(self) -> str:
         lines = [
             f"soak: {self.clients} clients, {self.minutes:g} min, {self.sessions} sessions, {self.actions} actions, "
@@ -105,6 +116,7 @@ class SoakReport:
             f"RSS: {self.rss_load_start_mb:.1f} MB at load start, {self.rss_start_mb:.1f} after the warm-up, "
             f"max {self.rss_max_mb:.1f}, end {self.rss_end_mb:.1f} (growth after the warm-up "
             f"{self.rss_max_mb - self.rss_start_mb:+.1f} MB)",
+            f"malloc at the end: {self._malloc()}; {self.threads_end} threads",
             f"log: {len(self.bad_log_lines)} unhandled-exception lines",
             f"states: {self.states_recorded} recorded, {self.valid_states_checked} valid ones checked, "
             f"{len(self.colliding_states)} colliding",
@@ -152,7 +164,7 @@ def client_worker(url: str, seed: int, deadline: float, stats: ClientStats, edit
             continue
         try:
             try:
-                c.wait_for(lambda c: c.node("/strip/lines") and c.gui_by_label_or_none(slider_label("step")), 20)
+                c.wait_for(lambda c: c.node("/strip/lines") and all(c.gui_by_label_or_none(w) for w in WIDGETS), 20)
             except TimeoutError:
                 stats.failures.append("a client session never received the scene within 20 s")
                 continue
@@ -321,6 +333,8 @@ def run_soak(
         rss_start_mb=rss[0],
         rss_max_mb=max(rss),
         rss_end_mb=rss[-1],
+        malloc_end=loaded[-1].get("malloc") if loaded else None,
+        threads_end=loaded[-1].get("threads") if loaded else None,
         sessions=sum(s.sessions for s in all_stats),
         actions=sum(s.actions for s in all_stats),
         frames_received=sum(s.frames for s in all_stats),
