@@ -1,22 +1,32 @@
-"""Keep a long-running app's memory flat: glibc's malloc, told about a server with many threads.
+"""Keep a long-running app's memory flat: collect cyclic garbage promptly, and let glibc's malloc
+give freed memory back.
 
-The soak (tests/soak) found the app's resident memory growing in steps, ~14 MB in 10 minutes,
-while the Python heap (tracemalloc: ~23 MB, numpy arrays included) and the memory malloc had
-handed out stayed flat. What grew was memory malloc had been given back and kept: glibc gives
-every thread that allocates its own arena (up to 8 per core), viser runs GUI and drag callbacks
-on a pool of up to 32 threads started on demand, and each new arena keeps the free chunks of
-its peaks (a drag to a new place: more configurations, bigger arrays) instead of returning
-them to the system. Two settings stop that (glibc only; elsewhere both are no-ops):
+The soak (tests/soak) found the app's resident memory growing in steps (+14 MB in 10 minutes,
+"~1.8 GB a day") while the Python heap stayed flat (tracemalloc: ~23 MB, numpy arrays
+included). Two causes, both measured there:
 
-- :func:`limit_arenas`: at most ``ARENAS`` arenas, before the threads start;
-- :class:`MallocTrimmer`: ``malloc_trim(0)`` every ``period_s``, which hands the free pages of
-  every arena back to the system (a few milliseconds).
+- Garbage in reference cycles that holds native memory. Every websocket client that leaves
+  leaves its connection behind in cycles (viser's per-client handles, asyncio tasks, frames of
+  the cancelled coroutines), with its zstd compression context and buffers: native memory
+  tracemalloc does not see and Python's collector does not weigh. With 8 clients coming and
+  going, 5 to 36 dead connections were alive at once, freed only by the rare full collection
+  (4 in 2 minutes); in_use memory rose and fell with them. (A replaced strip is such garbage
+  too: ``ElasticStrip`` and its replanning supervisor refer to each other, ~15 MB of native
+  Pinocchio data each.) :class:`MemoryKeeper` runs a full collection every ``period_s``.
+- glibc's malloc keeping freed memory. Every thread that allocates gets its own arena (up to 8
+  per core), viser runs callbacks on a pool of up to 32 threads started on demand, and an arena
+  keeps the free chunks of its peaks: RSS grew in a step with each new arena (6 -> 11 arenas,
+  7 -> 12 threads in 10 minutes). :func:`limit_arenas` caps them at ``ARENAS`` before the
+  threads start, and :class:`MemoryKeeper` calls ``malloc_trim(0)`` after each collection,
+  which hands the free pages of every arena back to the system. (glibc only; elsewhere both
+  are no-ops.)
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import logging
 import threading
 import time
@@ -54,19 +64,32 @@ def trim() -> bool:
     return _LIBC is not None and _LIBC.malloc_trim(0) == 1
 
 
-class MallocTrimmer:
-    """A daemon thread calling :func:`trim` every ``period_s`` seconds until stopped."""
+class MemoryKeeper:
+    """A daemon thread that, every ``period_s`` seconds, runs a full garbage collection and then
+    :func:`trim`, until stopped.
+
+    A full collection holds the GIL while it walks the heap: with the app's startup objects
+    frozen (:meth:`start`) that is about a millisecond. ``collect_s`` and ``trim_s`` add up the
+    time spent [s] over ``runs`` rounds.
+    """
 
     def __init__(self, period_s: float = 10.0):
         self.period_s = period_s
-        self.trims = 0
-        self.seconds = 0.0  # time spent in malloc_trim [s]
+        self.runs = 0
+        self.collect_s = 0.0
+        self.trim_s = 0.0
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="MallocTrimmer", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="MemoryKeeper", daemon=True)
 
-    def start(self) -> MallocTrimmer:
-        if _LIBC is not None:
-            self._thread.start()
+    def start(self, freeze: bool = True) -> MemoryKeeper:
+        """Start the thread. With ``freeze``, everything alive now (the app as built: modules,
+        robot, scene, viser's server; ~140 000 objects) is first moved out of the collector's
+        sight (``gc.freeze``): a full collection then walks only what came later, in ~1 ms
+        instead of ~100 ms (measured in the soak: a 100 ms pause of every thread every 10 s)."""
+        if freeze:
+            gc.collect()
+            gc.freeze()
+        self._thread.start()
         return self
 
     def stop(self) -> None:
@@ -77,7 +100,16 @@ class MallocTrimmer:
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
             t0 = time.perf_counter()
+            gc.collect()
+            t1 = time.perf_counter()
             trim()
-            self.trims += 1
-            self.seconds += time.perf_counter() - t0
-        log.debug("malloc_trim: %d calls, %.1f ms each on average", self.trims, 1e3 * self.seconds / max(self.trims, 1))
+            self.collect_s += t1 - t0
+            self.trim_s += time.perf_counter() - t1
+            self.runs += 1
+        runs = max(self.runs, 1)
+        log.debug(
+            "memory keeper: %d rounds, gc.collect %.1f ms and malloc_trim %.1f ms on average",
+            self.runs,
+            1e3 * self.collect_s / runs,
+            1e3 * self.trim_s / runs,
+        )

@@ -24,7 +24,7 @@ from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
 from .loop import StripLoop, build_setup, scene_for_robot
-from .memory import MallocTrimmer, limit_arenas
+from .memory import MemoryKeeper, limit_arenas
 from .panel import Panel
 from .publisher import Publisher
 from .watchdog import StalledClientWatchdog, abort_all
@@ -83,7 +83,7 @@ class EstripApp:
         self.view: SceneView | None = None
         self.inbox: Inbox | None = None
         self.watchdog: StalledClientWatchdog | None = None
-        self.trimmer: MallocTrimmer | None = None
+        self.memory: MemoryKeeper | None = None
 
     @property
     def port(self) -> int:
@@ -112,7 +112,7 @@ class EstripApp:
         self.panel = Panel(self.server, self.inbox, lambda: self.loop.latest, self._display_changed, display)
         self.publisher = Publisher(self.server, self.loop, self.view, self.panel, rate_hz=self.config.display_hz)
         self.watchdog = StalledClientWatchdog(self.server, self.config.stall_timeout_s).start()
-        self.trimmer = MallocTrimmer().start()
+        self.memory = MemoryKeeper().start()
         self.loop.start()
         self.publisher.start()
         log.info("serving %s on %s", scene.name, self.url)
@@ -149,8 +149,8 @@ class EstripApp:
             self.loop.stop()
         if self.watchdog is not None:
             self.watchdog.stop()
-        if self.trimmer is not None:
-            self.trimmer.stop()
+        if self.memory is not None:
+            self.memory.stop()
         if self.server is not None:
             abort_all(self.server)  # a client that does not read would hold up the close handshake
             self.server.stop()

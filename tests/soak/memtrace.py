@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import os
 import re
 import tempfile
@@ -86,6 +87,19 @@ def os_threads() -> int:
             if line.startswith("Threads:"):
                 return int(line.split()[1])
     return -1
+
+
+def live_objects(names: tuple[str, ...]) -> dict[str, int]:
+    """Live objects the garbage collector tracks, of the types named (by class name), and in all;
+    ``collections``: full collections so far. Walks the whole heap (tens of milliseconds)."""
+    counts = dict.fromkeys(names, 0)
+    total = 0
+    for obj in gc.get_objects():
+        total += 1
+        name = type(obj).__name__
+        if name in counts:
+            counts[name] += 1
+    return {**counts, "all": total, "collections": gc.get_stats()[2]["collections"]}
 
 
 def top_growth(base: tracemalloc.Snapshot, now: tracemalloc.Snapshot, limit: int = 12) -> list[dict[str, Any]]:

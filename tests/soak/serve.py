@@ -15,6 +15,10 @@ also carry glibc's heap figures and the thread count (tests/soak/memtrace.py).
 With ``--trace-memory FILE`` tracemalloc runs from the start (slower: a diagnosis, not a soak
 figure): ``stats`` records then carry the Python heap's size (``traced_mb``), and FILE gets, every
 ``--trace-every`` seconds, the allocation sites that grew most since ``--trace-baseline`` seconds.
+With ``ESTRIP_SOAK_COUNT_OBJECTS=1``, every tenth ``stats`` record counts the live objects of
+the types in ``COUNTED`` (a full walk of the heap: slower). With ``NUMBA_NRT_STATS=1`` they
+carry the number of arrays numba's kernels allocated that are still alive (``nrt_live``:
+tracemalloc does not see those).
 
 Logging goes to stderr as ``estrip-app`` configures it; SIGTERM stops it cleanly (exit 0).
 """
@@ -24,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import random
 import signal
 import sys
@@ -32,6 +37,8 @@ import time
 import tracemalloc
 from pathlib import Path
 from typing import Any, TextIO
+
+from numba.core.runtime import rtsys
 
 from app.logs import configure_logging
 from app.server import AppConfig, EstripApp
@@ -47,6 +54,11 @@ def rss_mb() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+#: Types whose live instances ESTRIP_SOAK_COUNT_OBJECTS counts: holders of native memory
+#: (websocket connections and their zstd contexts, strips, planners) and asyncio's.
+COUNTED = ("ServerConnection", "ElasticStrip", "RRTConnect", "StripState", "Task", "Future", "coroutine", "frame")
 
 
 def state_record(snap: Any) -> dict[str, Any] | None:
@@ -85,6 +97,7 @@ def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event)
     period = 1.0 / sample_hz
     next_stats = 0.0
     last_seq = -1
+    stats_count = 0
     while not stop.wait(period):
         now = time.monotonic()
         published = app.publisher.last_published if app.publisher is not None else None
@@ -95,6 +108,7 @@ def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event)
                 last_seq = published.seq
         if now >= next_stats:
             next_stats = now + 1.0
+            stats_count += 1
             loop = app.loop
             stats = {
                 "kind": "stats",
@@ -106,11 +120,19 @@ def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event)
                 "frames": app.publisher.frames,
                 "publish_errors": app.publisher.errors,
                 "rss_mb": rss_mb(),
+                "memory_keeper": None
+                if app.memory is None
+                else {"runs": app.memory.runs, "collect_s": app.memory.collect_s, "trim_s": app.memory.trim_s},
                 "threads": memtrace.os_threads(),
                 "malloc": memtrace.malloc_stats(),
             }
             if tracemalloc.is_tracing():
                 stats["traced_mb"] = tracemalloc.get_traced_memory()[0] / 2**20
+            if os.environ.get("ESTRIP_SOAK_COUNT_OBJECTS") == "1" and stats_count % 10 == 0:
+                stats["objects"] = memtrace.live_objects(COUNTED)
+            if os.environ.get("NUMBA_NRT_STATS") == "1":  # arrays numba's kernels allocated, still alive
+                nrt = rtsys.get_allocation_stats()
+                stats["nrt_live"] = nrt.alloc - nrt.free
             out.write(json.dumps(stats) + "\n")
         out.flush()
 
