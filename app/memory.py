@@ -1,5 +1,4 @@
-"""Keep a long-running app's memory flat: collect cyclic garbage promptly, and let glibc's malloc
-give freed memory back.
+"""Keep a long-running app's memory flat: collect cyclic garbage promptly, and cap glibc's arenas.
 
 The soak (tests/soak) found the app's resident memory growing in steps (+14 MB in 10 minutes,
 "~1.8 GB a day") while the Python heap stayed flat (tracemalloc: ~23 MB, numpy arrays
@@ -12,14 +11,15 @@ included). Two causes, both measured there:
   going, 5 to 36 dead connections were alive at once, freed only by the rare full collection
   (4 in 2 minutes); in_use memory rose and fell with them. (A replaced strip is such garbage
   too: ``ElasticStrip`` and its replanning supervisor refer to each other, ~15 MB of native
-  Pinocchio data each.) :class:`MemoryKeeper` runs a full collection every ``period_s``.
-- glibc's malloc keeping freed memory. Every thread that allocates gets its own arena (up to 8
-  per core), viser runs callbacks on a pool of up to 32 threads started on demand, and an arena
-  keeps the free chunks of its peaks: RSS grew in a step with each new arena (6 -> 11 arenas,
-  7 -> 12 threads in 10 minutes). :func:`limit_arenas` caps them at ``ARENAS`` before the
-  threads start, and :class:`MemoryKeeper` calls ``malloc_trim(0)`` after each collection,
-  which hands the free pages of every arena back to the system. (glibc only; elsewhere both
-  are no-ops.)
+  Pinocchio data each.) :class:`MemoryKeeper` runs a full collection every second.
+- glibc's malloc keeping freed memory per thread. Every thread that allocates gets its own
+  arena (up to 8 per core), viser runs callbacks on a pool of up to 32 threads started on
+  demand, and an arena keeps the free chunks of its peaks for itself: RSS grew in a step with
+  each new arena (6 -> 11 arenas, 7 -> 12 threads in 10 minutes; 18 threads in another run).
+  :func:`limit_arenas` caps them at ``ARENAS`` before the threads start, so freed memory is
+  reused by every thread (glibc only; elsewhere a no-op). No periodic ``malloc_trim``: it
+  lowered RSS between peaks but made it swing by ~10 MB every 10 s (memory given back, then
+  taken again), where without it RSS stays at its high-water mark, which no longer rises.
 """
 
 from __future__ import annotations
@@ -45,7 +45,6 @@ def _libc():
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
         libc.mallopt.argtypes, libc.mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-        libc.malloc_trim.argtypes, libc.malloc_trim.restype = [ctypes.c_size_t], ctypes.c_int
         return libc
     except (OSError, AttributeError):  # not glibc
         return None
@@ -59,32 +58,29 @@ def limit_arenas(arenas: int = ARENAS) -> bool:
     return _LIBC is not None and _LIBC.mallopt(M_ARENA_MAX, arenas) == 1
 
 
-def trim() -> bool:
-    """Return the free memory of every arena to the system; True if some was."""
-    return _LIBC is not None and _LIBC.malloc_trim(0) == 1
+#: Seconds between collections. Dead connections pile up at about one a second with 8 clients
+#: coming and going, ~1.5 MB each: collected every 10 s, in_use memory swung by ~18 MB and each
+#: new peak raised RSS's high-water mark (+7 MB in one step); every second, by ~2 MB.
+PERIOD_S = 1.0
 
 
 class MemoryKeeper:
-    """A daemon thread that, every ``period_s`` seconds, runs a full garbage collection and then
-    :func:`trim`, until stopped.
+    """A daemon thread that runs a full garbage collection every ``period_s`` seconds until
+    stopped. It holds the GIL while it walks the heap: with the app's startup objects frozen
+    (:meth:`start`) that takes 1-4 ms (~0.3 % of the time at one a second). ``collect_s`` adds
+    up the time spent [s] over ``runs``."""
 
-    A full collection holds the GIL while it walks the heap: with the app's startup objects
-    frozen (:meth:`start`) that is about a millisecond. ``collect_s`` and ``trim_s`` add up the
-    time spent [s] over ``runs`` rounds.
-    """
-
-    def __init__(self, period_s: float = 10.0):
+    def __init__(self, period_s: float = PERIOD_S):
         self.period_s = period_s
         self.runs = 0
         self.collect_s = 0.0
-        self.trim_s = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="MemoryKeeper", daemon=True)
 
     def start(self, freeze: bool = True) -> MemoryKeeper:
         """Start the thread. With ``freeze``, everything alive now (the app as built: modules,
         robot, scene, viser's server; ~140 000 objects) is first moved out of the collector's
-        sight (``gc.freeze``): a full collection then walks only what came later, in ~1 ms
+        sight (``gc.freeze``): a full collection then walks only what came later, in 1-4 ms
         instead of ~100 ms (measured in the soak: a 100 ms pause of every thread every 10 s)."""
         if freeze:
             gc.collect()
@@ -101,15 +97,8 @@ class MemoryKeeper:
         while not self._stop.wait(self.period_s):
             t0 = time.perf_counter()
             gc.collect()
-            t1 = time.perf_counter()
-            trim()
-            self.collect_s += t1 - t0
-            self.trim_s += time.perf_counter() - t1
+            self.collect_s += time.perf_counter() - t0
             self.runs += 1
-        runs = max(self.runs, 1)
         log.debug(
-            "memory keeper: %d rounds, gc.collect %.1f ms and malloc_trim %.1f ms on average",
-            self.runs,
-            1e3 * self.collect_s / runs,
-            1e3 * self.trim_s / runs,
+            "memory keeper: %d collections, %.1f ms on average", self.runs, 1e3 * self.collect_s / max(self.runs, 1)
         )

@@ -1,8 +1,7 @@
-"""app/memory.py: cyclic garbage is collected promptly, malloc is capped and trimmed (glibc)."""
+"""app/memory.py: cyclic garbage is collected promptly, malloc's arenas are capped (glibc)."""
 
 from __future__ import annotations
 
-import ctypes
 import gc
 import threading
 import time
@@ -49,21 +48,18 @@ def test_the_keeper_collects_cycles_the_collector_would_leave():
             t = time.monotonic()
             keeper.stop()
             assert time.monotonic() - t < 1.0 and not keeper._thread.is_alive()
-        assert keeper.collect_s > 0 and keeper.trim_s >= 0
+        assert keeper.collect_s > 0
     finally:
         gc.enable()
 
 
 @glibc
-def test_arenas_are_capped_and_trim_returns_memory():
-    assert memory.limit_arenas(memory.ARENAS)
-    libc = ctypes.CDLL(None)
-    blocks = [ctypes.create_string_buffer(64 << 10) for _ in range(200)]  # 12.8 MB on the heap
-    del blocks
-    assert isinstance(memory.trim(), bool)
-
-    # A new thread now shares an arena: the number of heaps malloc_info reports stays capped.
+def test_arenas_are_capped():
+    """Threads that start after limit_arenas share the capped arenas (as viser's pool does)."""
     from tests.soak.memtrace import malloc_heaps
+
+    assert memory.limit_arenas(memory.ARENAS)
+    before = malloc_heaps()  # arenas made before (earlier tests' threads) stay, but no new ones
 
     def allocate():
         keep = [bytearray(4096) for _ in range(100)]
@@ -76,8 +72,7 @@ def test_arenas_are_capped_and_trim_returns_memory():
     for th in threads:
         th.join()
     heaps = malloc_heaps()
-    assert heaps is not None and heaps <= memory.ARENAS + 1, heaps  # +1: the main arena itself
-    assert libc  # keep the handle alive to the end
+    assert before is not None and heaps is not None and heaps <= max(before, memory.ARENAS), (before, heaps)
 
 
 def test_the_app_runs_the_keeper_and_departed_clients_do_not_pile_up():
@@ -86,7 +81,7 @@ def test_the_app_runs_the_keeper_and_departed_clients_do_not_pile_up():
     try:
         assert app.memory is not None and app.memory._thread.is_alive()
         app.memory.stop()
-        app.memory = memory.MemoryKeeper(period_s=0.2).start()  # the default is 10 s
+        app.memory = memory.MemoryKeeper(period_s=0.2).start()  # sooner than the default
         for _ in range(6):
             with ViserClient(app.url) as c:
                 c.wait_for(lambda c: c.node("/strip/lines"), 30)

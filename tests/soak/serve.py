@@ -122,7 +122,7 @@ def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event)
                 "rss_mb": rss_mb(),
                 "memory_keeper": None
                 if app.memory is None
-                else {"runs": app.memory.runs, "collect_s": app.memory.collect_s, "trim_s": app.memory.trim_s},
+                else {"runs": app.memory.runs, "collect_s": app.memory.collect_s},
                 "threads": memtrace.os_threads(),
                 "malloc": memtrace.malloc_stats(),
             }
