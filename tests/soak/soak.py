@@ -16,8 +16,10 @@ Pass criteria (``SoakReport.failures`` lists each one missed):
 - zero unhandled exceptions in the server's log (tracebacks, ERROR records);
 - the loop rate in every window (as long as the unloaded measurement, 30 s) stays above half
   its unloaded value;
-- the server's RSS grows less than 50 MB after the warm-up (in which the working set grows to
-  its size: insertions up to max_configs, caches, the first replans; reported separately);
+- the server's RSS grows less than ``max_growth_mb`` after the warm-up (in which the working
+  set grows to its size: insertions up to max_configs, caches, the first replans; reported
+  separately): 10 MB by default (a day-long deploy: ``--minutes 30`` must pass it), the CI
+  test's own bound for its 2 minutes (tests/soak/test_soak.py);
 - every recorded state that was published as valid is collision-free under the independent
   judge (``tests/core/judge.py``: coal on the robot's real collision geometry, self-collision
   included, 8 samples between consecutive configurations);
@@ -50,6 +52,9 @@ from ..core.judge import Judge
 from .users import GAIN_RANGES, PAUSE, next_action, slider_label
 
 ROOT = Path(__file__).resolve().parents[2]
+
+#: The server's RSS may grow at most this much after the warm-up [MB] (``max_growth_mb``).
+MAX_GROWTH_MB = 10.0
 
 #: The widgets a client uses (every client waits for all of them before it acts).
 WIDGETS = [*(slider_label(name) for name in GAIN_RANGES), "reset strip"]
@@ -253,6 +258,7 @@ def run_soak(
     edits: bool = False,
     keep: bool = False,
     trace_memory: bool = False,
+    max_growth_mb: float = MAX_GROWTH_MB,
 ) -> SoakReport:
     """Run one soak (see the module docstring) and return its figures."""
     work = Path(tempfile.mkdtemp(prefix="estrip-soak-"))
@@ -352,8 +358,8 @@ def run_soak(
         failures.append(f"{len(bad_lines)} unhandled-exception lines in the log, first: {bad_lines[0]}")
     if not (report.loaded_hz_min > 0.5 * unloaded):
         failures.append(f"loop rate fell to {report.loaded_hz_min:.0f}/s, below half of {unloaded:.0f}/s unloaded")
-    if not (report.rss_growth_mb < 50.0):
-        failures.append(f"RSS grew {report.rss_growth_mb:.1f} MB after the warm-up (limit 50)")
+    if not (report.rss_growth_mb < max_growth_mb):
+        failures.append(f"RSS grew {report.rss_growth_mb:.1f} MB after the warm-up (limit {max_growth_mb:g})")
     if checked < max(10, int(minutes * 60)):
         failures.append(f"only {checked} valid states were recorded and checked")
     if colliding:
@@ -386,6 +392,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--keep", action="store_true", help="keep the server log and record")
     p.add_argument(
+        "--max-growth",
+        type=float,
+        default=MAX_GROWTH_MB,
+        help=f"RSS growth allowed after the warm-up [MB] (default {MAX_GROWTH_MB:g})",
+    )
+    p.add_argument(
         "--trace-memory",
         action="store_true",
         help="run the server under tracemalloc (slower) and keep its growth report (growth.jsonl)",
@@ -401,6 +413,7 @@ def main(argv: list[str] | None = None) -> int:
         edits=a.edits,
         keep=a.keep,
         trace_memory=a.trace_memory,
+        max_growth_mb=a.max_growth,
     )
     if a.json:
         print(json.dumps({**report.__dict__, "rss_growth_mb": report.rss_growth_mb, "ok": report.ok}, indent=2))
