@@ -30,6 +30,7 @@ import gc
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 log = logging.getLogger("estrip.app")
 
@@ -65,13 +66,23 @@ PERIOD_S = 1.0
 
 
 class MemoryKeeper:
-    """A daemon thread that runs a full garbage collection every ``period_s`` seconds until
+    """A daemon thread that has a full garbage collection run every ``period_s`` seconds until
     stopped. It holds the GIL while it walks the heap: with the app's startup objects frozen
     (:meth:`start`) that takes 1-4 ms (~0.3 % of the time at one a second). ``collect_s`` adds
-    up the time spent [s] over ``runs``."""
+    up the time spent [s] over ``runs``.
 
-    def __init__(self, period_s: float = PERIOD_S):
+    Args:
+        period_s: seconds between collections.
+        call: runs a function on the thread that owns the garbage (viser's event loop): a
+            collection runs the finalizers of what it frees there, and a dead connection's
+            coroutines, finalized, remove their waiters from the asyncio events they waited on;
+            done from this thread that raced with the publisher setting the same event ("deque
+            mutated during iteration", twice in a 30-minute soak). None: collect here.
+    """
+
+    def __init__(self, period_s: float = PERIOD_S, call: Callable[[Callable[[], None]], object] | None = None):
         self.period_s = period_s
+        self._call = call
         self.runs = 0
         self.collect_s = 0.0
         self._stop = threading.Event()
@@ -93,12 +104,21 @@ class MemoryKeeper:
         if self._thread.is_alive():
             self._thread.join(2.0)
 
+    def _collect(self) -> None:
+        t0 = time.perf_counter()
+        gc.collect()
+        self.collect_s += time.perf_counter() - t0
+        self.runs += 1
+
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
-            t0 = time.perf_counter()
-            gc.collect()
-            self.collect_s += time.perf_counter() - t0
-            self.runs += 1
+            if self._call is None:
+                self._collect()
+                continue
+            try:
+                self._call(self._collect)
+            except RuntimeError:  # the event loop has closed: the server is stopping
+                return
         log.debug(
             "memory keeper: %d collections, %.1f ms on average", self.runs, 1e3 * self.collect_s / max(self.runs, 1)
         )

@@ -112,11 +112,18 @@ class EstripApp:
         self.panel = Panel(self.server, self.inbox, lambda: self.loop.latest, self._display_changed, display)
         self.publisher = Publisher(self.server, self.loop, self.view, self.panel, rate_hz=self.config.display_hz)
         self.watchdog = StalledClientWatchdog(self.server, self.config.stall_timeout_s).start()
-        self.memory = MemoryKeeper().start()
+        self.memory = MemoryKeeper(call=self._on_event_loop).start()
         self.loop.start()
         self.publisher.start()
         log.info("serving %s on %s", scene.name, self.url)
         return self
+
+    def _on_event_loop(self, fn) -> None:
+        """Run ``fn`` on viser's event loop thread (its private loop: see app/watchdog.py)."""
+        loop = None if self.server is None else self.server._websock_server._background_event_loop
+        if loop is None:
+            raise RuntimeError("viser's event loop is not running")
+        loop.call_soon_threadsafe(fn)  # RuntimeError once it has closed
 
     def _display_changed(self, display: Display) -> None:
         if self.publisher is not None:

@@ -81,7 +81,7 @@ def test_the_app_runs_the_keeper_and_departed_clients_do_not_pile_up():
     try:
         assert app.memory is not None and app.memory._thread.is_alive()
         app.memory.stop()
-        app.memory = memory.MemoryKeeper(period_s=0.2).start()  # sooner than the default
+        app.memory = memory.MemoryKeeper(period_s=0.2, call=app._on_event_loop).start()  # sooner than the default
         for _ in range(6):
             with ViserClient(app.url) as c:
                 c.wait_for(lambda c: c.node("/strip/lines"), 30)
@@ -90,7 +90,7 @@ def test_the_app_runs_the_keeper_and_departed_clients_do_not_pile_up():
             return sum(type(o).__name__ == "ServerConnection" for o in gc.get_objects())
 
         runs = app.memory.runs
-        assert _wait(lambda: app.memory.runs >= runs + 2, 5.0)
+        assert _wait(lambda: app.memory.runs >= runs + 2, 5.0)  # they run on viser's event loop
         assert _wait(lambda: connections() == 0, 10.0), f"{connections()} connections of departed clients"
     finally:
         app.stop()
