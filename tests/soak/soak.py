@@ -19,7 +19,8 @@ Pass criteria (``SoakReport.failures`` lists each one missed):
 - the server's RSS grows less than ``max_growth_mb`` after the warm-up (in which the working
   set grows to its size: insertions up to max_configs, caches, the first replans; reported
   separately): 10 MB by default (a day-long deploy: ``--minutes 30`` must pass it), the CI
-  test's own bound for its 2 minutes (tests/soak/test_soak.py);
+  test's own bound for its 2 minutes (tests/soak/test_soak.py), which also bounds the growth of
+  the live heap (``max_heap_growth_mb``, :func:`heap_floor`);
 - every recorded state that was published as valid is collision-free under the independent
   judge (``tests/core/judge.py``: coal on the robot's real collision geometry, self-collision
   included, 8 samples between consecutive configurations);
@@ -86,6 +87,8 @@ class SoakReport:
     rss_end_mb: float
     malloc_end: dict[str, Any] | None
     threads_end: int | None
+    heap_start_mb: float
+    heap_end_mb: float
     sessions: int
     actions: int
     frames_received: int
@@ -101,6 +104,11 @@ class SoakReport:
     def rss_growth_mb(self) -> float:
         """Largest RSS after the warm-up minus the RSS when the warm-up ended [MB]."""
         return self.rss_max_mb - self.rss_start_mb
+
+    @property
+    def heap_growth_mb(self) -> float:
+        """Growth of the live heap after the warm-up [MB]: see :func:`heap_floor`."""
+        return self.heap_end_mb - self.heap_start_mb
 
     @property
     def ok(self) -> bool:
@@ -121,6 +129,8 @@ class SoakReport:
             f"RSS: {self.rss_load_start_mb:.1f} MB at load start, {self.rss_start_mb:.1f} after the warm-up, "
             f"max {self.rss_max_mb:.1f}, end {self.rss_end_mb:.1f} (growth after the warm-up "
             f"{self.rss_max_mb - self.rss_start_mb:+.1f} MB)",
+            f"live heap (malloc in use, lowest of 30 s): {self.heap_start_mb:.1f} MB after the warm-up, "
+            f"{self.heap_end_mb:.1f} at the end ({self.heap_growth_mb:+.1f} MB)",
             f"malloc at the end: {self._malloc()}; {self.threads_end} threads",
             f"log: {len(self.bad_log_lines)} unhandled-exception lines",
             f"states: {self.states_recorded} recorded, {self.valid_states_checked} valid ones checked, "
@@ -146,6 +156,16 @@ def read_records(path: Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     return out
+
+
+def heap_floor(stats: list[dict[str, Any]], t0: float, t1: float) -> float:
+    """The lowest memory malloc had handed out between monotonic times t0 and t1 [MB].
+
+    RSS is a high-water mark: it catches memory malloc keeps (arenas, fragmentation) but moves
+    only in steps. The live heap swings by ~10 MB with the clients' traffic; its lowest value
+    over 30 s is what every moment of it holds, and rises with anything kept for good."""
+    values = [s["malloc"]["in_use_mb"] for s in stats if t0 <= s["wall"] <= t1 and s.get("malloc")]
+    return min(values) if values else float("nan")
 
 
 def rate(stats: list[dict[str, Any]], t0: float, t1: float) -> float:
@@ -259,6 +279,7 @@ def run_soak(
     keep: bool = False,
     trace_memory: bool = False,
     max_growth_mb: float = MAX_GROWTH_MB,
+    max_heap_growth_mb: float | None = None,
 ) -> SoakReport:
     """Run one soak (see the module docstring) and return its figures."""
     work = Path(tempfile.mkdtemp(prefix="estrip-soak-"))
@@ -340,6 +361,8 @@ def run_soak(
         rss_max_mb=max(rss),
         rss_end_mb=rss[-1],
         malloc_end=loaded[-1].get("malloc") if loaded else None,
+        heap_start_mb=heap_floor(stats, t_warm, t_warm + 30.0),
+        heap_end_mb=heap_floor(stats, t_end - 30.0, t_end),
         threads_end=loaded[-1].get("threads") if loaded else None,
         sessions=sum(s.sessions for s in all_stats),
         actions=sum(s.actions for s in all_stats),
@@ -360,6 +383,10 @@ def run_soak(
         failures.append(f"loop rate fell to {report.loaded_hz_min:.0f}/s, below half of {unloaded:.0f}/s unloaded")
     if not (report.rss_growth_mb < max_growth_mb):
         failures.append(f"RSS grew {report.rss_growth_mb:.1f} MB after the warm-up (limit {max_growth_mb:g})")
+    if max_heap_growth_mb is not None and not (report.heap_growth_mb < max_heap_growth_mb):
+        failures.append(
+            f"the live heap grew {report.heap_growth_mb:.1f} MB after the warm-up (limit {max_heap_growth_mb:g})"
+        )
     if checked < max(10, int(minutes * 60)):
         failures.append(f"only {checked} valid states were recorded and checked")
     if colliding:

@@ -3,14 +3,18 @@
 ``ESTRIP_SOAK_MINUTES`` lengthens it; ``python -m tests.soak.soak --minutes 30`` runs it by
 hand with the full report. The criteria are in tests/soak/soak.py.
 
-The memory bound. Before issue 16's fix the app's RSS grew by 13.7 MB in a 10-minute soak
-(1.4 MB/min on average; the issue: 12.6 MB, 1.26 MB/min), front-loaded: in the soak's record
-of that run it grew 8.8 MB in the 2 minutes after a 30 s warm-up and 5.3 MB in the 2 minutes
-after a 2-minute warm-up. After the fix the first minutes under load still settle (~9 MB in
-the 2 minutes after 30 s: the working set, the same before and after), so this test warms up
-for 2 minutes, where the fixed app grew 2.7 MB in the next 2; a leak of today's size adds
-2.5-5.3 MB to that. The bound, 4 MB, lies between: a leak of 1.3 MB/min added on purpose made
-this test fail (see the closing note of issue 16).
+The memory bounds, from the soaks' records on the development machine (issue 16):
+
+- Before the fix the app's RSS grew 13.7 MB in a 10-minute soak (the issue: 12.6 MB), front-
+  loaded: 8.8 MB in the 2 minutes after a 30 s warm-up, 5.3 MB in the 2 minutes after a
+  2-minute warm-up. That growth was memory malloc kept (arenas), not live memory: the live heap
+  fell by 2.9 MB in the same window. After the fix the first minutes under load still settle
+  (~9 MB in the 2 minutes after 30 s, as before: the working set), hence the 2-minute warm-up,
+  after which the fixed app's RSS grew 2.6 MB in 2 minutes. RSS bound: 4 MB.
+- A live leak of today's size added on purpose (22 kB/s, 1.3 MB/min) raised the RSS by only
+  3.3 MB in that window (it reused memory the app had kept): under the RSS bound. The live heap
+  (:func:`tests.soak.soak.heap_floor`) grew 2.07 MB with it, 0.49 MB without (1.40 MB in a later
+  window). Heap bound: 1.8 MB (thin margins both ways: one run each).
 """
 
 from __future__ import annotations
@@ -25,10 +29,19 @@ WARMUP_S = 120.0
 #: RSS growth allowed in the 2 minutes after the warm-up [MB] (see the module docstring).
 CI_GROWTH_MB = 4.0
 
+#: Live-heap growth allowed in the same 2 minutes [MB].
+CI_HEAP_GROWTH_MB = 1.8
+
 
 def test_soak_8_clients():
     minutes = float(os.environ.get("ESTRIP_SOAK_MINUTES", "2"))
-    report = run_soak(minutes=minutes, clients=8, warmup_s=WARMUP_S, max_growth_mb=CI_GROWTH_MB)
+    report = run_soak(
+        minutes=minutes,
+        clients=8,
+        warmup_s=WARMUP_S,
+        max_growth_mb=CI_GROWTH_MB,
+        max_heap_growth_mb=CI_HEAP_GROWTH_MB,
+    )
     print(report.text())
     assert report.sessions >= 8 and report.actions > 1000 * minutes
     assert report.ok, report.text()
