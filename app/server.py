@@ -25,6 +25,7 @@ from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
 from .loop import StripLoop
+from .memory import MemoryKeeper, limit_arenas
 from .panel import Panel
 from .publisher import Publisher
 from .setups import build_setup, initial_scene
@@ -74,6 +75,7 @@ class EstripApp:
         self.view: SceneView | None = None
         self.inbox: Inbox | None = None
         self.watchdog: StalledClientWatchdog | None = None
+        self.memory: MemoryKeeper | None = None
 
     @property
     def port(self) -> int:
@@ -88,6 +90,7 @@ class EstripApp:
     def start(self) -> EstripApp:
         """Load the scene (raises EstripError for a bad one, before anything listens), then serve."""
         scene = initial_scene(self.config.scene, self.config.robot)
+        limit_arenas()  # before the threads: memory stays flat over days (app/memory.py)
         install_malformed_client_filter()
         setup = build_setup(scene)
         inbox = self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
@@ -105,10 +108,18 @@ class EstripApp:
         view = self.view = SceneView(server, on_drag=panel.on_drag, on_click=panel.select)
         publisher = self.publisher = Publisher(server, loop, view, panel, rate_hz=self.config.display_hz)
         self.watchdog = StalledClientWatchdog(server, self.config.stall_timeout_s).start()
+        self.memory = MemoryKeeper(call=self._on_event_loop).start()
         loop.start()
         publisher.start()
         log.info("serving %s on %s", scene.name, self.url)
         return self
+
+    def _on_event_loop(self, fn) -> None:
+        """Run ``fn`` on viser's event loop thread (its private loop: see app/watchdog.py)."""
+        loop = None if self.server is None else self.server._websock_server._background_event_loop
+        if loop is None:
+            raise RuntimeError("viser's event loop is not running")
+        loop.call_soon_threadsafe(fn)  # RuntimeError once it has closed
 
     def _display_changed(self, display: Display) -> None:
         if self.publisher is not None:
@@ -141,6 +152,8 @@ class EstripApp:
             self.loop.stop()
         if self.watchdog is not None:
             self.watchdog.stop()
+        if self.memory is not None:
+            self.memory.stop()
         if self.server is not None:
             abort_all(self.server)  # a client that does not read would hold up the close handshake
             self.server.stop()
