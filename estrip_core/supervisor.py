@@ -10,6 +10,8 @@ is cancelled, unless the user asked for it.
 
 from __future__ import annotations
 
+import inspect
+import weakref
 from collections.abc import Callable
 from typing import Protocol
 
@@ -46,7 +48,11 @@ class ReplanSupervisor:
     """
 
     def __init__(self, start_search: SearchFactory):
-        self._start_search = start_search
+        # A strip's bound method would make strip and supervisor keep each other alive (a cycle
+        # only the full garbage collection frees, with every array of the strip): hold it weakly.
+        self._factory: Callable[[], SearchFactory | None] = (
+            weakref.WeakMethod(start_search) if inspect.ismethod(start_search) else (lambda: start_search)
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -109,7 +115,10 @@ class ReplanSupervisor:
         return True
 
     def _start(self, world: ObstacleSet, params: StripParams, requested: bool) -> None:
-        self.search = self._start_search(world, params, self.replans + self.failures)
+        factory = self._factory()
+        if factory is None:  # its strip is gone
+            return
+        self.search = factory(world, params, self.replans + self.failures)
         self.status = PlannerStatus.PLANNING
         self.requested = requested
         if self.search.status == SearchStatus.FAILED:
