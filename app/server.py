@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -114,7 +115,7 @@ class EstripApp:
         log.info("serving %s on %s", scene.name, self.url)
         return self
 
-    def _on_event_loop(self, fn) -> None:
+    def _on_event_loop(self, fn: Callable[[], object]) -> None:
         """Run ``fn`` on viser's event loop thread (its private loop: see app/watchdog.py)."""
         loop = None if self.server is None else self.server._websock_server._background_event_loop
         if loop is None:

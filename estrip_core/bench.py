@@ -127,7 +127,7 @@ def _floor_ms(robot: Robot, Q: np.ndarray, obstacles: list[Obstacle], repeats: i
     obstacle_ids = []
     for o in obstacles:
         if o.shape == "points":  # coal's own point-cloud structure: an octree of voxels of the points' size
-            geom = coal.makeOctree(np.ascontiguousarray(o.geometry.vertices), 2.0 * o.radius)
+            geom = coal.makeOctree(np.ascontiguousarray(o.mesh_or_cloud.vertices), 2.0 * o.radius)
         else:
             geom = coal.Sphere(o.radius) if o.shape == "sphere" else coal.Box(*o.size)
         placement = pin.SE3(wxyz_to_matrix(o.wxyz), o.position)

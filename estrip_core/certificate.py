@@ -142,7 +142,7 @@ class Certifier:
             L = np.maximum(arc[p, s], arc[p, S + s]) + self.radius[s] * turn
             passed = d_i + d_j - 2.0 * margin > L
             level[p[passed], s[passed]] = hulls.max_level + 1  # certified by the exact distances
-            ok = (level >= 0).all(axis=1)
+            ok = np.all(level >= 0, axis=1)
         return ok & self_d.connected(i, j, margin, kin.J, np.concatenate([A, B], axis=1))
 
     def _exact(self, kin: KinematicsBatch, hulls: ProtectiveHulls, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
@@ -164,7 +164,7 @@ class Certifier:
         if not free.all():
             p, s = np.nonzero(level < 0)
             level[p, s] = np.where(self._exact(kin, hulls, rows[p], s) > 0.0, hulls.max_level + 1, -1)
-            free = (level >= 0).all(axis=1)
+            free = np.all(level >= 0, axis=1)
         return free & self_d.free(rows)
 
     def certify(
@@ -271,6 +271,7 @@ class _Rows:
     def __init__(self, Q: np.ndarray, u: np.ndarray, kin: KinematicsBatch):
         self.n = len(Q)
         self._Q, self._u = Q.copy(), np.array(u, dtype=float)
+        assert kin.J is not None  # certification needs the Jacobians (motion bounds)
         self._pos, self._rot, self._J = kin.joint_pos, kin.joint_rot, kin.J
 
     @property

@@ -132,6 +132,9 @@ def _cmd_robots(_: argparse.Namespace) -> int:
     for name in robot_names():
         robot = load_robot(name)
         pairs = robot.self_pairs
+        if pairs is None:  # a robot built by hand, not by load_robot
+            print(f"{name:<16} {len(robot.collision_model.collisionPairs):>3} self-collision pairs")
+            continue
         base = "; the base's: all but adjacent bodies" if robot.mobile and pairs.source == "srdf" else ""
         touching = f"; {len(pairs.touching)} touching in the reference posture left out" if pairs.touching else ""
         print(f"{name:<16} {pairs.count:>3} self-collision pairs ({why[pairs.source]}{base}{touching})")

@@ -128,9 +128,9 @@ def segment_segment_params(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.nd
     """
     a, b, c, d = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (a, b, c, d)))
     shape = a.shape[:-1]
-    flat = [np.ascontiguousarray(x.reshape(-1, 3)) for x in (a, b, c, d)]
-    s, t = np.empty(len(flat[0])), np.empty(len(flat[0]))
-    _segment_segment_kernel(*flat, s, t)
+    fa, fb, fc, fd = (np.ascontiguousarray(x.reshape(-1, 3)) for x in (a, b, c, d))
+    s, t = np.empty(len(fa)), np.empty(len(fa))
+    _segment_segment_kernel(fa, fb, fc, fd, s, t)
     return s.reshape(shape), t.reshape(shape)
 
 
@@ -497,4 +497,5 @@ def spine_distances(
     cutoff = margin + float(np.max(radius)) if S else margin
     seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), obs, cutoff=cutoff)
     clearance = seg.distance.reshape(n, S, M) - np.asarray(radius)[None, :, None]
+    assert seg.point is not None  # a segment query always gives its closest points
     return SpineDistances(clearance, seg.normal.reshape(n, S, M, 3), seg.point.reshape(n, S, M, 3))

@@ -262,7 +262,7 @@ def joint_displacement(M: np.ndarray, K: np.ndarray, torque: np.ndarray, step: f
     A = np.ascontiguousarray(M + step * K, dtype=np.float64)
     dq = step * np.ascontiguousarray(torque, dtype=np.float64)
     if not _cholesky_solve(A, dq):  # not positive definite (a NaN, a singular A): LU decides
-        dq = np.linalg.solve(M + step * K, step * torque[..., None])[..., 0]
+        dq = np.asarray(np.linalg.solve(M + step * K, step * torque[..., None])[..., 0], dtype=np.float64)
     peak = np.abs(dq).max(axis=-1, keepdims=True)
     return dq * np.minimum(1.0, max_step / np.maximum(peak, 1e-300))
 

@@ -269,7 +269,7 @@ class ProtectiveHulls:
             self._level,
             level,
         )
-        return (level >= 0).all(axis=1), level
+        return np.all(level >= 0, axis=1), level
 
     def bubbles(self) -> Bubbles:
         """The bubbles of every configuration at the finest level its checks used."""

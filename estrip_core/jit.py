@@ -33,7 +33,9 @@ import hashlib
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar, cast
 
 import numba
 
@@ -135,8 +137,10 @@ def _cache_dir() -> bool:
     return False  # compile in every process: slower to start, the same results
 
 
+_F = TypeVar("_F", bound=Callable[..., Any])
 _CACHE = _cache_dir()
 
-jit = numba.njit(cache=_CACHE, nogil=True, error_model="numpy")
+#: Compiles a kernel (typed as the identity: a compiled kernel is called like the Python one).
+jit = cast(Callable[[_F], _F], numba.njit(cache=_CACHE, nogil=True, error_model="numpy"))
 #: For small helpers taking many arrays: inlined into the caller by numba itself.
-jit_inline = numba.njit(cache=_CACHE, nogil=True, error_model="numpy", inline="always")
+jit_inline = cast(Callable[[_F], _F], numba.njit(cache=_CACHE, nogil=True, error_model="numpy", inline="always"))

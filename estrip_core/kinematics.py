@@ -298,7 +298,7 @@ def placement_view(data: pin.Data) -> np.ndarray | None:
         return None
     count = (len(rots) - 1) * step // 8 + _SE3_DOUBLES
     buffer = (ctypes.c_double * count).from_address(base)
-    buffer._owner = data  # the view keeps the buffer alive, and the buffer the Data
+    buffer._owner = data  # type: ignore[attr-defined]  # the view keeps the buffer alive, and the buffer the Data
     flat = np.ctypeslib.as_array(buffer)
     return np.lib.stride_tricks.as_strided(flat, shape=(len(rots), _SE3_DOUBLES), strides=(step, 8))
 
@@ -321,8 +321,10 @@ class BatchKinematics:
             d = self.model.createData()
             self._datas.append(d)
             view = placement_view(d) if self._strided else None
-            self._strided = view is not None
-            self._placements.append(view)
+            if view is None:
+                self._strided = False  # views are read only while every Data has one
+            else:
+                self._placements.append(view)
             self._J_views.append(d.J)
             self._M_views.append(d.M)
 

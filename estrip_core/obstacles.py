@@ -95,6 +95,13 @@ class Obstacle:
     geometry: Geometry | None = field(default=None, repr=False, compare=False)
     scale: np.ndarray = field(default_factory=lambda: np.ones(3))
 
+    @property
+    def mesh_or_cloud(self) -> Geometry:
+        """A mesh's triangles or a cloud's points (only those shapes have them)."""
+        if self.geometry is None:
+            raise SceneError(f"obstacle {self.name!r}: a {self.shape} has no mesh or point geometry")
+        return self.geometry
+
     def __post_init__(self) -> None:
         if self.shape not in SHAPES:
             raise SceneError(f"obstacle {self.name!r}: unknown shape {self.shape!r} (one of {', '.join(SHAPES)})")
@@ -245,7 +252,10 @@ class ObstacleSet:
             return coal.Capsule(float(self.radius[i]), float(2.0 * self.half_length[i]))
         if shape == "cylinder":
             return coal.Cylinder(float(self.radius[i]), float(2.0 * self.half_length[i]))
-        return self.geometry_of(i).coal
+        g = self.geometry_of(i)
+        if g is None:
+            raise ValueError(f"obstacle {i} ({shape}) has no coal geometry")
+        return g.coal
 
     @staticmethod
     def from_obstacles(obstacles: list[Obstacle] | tuple[Obstacle, ...], t: float = 0.0) -> ObstacleSet:

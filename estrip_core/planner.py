@@ -343,6 +343,7 @@ class RRTConnect:
         non-overlapping ones that shorten the path most are taken."""
         self._shortcuts_left -= 1
         P = self._raw
+        assert P is not None  # shortcuts follow a found path
         n = len(P)
         if n <= 2:
             self._shortcuts_left = 0

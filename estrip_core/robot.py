@@ -129,10 +129,8 @@ class RobotSpec:
                 raise RobotError(f"robot.package_dirs: {shown(str(base / d))} is not a directory")
         dirs = tuple(str((base / d).resolve()) for d in raw_dirs)
 
-        def path(key: str) -> str | None:
+        def path(key: str) -> str:
             v = data.get(key)
-            if v is None and key == "srdf":
-                return None
             if not isinstance(v, str) or not v:
                 raise RobotError(f"robot.{key} must be a file name, got {shown(v)}")
             return _resolve(v, base, dirs, f"robot.{key}")
@@ -146,7 +144,8 @@ class RobotSpec:
         locked = data.get("locked_joints", [])
         if not isinstance(locked, list) or not all(isinstance(j, str) for j in locked):
             raise RobotError("robot.locked_joints must be a list of joint names")
-        return RobotSpec(path("urdf"), path("srdf"), dirs, tool, mobile, tuple(dict.fromkeys(locked)))
+        srdf = None if data.get("srdf") is None else path("srdf")
+        return RobotSpec(path("urdf"), srdf, dirs, tool, mobile, tuple(dict.fromkeys(locked)))
 
     @property
     def label(self) -> str:

@@ -133,15 +133,15 @@ class Scene:
             if o.shape == "box":
                 d["size"] = o.size.tolist()
             elif o.shape == "mesh":
-                d["file"] = o.geometry.source
+                d["file"] = o.mesh_or_cloud.source
                 d["scale"] = o.scale.tolist()
             else:
                 d["radius"] = o.radius
             if o.shape == "points":
-                if o.geometry.source == "inline":
-                    d["points"] = o.geometry.vertices.tolist()
+                if o.mesh_or_cloud.source == "inline":
+                    d["points"] = o.mesh_or_cloud.vertices.tolist()
                 else:
-                    d["file"] = o.geometry.source
+                    d["file"] = o.mesh_or_cloud.source
             if o.shape in ("capsule", "cylinder"):
                 d["length"] = o.length
             d["position"] = o.position.tolist()

@@ -936,15 +936,16 @@ class ElasticStrip:
         """
         Q, kin = ev.Q, ev.kin
         n = len(Q)
-        nv = kin.J.shape[2]
-        torque, K = np.zeros((n, nv)), np.zeros((n, nv, nv))
         J, support = kin.J, self._support
+        assert J is not None  # the evaluation computes the Jacobians
+        nv = J.shape[2]
+        torque, K = np.zeros((n, nv)), np.zeros((n, nv, nv))
         ref = self._reference(r)
         # Internal contraction forces at the joint frame origins (§2.5).
         P = self._control_points(kin)
         forces.add_contraction_forces(torque, K, J, support, P, self._control_joint, ref.spacing, p.k_c)
         # External repulsive forces at each spine's closest point to each obstacle (§2.5).
-        if ev.clearance is not None:
+        if ev.clearance is not None and ev.point is not None and ev.normal is not None:
             rows = (ev.point.reshape(n, -1, 3), ev.normal.reshape(n, -1, 3), ev.clearance.reshape(n, -1))
             joints = np.repeat(self._spine_joint, ev.clearance.shape[2])
             forces.add_repulsion(torque, K, J, support, *rows, joints, p.k_r, p.d0)

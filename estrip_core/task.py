@@ -507,6 +507,7 @@ class _NullSpaceServo(TaskServo):
         if not w.any():
             return Q
         kin = self._aux.compute(Q, jacobians=True, inertia=True)
+        assert kin.M is not None
         q_plan = self.plan.at(u)
         ref = self.reference(q_plan, self._plan_aux.compute(q_plan, jacobians=False))
         Jt, e = self.jacobian_error(kin, Q, ref)
