@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from .errors import EstripError, SceneError, shown
-from .joints import gripper_joints
+from .joints import default_locked
 from .meshes import load_mesh, load_points, points_geometry
 from .obstacles import SHAPES, Obstacle
 from .params import StripParams
@@ -119,7 +119,7 @@ class Scene:
             robot: the scene's robot, already loaded (None: ``load_robot(self.robot)``).
         """
         robot = robot if robot is not None else load_robot(self.robot)
-        held = dict.fromkeys([*gripper_joints(robot), *self.locked_joints])  # the fingers are always held
+        held = dict.fromkeys([*default_locked(robot, self.path), *self.locked_joints])  # still fingers are held
         return ElasticStrip(
             robot, self.path, self.n_configs, self.params, task=self.task.build(robot), locked_joints=list(held)
         )

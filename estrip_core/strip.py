@@ -248,7 +248,7 @@ class ElasticStrip:
         self.params = params if params is not None else StripParams(min_configs=n_configs)
         self.task = task if isinstance(task, Task) else Task.build(robot, task or "free")
         self.n_initial = int(n_configs)
-        self.locked = locked_mask(robot, locked_joints)
+        self.locked = locked_mask(robot, self.plan.waypoints, locked_joints)
         """Joints that never move, shape (nq,) bool."""
         model = robot.model
         self.certifier = Certifier(robot, capacity=max(2 * n_configs, 16))
