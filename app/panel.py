@@ -31,6 +31,7 @@ from estrip_core import (
     Obstacle,
     ParameterError,
     PlannerStatus,
+    RouteOrigin,
     Scene,
     Status,
     StripParams,
@@ -160,6 +161,9 @@ def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, rem
                 body += f" (suspended on {int(np.count_nonzero(state.task_suspended))} configurations)"
         if state.replans or state.planner not in QUIET_PLANNER:
             body += f"  \n**replans** {state.replans} · planner {state.planner.value}"
+        if state.switches or state.route != RouteOrigin.PLAN:
+            # Where the followed route came from, and the switches to cheaper ones (never a jump of the robot).
+            body += f"  \n**route** {state.route.value} · **switches** {state.switches}"
     if snap.error and _recent(snap):
         body += f"  \n⚠ {snap.error}"
     return f"**{snap.scene.robot}** · {snap.scene.name}  \n{body}"

@@ -12,7 +12,7 @@ from .plan import PlannedPath
 from .robot import Robot, default_plan, load_robot, robot_names
 from .runner import run_scene
 from .scene import Scene, load_scene, parse_scene, shipped_scenes
-from .status import PlannerStatus, Status
+from .status import PlannerStatus, RouteOrigin, Status
 from .strip import ElasticStrip, StripState
 from .task import TASK_MODES, Task, TaskMode, TaskSpec
 
@@ -25,6 +25,7 @@ __all__ = [
     "ParameterError",
     "PlannedPath",
     "PlannerStatus",
+    "RouteOrigin",
     "Robot",
     "RobotError",
     "Scene",

@@ -44,6 +44,7 @@ class Case:
     n_obstacles: int
     mode: str = "free"
     points: int = 0  # > 0: the one obstacle is a point cloud of this many points
+    clutter: bool = False  # obstacles on the planned sweep (the strip bends and grows), not beside it
 
     @property
     def name(self) -> str:
@@ -51,6 +52,7 @@ class Case:
             f"{self.robot}-{self.n_configs}x{self.n_obstacles}"
             + ("" if self.mode == "free" else f"-{self.mode}")
             + (f"-points{self.points // 1000}k" if self.points else "")
+            + ("-clutter" if self.clutter else "")
         )
 
 
@@ -59,6 +61,7 @@ def standard_cases() -> list[Case]:
     cases = [Case("mobile_ur5", n, m) for n in (16, 32, 64) for m in (4, 8, 16)]
     cases.append(Case("mobile_ur5", 32, 8, "end_effector"))
     cases.append(Case("panda", 32, 8))
+    cases += [Case("mobile_ur5", 32, 8, clutter=True), Case("panda", 32, 8, clutter=True)]
     return cases
 
 
@@ -92,6 +95,50 @@ def _obstacles(robot: Robot, plan: np.ndarray, n: int, rng: np.random.Generator,
             out.append(Obstacle(name=f"s{k}", shape="sphere", radius=rng.uniform(0.08, 0.15), position=pos))
         else:
             out.append(Obstacle(name=f"b{k}", shape="box", size=rng.uniform(0.1, 0.25, 3), position=pos))
+    return out
+
+
+#: Clutter: the gap between an obstacle and the body it is put next to on the plan [m], and
+#: the smallest clearance of the whole plan to it (it oscillates by 5 cm).
+CLUTTER_GAP = (0.08, 0.16)
+CLUTTER_CLEARANCE = 0.06
+
+
+def _clutter(robot: Robot, plan: np.ndarray, n: int, rng: np.random.Generator) -> list[Obstacle]:
+    """``n`` spheres and boxes on the planned sweep: each beside a random point of a random body
+    of the plan at a random path parameter, ``CLUTTER_GAP`` away, so the strip has to bend round
+    it (well inside d0), yet the plan keeps ``CLUTTER_CLEARANCE`` from it (the strip starts
+    certified)."""
+    from .distance import spine_distances
+    from .kinematics import BatchKinematics
+    from .spines import world_ends
+
+    sp = robot.spines
+    kin = BatchKinematics(robot, capacity=48)
+    u = np.linspace(0.0, 1.0, 48)
+    Q = plan[0] + u[:, None] * (plan[1] - plan[0])
+    k = kin.compute(Q, jacobians=False)
+    A, B = world_ends(sp, k.joint_pos, k.joint_rot)
+    bodies = np.flatnonzero(np.linalg.norm(sp.b - sp.a, axis=1) > 0.05)  # links, not the fingers' stubs
+    out: list[Obstacle] = []
+    while len(out) < n:
+        c, s, t = rng.integers(8, 40), rng.choice(bodies), rng.uniform()
+        point = A[c, s] + t * (B[c, s] - A[c, s])
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        size = rng.uniform(0.05, 0.12)
+        gap = sp.radius[s] + size + rng.uniform(*CLUTTER_GAP)
+        pos = point + gap * direction
+        if pos[2] < size:  # not under the floor
+            continue
+        k_ = len(out)
+        if k_ % 2 == 0:
+            o = Obstacle(name=f"s{k_}", shape="sphere", radius=size, position=pos)
+        else:
+            o = Obstacle(name=f"b{k_}", shape="box", size=np.full(3, 1.6 * size), position=pos)
+        d = spine_distances(A, B, sp.radius, ObstacleSet.from_obstacles([o]))
+        if d.clearance.min() >= CLUTTER_CLEARANCE:
+            out.append(o)
     return out
 
 
@@ -154,7 +201,10 @@ def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) ->
     plan = default_plan(robot, sweep=0.8)
     params = StripParams(min_configs=case.n_configs, max_configs=2 * case.n_configs)
     strip = ElasticStrip(robot, plan, case.n_configs, params, task=case.mode)
-    obstacles = _obstacles(robot, plan, case.n_obstacles, rng, case.points)
+    if case.clutter:
+        obstacles = _clutter(robot, plan, case.n_obstacles, rng)
+    else:
+        obstacles = _obstacles(robot, plan, case.n_obstacles, rng, case.points)
     worlds = _worlds(obstacles, warmup + updates, rng)
     for w in worlds[:warmup]:
         strip.step(w)

@@ -49,6 +49,9 @@ class Certificate:
         insertions: midpoints inserted.
         self_distance: lower bounds of the self-collision pairs' distances, shape (n, P).
         edges: which consecutive pairs are motions (see :meth:`Certifier.certify`), shape (n-1,).
+        first: connectedness of the given pairs before any insertion, shape (n0 - 1,).
+        colliding: a configuration of the motion was found in collision (by the insertion's
+            check; False where it did not look), so no refinement can certify it.
     """
 
     Q: np.ndarray
@@ -62,6 +65,7 @@ class Certificate:
     self_distance: SelfDistances
     edges: np.ndarray | None = None
     first: np.ndarray | None = None  # (n0 - 1,) connectedness of the given pairs, before any insertion
+    colliding: bool = False
 
     @property
     def valid(self) -> bool:
@@ -85,6 +89,7 @@ class Certificate:
             connected,
             self.insertions,
             self.self_distance.take(idx),
+            colliding=self.colliding,
         )
 
 
@@ -209,16 +214,23 @@ class Certifier:
         # order of the rows, so a round copies nothing that is already there.
         seq = np.arange(len(Q))
         inserted = 0
+        colliding = False
         for _ in range(params.insert_rounds):
             room = params.max_configs - len(seq)
             if connected.all() or room <= 0:
                 break
             bad = np.flatnonzero(~connected)
             # Insertion refines a certificate; it cannot help where a configuration itself
-            # collides, so only pairs of individually free configurations are split.
+            # collides, so only pairs of individually free configurations are split, and one
+            # motion (a strip, ``edges`` None) through a colliding configuration is not refined
+            # at all: it stays uncertified whatever is inserted elsewhere (a blocked strip
+            # used to grow to max_configs this way, each update slower than the last).
             ends = np.unique(np.concatenate([bad, bad + 1]))
             free = np.zeros(len(seq), dtype=bool)
             free[ends] = self._free(rows.kin, hulls, self_d, seq[ends])
+            if edges is None and not free[ends].all():
+                colliding = True
+                break  # one motion through a colliding configuration: no refinement certifies it
             bad = bad[free[bad] & free[bad + 1]][:room]
             if len(bad) == 0:
                 break
@@ -247,11 +259,11 @@ class Certifier:
             connected[check] = self._pairs(rows.Q, rows.kin, hulls, self_d, seq[check], seq[check + 1], margin)
             inserted += len(bad)
         if inserted == 0:
-            return Certificate(Q, u, kin, A, B, hulls, connected, 0, self_d, is_edge, first)
+            return Certificate(Q, u, kin, A, B, hulls, connected, 0, self_d, is_edge, first, colliding)
         hulls = hulls.take(seq)
         return Certificate(
             rows.Q[seq], rows.u[seq], rows.kin.take(seq), hulls.A, hulls.B, hulls, connected, inserted,
-            self_d.take(seq), is_edge, first,
+            self_d.take(seq), is_edge, first, colliding,
         )  # fmt: skip
 
     def free(self, cert: Certificate, rows: np.ndarray) -> np.ndarray:

@@ -89,7 +89,8 @@ class StripParams:
     """Fraction of the strip's update time spent on alternative routes (candidate checks and
     background searches), in [0, 1); 0 switches them off."""
     route_hysteresis: float = 0.1
-    """A candidate route replaces the strip only when it is shorter by this fraction ..."""
+    """A candidate route replaces the strip only when it is shorter by this fraction (the
+    scene's plan: unless it is longer by this fraction, once clear of every obstacle) ..."""
     route_gain: float = 0.05
     """... and by at least this much joint-space length [m and rad together]."""
     explore_ratio: float = 1.5

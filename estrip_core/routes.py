@@ -15,7 +15,8 @@ configuration to the goal:
   certified in the current world by construction).
 
 A candidate is certified with the strip's own certificate in the current world before a switch,
-and adopted only when its cost is lower by the hysteresis. The cost is the route's joint-space
+and adopted only when its cost is lower by the hysteresis; the scene's plan, the user's, is
+returned to unless it costs more by the hysteresis (:func:`back_to_plan`). The cost is the route's joint-space
 length (the Euclidean norm over q, metres and radians together, as the execution speed and the
 planner measure paths), each segment weighted by the paper's repulsive potential at its ends,
 ``1 + ROUTE_WEIGHT sum_s ((d0 - d_s) / d0)^2`` over the spines s closer than d0 (§2.5). Why length: it does
@@ -52,6 +53,18 @@ def length(Q: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(Q, axis=0), axis=1).sum()) if len(Q) > 1 else 0.0
 
 
+def off_route(Q: np.ndarray, W: np.ndarray) -> float:
+    """The largest joint-space distance [m and rad together] of a configuration of Q (n, nq)
+    from the polyline through the waypoints W (K, nq): how far a strip has left its route
+    (moving along the route, as the contraction evens the spacing, is not leaving it)."""
+    if len(W) < 2:
+        return float(np.linalg.norm(Q - W[:1], axis=1).max(initial=0.0))
+    a, d = W[:-1], np.diff(W, axis=0)  # (K-1, nq) segment starts and directions
+    t = np.einsum("nkj,kj->nk", Q[:, None, :] - a[None], d) / np.maximum(np.einsum("kj,kj->k", d, d), 1e-300)
+    nearest = a[None] + np.clip(t, 0.0, 1.0)[..., None] * d[None]  # (n, K-1, nq)
+    return float(np.linalg.norm(Q[:, None, :] - nearest, axis=2).min(axis=1).max(initial=0.0))
+
+
 def route_cost(Q: np.ndarray, clearance: np.ndarray, d0: float) -> float:
     """The cost of a route through configurations Q (n, nq) whose spines' clearances are
     ``clearance`` (n, S) [m] (each spine's smallest): its joint-space length, each segment
@@ -84,6 +97,15 @@ class Candidate:
 def cheaper(candidate_cost: float, active_cost: float, hysteresis: float, gain: float) -> bool:
     """A switch pays: lower by the relative ``hysteresis`` and by at least ``gain`` [m and rad]."""
     return candidate_cost < (1.0 - hysteresis) * active_cost and candidate_cost < active_cost - gain
+
+
+def back_to_plan(plan_cost: float, active_cost: float, hysteresis: float) -> bool:
+    """The scene's plan is returned to unless it costs more than the active route by the
+    relative ``hysteresis``: the plan is the user's, so the hysteresis protects it rather than
+    the detour. (A detour left by a passing obstacle is barely longer than the plan, often
+    by less than any margin, and would otherwise be kept for good; no chatter follows, as the
+    plan is taken only once it is clear of every obstacle's influence, where no repulsion acts.)"""
+    return plan_cost <= (1.0 + hysteresis) * active_cost
 
 
 #: Longest jump a shortcut is tested for, in configurations.

@@ -39,7 +39,17 @@ from .obstacles import ObstacleSet
 from .params import StripParams
 from .plan import PlannedPath, Route, monotone
 from .robot import Robot
-from .routes import Candidate, RouteCredit, cheaper, length, route_cost, shortcut_pairs, shortest_chain
+from .routes import (
+    Candidate,
+    RouteCredit,
+    back_to_plan,
+    cheaper,
+    length,
+    off_route,
+    route_cost,
+    shortcut_pairs,
+    shortest_chain,
+)
 from .selfcollision import SelfCollision
 from .status import PlannerStatus, RouteOrigin, SearchStatus, Status
 from .supervisor import ReplanSupervisor
@@ -123,6 +133,12 @@ INERTIA_TOLERANCE = 0.05
 
 #: Fraction of an uncertifiable deformation step tried before the previous strip is kept.
 BACKTRACK = 0.1
+
+#: Largest joint offset [m or rad] of a strip still "on" its plan route (no return to the plan is tried).
+ON_PLAN = 1e-3
+
+#: Updates before a configuration whose removal failed is tried again.
+REMOVAL_RETRY = 8
 
 #: Rounds of putting back the configurations around failing pairs (a partial deformation).
 PARTIAL_ROUNDS = 2
@@ -301,12 +317,13 @@ class ElasticStrip:
         """Make ``Q`` (n, nq) at route parameters ``r`` (n,) the strip, on ``route``."""
         self.route = route
         self._Q, self._r = Q, r
-        self._born = np.full(len(Q), -(10**9))  # update count at each configuration's insertion
+        self._removable = np.full(len(Q), -(10**9))  # the update from which each may be removed
         self._updates = 0
         self._eval: _Evaluation | None = None
         self._cert: Certificate | None = cert  # the last adopted certificate (its exact distances anchor the next)
         self._connected: np.ndarray | None = None if cert is None else cert.connected  # its pairs
         self._valid = False  # whether the current strip was certified by the last update
+        self._colliding = False  # whether a configuration of it collided (last update)
         self._trust = np.ones(len(Q))  # fraction of its displacement each configuration takes
         self._M_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (r, where computed, A(q))
         self._ref_cache: tuple[Route, bytes, _Reference] | None = None
@@ -378,6 +395,7 @@ class ElasticStrip:
             locked=self.locked,
             seed=seed,
             anchors=anchors,
+            shortcuts=1 if self.task.mode == "free" else 3,  # free mode: the strip's own shortcuts go on
         )
 
     def replan(self, world: ObstacleSet, params: StripParams | None = None) -> bool:
@@ -439,9 +457,19 @@ class ElasticStrip:
                 # repulsion would push away from at once is no better than the detour it made;
                 # the plan, once clear of every obstacle's influence (see routes.py).
                 least = p.d0 if found.route.origin == RouteOrigin.PLAN else min(p.d0, clear)
-                accept = cheaper(cost, active, p.route_hysteresis, p.route_gain) and (
-                    found_clear >= least or not cert.valid  # anything certified beats a strip that is not
-                )
+                if found.route.origin == RouteOrigin.PLAN:
+                    if self.route.origin == RouteOrigin.PLAN:
+                        # On the plan's route already, the strip snaps back from a detour that
+                        # is longer by route_gain (a strip that its own forces, contraction and
+                        # self-repulsion, hold a little off the plan would otherwise be snapped
+                        # back and drift off again, over and over).
+                        pays = cheaper(cost, active, 0.0, p.route_gain)
+                    else:
+                        pays = back_to_plan(cost, active, p.route_hysteresis)
+                else:
+                    pays = cheaper(cost, active, p.route_hysteresis, p.route_gain)
+                # (anything certified beats a strip that is not)
+                accept = pays and (found_clear >= least or not cert.valid)
             self.credit.spend(family, time.perf_counter() - t0)
             if found is not None and accept:
                 self.switches += 1
@@ -471,7 +499,10 @@ class ElasticStrip:
                 and cheaper(float(np.linalg.norm(goal - q0)), active, p.route_hysteresis, p.route_gain)
             )
         if kind == "plan":
-            return cheaper(length(self._plan_route(cert).path.waypoints), active, p.route_hysteresis, p.route_gain)
+            if self.route.origin == RouteOrigin.PLAN:  # on it: worth it only where the strip left it
+                if off_route(cert.Q, self.route.path.waypoints) < ON_PLAN:
+                    return False
+            return back_to_plan(length(self._plan_route(cert).path.waypoints), active, p.route_hysteresis)
         if kind.startswith("path") or kind == "explore":  # free-space paths: they would not keep a task
             if self.task.mode != "free":
                 return False
@@ -621,7 +652,8 @@ class ElasticStrip:
 
     def _drop(self, keep: np.ndarray) -> None:
         """Keep only the configurations ``keep`` (increasing indices)."""
-        self._Q, self._r, self._born, self._trust = self._Q[keep], self._r[keep], self._born[keep], self._trust[keep]
+        self._Q, self._r = self._Q[keep], self._r[keep]
+        self._removable, self._trust = self._removable[keep], self._trust[keep]
         self._eval, self._connected = None, None
 
     def spine_ends(self) -> tuple[np.ndarray, np.ndarray]:
@@ -688,6 +720,13 @@ class ElasticStrip:
         the pairs that fail go back to where they were, a few rounds, and the rest moves on, so
         a strip that is blocked in one place keeps deforming everywhere else."""
         Q, r = self._Q, self._r
+        if self._colliding:
+            # A configuration collides: nothing certified to hold, and the strip deforms at full
+            # speed to get clear (the fallbacks below keep a certified strip certified; on a
+            # colliding one they only slowed its way out: colliding configurations put back,
+            # steps shrinking every update).
+            cert = self._certify(np.clip(Q + dQ, self._lower, self._upper), r, world, p)
+            return cert, False
         # Each configuration takes the fraction of its displacement it has earned: one that a
         # partial deformation put back takes less next time (a trust region per configuration),
         # rather than trying the same failing deformation every update.
@@ -749,7 +788,8 @@ class ElasticStrip:
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
         self._valid = valid
-        self.supervisor.watch(valid, world, p)
+        self._colliding = cert.colliding and not valid
+        self.supervisor.watch(valid, world, p, colliding=self._colliding)
         ev = self._eval
         ref = self._reference(self._r)
         task = self.servo.report(ev.kin, ev.Q, ref.u, ref.task, p)
@@ -854,23 +894,26 @@ class ElasticStrip:
 
         Configurations inserted less than ``p.removal_delay`` updates ago stay, so that a pair
         at the edge of connectedness does not make the strip insert and remove every update.
+        One whose removal failed is tried again ``REMOVAL_RETRY`` updates later, not every
+        update (in clutter most fail, and the test of a pair twice as long is the costly one).
         Removal is local (the merged pair is certified), so it runs on invalid strips too and
         keeps the configurations inserted around a blocked spot from piling up.
         """
         self._updates += 1
         old = np.searchsorted(self._r, cert.u).clip(0, len(self._r) - 1)  # both increasing
         same = self._r[old] == cert.u
-        born = np.where(same, self._born[old], self._updates)
+        removable = np.where(same, self._removable[old], self._updates + p.removal_delay)
         self._trust = np.where(same, self._trust[old], 1.0)  # a midpoint starts trusted
         n = len(cert.Q)
-        self._born = born
+        self._removable = removable
         floor = max(p.min_configs, 2)
         if n <= floor:
             return cert, 0
-        mid = np.flatnonzero(born[1:-1] <= self._updates - p.removal_delay) + 1
+        mid = np.flatnonzero(removable[1:-1] <= self._updates) + 1
         if len(mid) == 0:
             return cert, 0
         ok = self.certifier.connected(cert, mid - 1, mid + 1, p.removal_margin)
+        removable[mid[~ok]] = self._updates + REMOVAL_RETRY
         chosen: list[int] = []
         for k in mid[ok]:  # a greedy non-adjacent set: each new pair (k-1, k+1) was certified
             if len(chosen) >= n - floor:
@@ -882,7 +925,7 @@ class ElasticStrip:
         keep = np.ones(n, dtype=bool)
         keep[chosen] = False
         idx = np.flatnonzero(keep)
-        self._born = born[idx]
+        self._removable = removable[idx]
         self._trust = self._trust[idx]
         # A new pair (k-1, k+1) was certified above; every other pair keeps its answer.
         adjacent = np.diff(idx) == 1

@@ -95,16 +95,18 @@ class ReplanSupervisor:
         self._uncertified = -REPLAN_BACKOFF * max(params.replan_after, 1)  # retry later
         return None
 
-    def watch(self, certified: bool, world: ObstacleSet, params: StripParams) -> None:
-        """After an update: start a search after ``replan_after`` uncertified updates; cancel
-        one on recovery (unless it was requested)."""
+    def watch(self, certified: bool, world: ObstacleSet, params: StripParams, colliding: bool = False) -> None:
+        """After an update: start a search after ``replan_after`` uncertified updates, or at once
+        when a configuration collides (the strip needs many updates to deform out of an
+        obstacle, if it can at all); cancel one on recovery (unless it was requested)."""
         if certified:
             self._uncertified = 0
             if not self.requested and (self.search is not None or self.status == PlannerStatus.FAILED):
                 self.search, self.status = None, PlannerStatus.IDLE
             return
         self._uncertified += 1
-        if params.replan_after > 0 and self.search is None and self._uncertified >= params.replan_after:
+        due = self._uncertified >= params.replan_after or (colliding and self._uncertified > 0)
+        if params.replan_after > 0 and self.search is None and due:
             self._start(world, params, requested=False)
 
     def request(self, world: ObstacleSet, params: StripParams) -> bool:

@@ -77,8 +77,9 @@ def test_blocked_corridor_replans_and_reaches_the_goal_collision_free(mobile_ur5
     summary, steps = result["summary"], result["steps"]
     assert summary["replans"] >= 1
     statuses = [s["status"] for s in steps]
-    first_bad = statuses.index("invalid")
-    assert "replanning" in statuses[first_bad:], "after the strip is blocked, the planner runs"
+    first_bad = next(i for i, s in enumerate(statuses) if s in ("invalid", "replanning"))
+    # After the strip is blocked, the planner runs (at once: the strip runs through the wall).
+    assert "replanning" in statuses[first_bad : first_bad + 3], "after the strip is blocked, the planner runs"
     k = statuses.index("replanning")
     assert all(s == "replanning" for s in statuses[k : k + 5]) and "valid" in statuses[k:]
     assert summary["reached_goal"] is True

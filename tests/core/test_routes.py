@@ -1,0 +1,123 @@
+"""Alternative routes (issue: the strip never gets stuck): the switching rules, and the situations
+where a strip used to stay caught — a ball that carries it off and stops beyond the path, a ball
+dragged through the strip and away, an end-effector task whose path a wall blocks for a while."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from estrip_core import ObstacleSet, RouteOrigin, load_scene, run_scene, shipped_scenes
+from estrip_core.routes import back_to_plan, cheaper, off_route, shortcut_pairs, shortest_chain
+
+from .judge import Judge
+
+
+def _segment_distance(Q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances of the rows of Q from the segment a-b (computed here, not by the library)."""
+    d = b - a
+    t = np.clip((Q - a) @ d / (d @ d), 0.0, 1.0)
+    return np.linalg.norm(Q - (a + t[:, None] * d), axis=1)
+
+
+# -- the rules ---------------------------------------------------------------------------------
+def test_a_switch_pays_only_when_cheaper_by_both_the_hysteresis_and_the_gain():
+    assert cheaper(8.0, 10.0, 0.1, 0.05)
+    assert not cheaper(9.5, 10.0, 0.1, 0.05)  # 5 % shorter: within the hysteresis
+    assert not cheaper(0.96, 1.0, 0.0, 0.05)  # 4 cm shorter: below the gain
+    assert not cheaper(1.0, np.inf, 0.1, np.inf) and cheaper(1.0, np.inf, 0.1, 0.05)
+
+
+def test_the_plan_is_returned_to_unless_it_is_longer_by_the_hysteresis():
+    """The plan is the user's: the hysteresis protects it, not the detour (a detour a passing
+    ball left is barely longer than the plan and was kept for good)."""
+    assert back_to_plan(3.0, 3.02, 0.1) and back_to_plan(3.2, 3.0, 0.1)
+    assert not back_to_plan(3.4, 3.0, 0.1)
+
+
+def test_off_route_is_the_distance_from_the_polyline_not_along_it():
+    W = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    on = np.array([[0.0, 0.0], [0.3, 0.0], [1.0, 0.5], [1.0, 1.0]])
+    assert off_route(on, W) == 0.0  # moving along the route is not leaving it
+    assert np.isclose(off_route(np.array([[0.5, 0.3]]), W), 0.3)
+    assert np.isclose(off_route(np.array([[2.0, -1.0]]), W), np.sqrt(2.0))  # beyond the corner
+    assert np.isclose(off_route(np.array([[0.5, 0.5], [0.2, -0.1]]), W), 0.5)  # the largest
+
+
+def test_the_shortest_chain_takes_certified_jumps_only():
+    Q = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 0.0], [3.0, 1.0], [4.0, 0.0]])  # a zigzag
+    i, j = shortcut_pairs(len(Q))
+    assert set(zip(i.tolist(), j.tolist(), strict=True)) == {(0, 2), (0, 4), (1, 3), (2, 4)}
+    ok = (i == 0) & (j == 2)
+    np.testing.assert_array_equal(shortest_chain(len(Q), i, j, ok, Q), [0, 2, 3, 4])
+    np.testing.assert_array_equal(shortest_chain(len(Q), i, j, np.ones_like(ok), Q), [0, 4])
+    np.testing.assert_array_equal(shortest_chain(len(Q), i, j, np.zeros_like(ok), Q), [0, 1, 2, 3, 4])
+
+
+# -- the situations ----------------------------------------------------------------------------
+def test_a_ball_that_carries_the_strip_off_and_stops_beyond_leaves_it_on_the_plan(mobile_ur5):
+    """sweep_stop: the strip, wrapped round the ball that stopped beside the path (a local
+    minimum), switches back to the re-anchored plan once it is clear; every valid step free."""
+    path = shipped_scenes()["sweep_stop"]
+    scene = load_scene(path)
+    result = run_scene(scene)
+    summary, steps = result["summary"], result["steps"]
+    assert summary["valid_fraction"] == 1.0 and summary["switches"] >= 1
+    a, b = np.asarray(scene.path[0], float), np.asarray(scene.path[-1], float)
+    widest = max(_segment_distance(np.asarray(s["configurations"]), a, b).max() for s in steps)
+    assert widest > 0.5, "the ball never carried the strip off: the scene shows nothing"
+    final = np.asarray(steps[-1]["configurations"])
+    assert _segment_distance(final, a, b).max() < 0.03  # the judge's --recover 0.03
+    assert steps[-1]["route"] == "plan"
+    for k in range(0, len(steps), 25):
+        s = steps[k]
+        if s["valid"]:
+            judge = Judge(mobile_ur5, list(scene.obstacles), s["t"])
+            assert not judge.strip_collides(np.asarray(s["configurations"]), samples=3), f"step {k} collides"
+
+
+def test_a_ball_dragged_through_the_strip_and_away_leaves_it_on_the_plan_in_a_few_updates():
+    scene = load_scene(shipped_scenes()["crossing"])
+    strip = scene.make_strip()
+    ball = scene.obstacles[0]
+
+    def at(position) -> ObstacleSet:
+        return ObstacleSet.from_obstacles([dataclasses.replace(ball, position=np.array(position), motion=None)])
+
+    for _ in range(50):
+        s = strip.step(at((1.5, 1.5, 0.8)))
+    straight = s.configurations.copy()
+    through = at((1.5, 0.0, 0.8))  # right on the planned base path
+    for _ in range(400):
+        s = strip.step(through)
+        if s.valid:
+            break
+    assert s.valid and s.min_clearance > 0.0, "the strip never got round the ball"
+    a, b = straight[0], straight[-1]
+    assert _segment_distance(s.configurations, a, b).max() > 0.2
+    away = at((1.5, -1.6, 0.8))  # at rest beyond the path, on the other side
+    for k in range(1, 101):
+        s = strip.step(away)
+        if s.valid and _segment_distance(s.configurations, a, b).max() < 0.03:
+            break
+    assert k <= 30, f"still off the plan after {k} updates"
+    assert s.route == RouteOrigin.PLAN
+
+
+def test_an_end_effector_task_is_kept_across_a_blocked_stretch_and_resumed(ur5):
+    """ee_replan: the wall blocks the planned tool path for a while; the task is measured against
+    the scene's plan throughout, the blocked configurations say task_suspended, and once the wall
+    has gone the whole strip is back on the planned tool path."""
+    scene = load_scene(shipped_scenes()["ee_replan"])
+    result = run_scene(scene)
+    summary, steps = result["summary"], result["steps"]
+    assert summary["valid_fraction"] == 1.0
+    statuses = [s["status"] for s in steps]
+    assert "task_suspended" in statuses, "the wall never blocked the task: the scene shows nothing"
+    assert max(s["task_error"] for s in steps) > 0.01  # the tool had to leave its path ...
+    for s in steps:  # ... and only where it said so
+        if s["status"] == "valid":
+            assert s["task_error"] <= 0.002
+    last = steps[-1]
+    assert last["status"] == "valid" and last["task_error"] <= 0.002 and last["route"] == "plan"
