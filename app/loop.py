@@ -99,6 +99,7 @@ class StripLoop:
         self._insertions = self._removals = 0
         self._latest = self._snapshot(inbox.snapshot(), None)
         self.step_errors = 0
+        self._paused = threading.Event()
 
     # -- public ----------------------------------------------------------------------------
     @property
@@ -118,11 +119,27 @@ class StripLoop:
     def running(self) -> bool:
         return self._thread.is_alive()
 
+    def pause(self) -> None:
+        """Hold the strip where it is, updating nothing (while a replay is shown: the loop would
+        otherwise take a core for a strip nobody sees); :meth:`resume` goes on from there."""
+        self._paused.set()
+
+    def resume(self) -> None:
+        self._paused.clear()
+
+    @property
+    def paused(self) -> bool:
+        return self._paused.is_set()
+
     # -- the loop ---------------------------------------------------------------------------
     def _run(self) -> None:
         last = window_start = time.perf_counter()
         window_seq = self._seq
         while not self._stop.is_set():
+            if self._paused.is_set():
+                self._stop.wait(0.05)
+                last = time.perf_counter()  # scripted time does not jump on resume
+                continue
             now = time.perf_counter()
             dt, last = now - last, now
             try:

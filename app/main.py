@@ -1,8 +1,10 @@
 """``estrip-app``: serve the live elastic strip in the browser.
 
     estrip-app [--host 127.0.0.1] [--port 8080] [--robot NAME] [--scene FILE] [--light] [--max-rate HZ]
+               [--replay RESULT.json]
 
-SIGTERM and Ctrl-C stop it cleanly. A bad scene or robot is one line on stderr and exit code 2.
+SIGTERM and Ctrl-C stop it cleanly. A bad scene, robot or result file is one line on stderr and
+exit code 2.
 """
 
 from __future__ import annotations
@@ -27,6 +29,12 @@ def parse_args(argv: list[str] | None) -> AppConfig:
     p.add_argument("--light", action="store_true", help="show collision meshes instead of visual meshes")
     p.add_argument("--max-rate", type=float, default=None, metavar="HZ", help="cap the strip update rate")
     p.add_argument("--no-animate", action="store_true", help="start with scripted obstacle motion paused")
+    p.add_argument(
+        "--replay",
+        default=None,
+        metavar="RESULT",
+        help="show a result file of 'estrip run' step by step (with --scene: the scene it was run from)",
+    )
     a = p.parse_args(argv)
     if not 0 <= a.port <= 65535:
         p.error(f"--port must be in 0..65535, got {a.port}")
@@ -40,6 +48,7 @@ def parse_args(argv: list[str] | None) -> AppConfig:
         light_geometry=a.light,
         max_rate_hz=a.max_rate,
         animate=not a.no_animate,
+        replay=a.replay,
     )
 
 

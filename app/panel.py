@@ -192,8 +192,9 @@ class Panel:
         gui = server.gui
         gui.configure_theme(control_width="medium")
         snap = latest()
+        self.folders: dict[str, viser.GuiFolderHandle] = {}  # by label (show_live hides the live ones)
 
-        with gui.add_folder("Status"):
+        with self._folder("Status"):
             self.status = gui.add_html(status_html(snap))
             self.metrics = gui.add_markdown(metrics_markdown(snap, 0.0, 0, 0))
             self.plot = gui.add_uplot(
@@ -208,7 +209,7 @@ class Panel:
                 aspect=2.0,
             )
 
-        with gui.add_folder("Gains"):
+        with self._folder("Gains"):
             self.sliders: dict[str, viser.GuiSliderHandle] = {}
             for name, (label, lo, hi, step) in GAIN_SLIDERS.items():
                 if name not in StripParams.names():
@@ -222,7 +223,7 @@ class Panel:
             # must not put it back (sync_to).
             self._accepted_version: dict[str, int] = dict.fromkeys(self.sliders, 0)
 
-        with gui.add_folder("Scene"):
+        with self._folder("Scene"):
             presets = list(shipped_scenes())
             initial_preset = snap.scene.name if snap.scene.name in presets else presets[0]
             self.preset = gui.add_dropdown("preset", options=presets, initial_value=initial_preset)
@@ -255,7 +256,7 @@ class Panel:
             )
             self.save.on_click(self._on_save)
 
-        with gui.add_folder("Obstacles"):
+        with self._folder("Obstacles"):
             controls = inbox.snapshot()
             self._options_world = controls.world_version  # Controls.world_version of the options shown
             self.selected = gui.add_dropdown("selected", options=_obstacle_options(controls), initial_value="(none)")
@@ -266,7 +267,7 @@ class Panel:
             self.remove = gui.add_button("remove selected")
             self.remove.on_click(self._on_remove)
 
-        with gui.add_folder("Display"):
+        with self._folder("Display"):
             self.show: dict[str, viser.GuiCheckboxHandle] = {}
             for field in ("bubbles", "lines", "ghosts", "robot", "light_geometry"):
                 label = {"lines": "strip lines", "light_geometry": "light geometry (collision meshes)"}.get(
@@ -278,6 +279,17 @@ class Panel:
         self._stale: dict[str, tuple[object, float]] = {}  # widget -> (value shown, since when)
 
     # -- helpers -----------------------------------------------------------------------------
+    def _folder(self, label: str) -> viser.GuiFolderHandle:
+        folder = self.folders[label] = self.server.gui.add_folder(label)
+        return folder
+
+    def show_live(self, on: bool) -> None:
+        """Show or hide the folders of the live strip (a replay hides them: its steps are not the
+        live strip's, and the live controls would change nothing it shows); Display stays."""
+        for label, folder in self.folders.items():
+            if label != "Display" and folder.visible != on:
+                folder.visible = on
+
     @staticmethod
     def tell(client: viser.ClientHandle | None, title: str, body: str, color: NoticeColor = "red") -> None:
         """Tell the client that sent something why it was not taken (no client: log only)."""

@@ -41,6 +41,12 @@ class SnapshotSource(Protocol):
     def running(self) -> bool: ...
 
 
+class ReplayStatus(Protocol):
+    """What shows a replay's step beside the scene (:class:`~estrip_app.replay_panel.ReplayPanel`)."""
+
+    def show(self, snap: LoopSnapshot) -> None: ...
+
+
 class Publisher:
     """The display thread.
 
@@ -50,12 +56,21 @@ class Publisher:
         view: the 3D scene nodes.
         panel: the GUI panel.
         rate_hz: display rate [Hz].
+        replay_panel: shows the step of a replay's snapshot (``snap.replay``, app/replay.py) in
+            place of the live status; the live panel is then left alone (None: no replays).
     """
 
     def __init__(
-        self, server: viser.ViserServer, loop: SnapshotSource, view: SceneView, panel: Panel, rate_hz: float = 30.0
+        self,
+        server: viser.ViserServer,
+        loop: SnapshotSource,
+        view: SceneView,
+        panel: Panel,
+        rate_hz: float = 30.0,
+        replay_panel: ReplayStatus | None = None,
     ):
         self.server, self.loop, self.view, self.panel = server, loop, view, panel
+        self.replay_panel = replay_panel
         self.period = 1.0 / rate_hz
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="Publisher", daemon=True)
@@ -81,6 +96,7 @@ class Publisher:
         generation = -1
         error_seq = 0
         world_version: int | None = None
+        source = 0  # the replay shown (its ReplayFrame.ident), 0 for the live loop
         window_start = time.perf_counter()
         window_frames = 0
         last_plot = 0.0
@@ -90,11 +106,18 @@ class Publisher:
             try:
                 display = self.panel.display
                 self.view.set_robot(snap.robot, display.light_geometry)
-                new_setup = snap.generation != generation
+                # A replay's snapshots (snap.replay) are drawn like the loop's; their status goes to
+                # the replay panel, and the live panel's widgets are left as the live loop has them.
+                live = snap.replay is None or self.replay_panel is None
+                new_setup = snap.generation != generation  # a replay's generation is its -ident
                 if new_setup:
                     generation = snap.generation
-                    self.panel.sync_to(snap)
-                if snap.controls.world_version != world_version:
+                    if live:
+                        self.panel.sync_to(snap)
+                if (0 if snap.replay is None else snap.replay.ident) != source:
+                    source = 0 if snap.replay is None else snap.replay.ident
+                    error_seq = snap.error_seq  # the other source's errors are not news
+                if live and snap.controls.world_version != world_version:
                     world_version = snap.controls.world_version
                     self.panel.refresh_obstacles(snap.controls)
                 fresh = self.last_published is None or snap.seq != self.last_published.seq
@@ -105,22 +128,26 @@ class Publisher:
                     continue
                 if fresh or self._display_dirty.is_set() or new_setup:
                     self._display_dirty.clear()
-                    self.view.selected = self.panel.selected.value
+                    self.view.selected = self.panel.selected.value if live else None
                     with self.server.atomic():
                         self.view.sync_obstacles(snap.obstacles, snap.controls, rebuild=new_setup)
                         self.view.update(snap.state, display, snap.params.d0)
-                        self.panel.show_status(snap, self.display_hz, t0, self.loop.running)
-                        self.panel.show_execution(snap)
+                        if live:
+                            self.panel.show_status(snap, self.display_hz, t0, self.loop.running)
+                            self.panel.show_execution(snap)
+                        if self.replay_panel is not None:
+                            self.replay_panel.show(snap)
                     self.last_published = snap
                     self.frames += 1
-                if t0 - last_plot > PLOT_PERIOD:
+                if t0 - last_plot > PLOT_PERIOD and live:
                     last_plot = t0
                     self.panel.show_plot(t0)
                     self.panel.reconcile(snap, t0)
                 if snap.error_seq != error_seq:
                     error_seq = snap.error_seq
-                    self.panel.sync_to(snap)  # a failed switch: the dropdowns show what still runs
-                    self._notify_all("elastic strip", snap.error or "")
+                    if live:
+                        self.panel.sync_to(snap)  # a failed switch: the dropdowns show what still runs
+                    self._notify_all("elastic strip" if live else "replay", snap.error or "")
             except Exception as exc:  # noqa: BLE001 - the display must keep going whatever a frame hit
                 self.errors += 1
                 self._log_error(exc, t0)

@@ -21,12 +21,16 @@ from pathlib import Path
 
 import viser
 
+from estrip_core import ResultReplay, load_result, load_scene
+
 from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
 from .loop import StripLoop
 from .panel import Panel
 from .publisher import Publisher
+from .replay import Feed
+from .replay_panel import ReplayPanel
 from .setups import build_setup, initial_scene
 from .snapshot import LoopSnapshot
 from .watchdog import StalledClientWatchdog, abort_all
@@ -49,6 +53,9 @@ class AppConfig:
         animate: play the scene's scripted obstacle motion from the start.
         stall_timeout_s: a client whose unsent data has not shrunk for this long [s] has
             stopped reading; its connection is closed (app/watchdog.py).
+        replay: a result file of ``estrip run`` to show first, step by step (app/replay.py); the
+            live strip then runs its scene (or ``scene``) once the replay is closed. With it,
+            ``scene`` is also the scene the result was run from (for a result without its own).
     """
 
     host: str = "127.0.0.1"
@@ -60,6 +67,7 @@ class AppConfig:
     display_hz: float = 30.0
     animate: bool = True
     stall_timeout_s: float = 20.0
+    replay: str | Path | None = None
 
 
 class EstripApp:
@@ -74,6 +82,8 @@ class EstripApp:
         self.view: SceneView | None = None
         self.inbox: Inbox | None = None
         self.watchdog: StalledClientWatchdog | None = None
+        self.feed: Feed | None = None
+        self.replay_panel: ReplayPanel | None = None
 
     @property
     def port(self) -> int:
@@ -87,7 +97,11 @@ class EstripApp:
 
     def start(self) -> EstripApp:
         """Load the scene (raises EstripError for a bad one, before anything listens), then serve."""
-        scene = initial_scene(self.config.scene, self.config.robot)
+        replay = self._replay()
+        if replay is not None and self.config.robot is None:
+            scene = replay.scene  # back to live: the scene just watched
+        else:
+            scene = initial_scene(self.config.scene, self.config.robot)
         install_malformed_client_filter()
         setup = build_setup(scene)
         inbox = self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
@@ -102,13 +116,30 @@ class EstripApp:
 
         # Callbacks are handed out here, once: widgets and gizmos -> the panel's callbacks -> the Inbox.
         panel = self.panel = Panel(server, inbox, latest, self._display_changed, display)
-        view = self.view = SceneView(server, on_drag=panel.on_drag, on_click=panel.select)
-        publisher = self.publisher = Publisher(server, loop, view, panel, rate_hz=self.config.display_hz)
+        # The publisher shows the feed: the loop's snapshots, or a replay's (app/replay.py), whose
+        # gizmos refuse drags; the replay panel opens and plays replays.
+        feed = self.feed = Feed(loop)
+        feed.set_live_drag(panel.on_drag)
+        view = self.view = SceneView(server, on_drag=feed.on_drag, on_click=panel.select)
+        self.replay_panel = ReplayPanel(server, feed, panel)
+        publisher = self.publisher = Publisher(
+            server, feed, view, panel, rate_hz=self.config.display_hz, replay_panel=self.replay_panel
+        )
         self.watchdog = StalledClientWatchdog(server, self.config.stall_timeout_s).start()
+        if replay is not None:
+            feed.open(replay, Path(self.config.replay or "").name)  # pauses the loop until "back to live"
         loop.start()
         publisher.start()
         log.info("serving %s on %s", scene.name, self.url)
         return self
+
+    def _replay(self) -> ResultReplay | None:
+        """The result file to show first (``config.replay``), read and checked before anything
+        listens (EstripError for a bad one); None without one."""
+        if self.config.replay is None:
+            return None
+        scene = load_scene(self.config.scene) if self.config.scene is not None else None
+        return ResultReplay(load_result(self.config.replay, scene=scene))
 
     def _display_changed(self, display: Display) -> None:
         if self.publisher is not None:
@@ -137,6 +168,8 @@ class EstripApp:
         """Stop the publisher, the loop and the server (well within 2 s)."""
         if self.publisher is not None:
             self.publisher.stop()
+        if self.feed is not None:
+            self.feed.stop()
         if self.loop is not None:
             self.loop.stop()
         if self.watchdog is not None:

@@ -9,10 +9,14 @@ the panel's status never need to look anywhere else.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from estrip_core import Obstacle, Robot, Scene, StripParams, StripState
 
 from .inbox import Controls
+
+if TYPE_CHECKING:
+    from .replay import ReplayFrame
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,8 @@ class LoopSnapshot:
         insertions, removals: configurations inserted and removed since the setup was adopted.
         at_goal: whether the robot has reached the goal.
         speed: execution speed [joint-space path length per second].
+        replay: for a step of a replayed result file (app/replay.py), which step and how it
+            plays; None for the live loop's updates.
     """
 
     seq: int
@@ -57,6 +63,7 @@ class LoopSnapshot:
     error_time: float = 0.0
     at_goal: bool = False
     speed: float = 0.0
+    replay: ReplayFrame | None = None
 
     @property
     def params(self) -> StripParams:

@@ -9,6 +9,16 @@ from .errors import EstripError, ParameterError, RobotError, SceneError
 from .obstacles import Obstacle, ObstacleSet
 from .params import StripParams
 from .plan import PlannedPath
+from .results import (
+    ResultError,
+    ResultReplay,
+    ResultStep,
+    RunResult,
+    decode_result,
+    load_result,
+    parse_result,
+    shipped_results,
+)
 from .robot import Robot, default_plan, load_robot, robot_names
 from .runner import run_scene
 from .scene import Scene, load_scene, parse_scene, shipped_scenes
@@ -25,8 +35,12 @@ __all__ = [
     "ParameterError",
     "PlannedPath",
     "PlannerStatus",
+    "ResultError",
+    "ResultReplay",
+    "ResultStep",
     "Robot",
     "RobotError",
+    "RunResult",
     "Scene",
     "SceneError",
     "Status",
@@ -35,12 +49,16 @@ __all__ = [
     "Task",
     "TaskMode",
     "TaskSpec",
+    "decode_result",
     "default_plan",
+    "load_result",
     "load_robot",
     "load_scene",
+    "parse_result",
     "parse_scene",
     "robot_names",
     "run_scene",
+    "shipped_results",
     "shipped_scenes",
 ]
 

@@ -1,4 +1,5 @@
-"""The ``estrip`` command: ``estrip robots``, ``estrip run SCENE [--out RESULT]``, ``estrip bench``."""
+"""The ``estrip`` command: ``estrip robots``, ``estrip run SCENE [--out RESULT]``, ``estrip bench``,
+``estrip plot RESULT --out FILE.png|svg``."""
 
 from __future__ import annotations
 
@@ -28,8 +29,8 @@ class _Progress:
         self.stream.flush()
 
 
-def write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that ``path`` is either its old self or the whole new file.
+def write_atomically(path: Path, text: str | bytes) -> None:
+    """Write ``text`` (a str as UTF-8, or bytes) to ``path``: either its old self or the whole new file.
 
     The text goes to a temporary file beside it, which then replaces it (one rename): an
     interrupted run (Ctrl-C, a full disk, a kill) never leaves a truncated result file.
@@ -39,8 +40,8 @@ def write_atomically(path: Path, text: str) -> None:
     """
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
+        with open(tmp, "wb") as f:
+            f.write(text.encode("utf-8") if isinstance(text, str) else text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -106,6 +107,22 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import FORMATS, figure_bytes, scene_d0
+    from .results import parse_result, read_result_file
+
+    out = Path(args.out)
+    fmt = FORMATS.get(out.suffix.lower())
+    if fmt is None:
+        raise EstripError(f"--out must end in {' or '.join(FORMATS)}, got {str(out)!r}")
+    path = Path(args.result)
+    doc = read_result_file(path)
+    result = parse_result(doc, name=path.stem, base_dir=path.parent, read_scene=False)  # no robot needed
+    write_atomically(out, figure_bytes(result, fmt, d0=scene_d0(doc)))
+    print(f"{result.name}: {len(result.steps)} steps plotted to {out}")
+    return 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -129,6 +146,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--quick", action="store_true", help="only the smallest case (smoke test)")
     bench.set_defaults(func=_cmd_bench)
+    plot = sub.add_parser("plot", help="draw a result file: min clearance, configurations, update time, status")
+    plot.add_argument("result", help="result file (JSON) of 'estrip run'")
+    plot.add_argument("--out", required=True, help="figure file to write: .png or .svg")
+    plot.set_defaults(func=_cmd_plot)
     return parser
 
 

@@ -110,4 +110,8 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
             "task_suspended_steps": sum(s["status"] == Status.TASK_SUSPENDED for s in steps),
             "reached_goal": reached if scene.execute_speed > 0 else None,
         },
+        # Additive (DESIGN's contract grows by adding keys): the scene the run came from, in the
+        # scene file format, its files as absolute paths, so that a replay can draw the obstacles'
+        # shapes and certify each step's hulls again (estrip_core.results).
+        "scene": scene.to_dict(),
     }
