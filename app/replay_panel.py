@@ -142,7 +142,9 @@ class ReplayPanel:
             self.upload.on_upload(self._on_upload)
             self.badge = gui.add_html("", visible=False)
             self.metrics = gui.add_markdown("", visible=False)
-            self.step = gui.add_slider("step", min=0, max=1, step=1, initial_value=0, visible=False)
+            # Float-valued (a client's NaN reaches the callback, which refuses it, instead of failing
+            # inside viser's int conversion); a step is its whole number.
+            self.step = gui.add_slider("step", min=0.0, max=1.0, step=1.0, initial_value=0.0, visible=False)
             self.step.on_update(self._on_step)
             self.play = gui.add_button("play replay", visible=False)
             self.play.on_click(self._on_play)
@@ -181,6 +183,7 @@ class ReplayPanel:
             )
             self.back = gui.add_button("back to live", visible=False)
             self.back.on_click(lambda e: self.feed.close())
+        self._cap_uploads()
         self._live_order = self.folder.order
         self._replay_widgets: tuple[Any, ...] = (
             self.badge,
@@ -236,6 +239,42 @@ class ReplayPanel:
         stem = PurePath(name).stem or "upload"
         self.open(lambda: parse_result(decode_result(bytes(content), name), name=stem), name, event.client)
 
+    def _cap_uploads(self) -> None:
+        """Stop buffering an upload to the result button once it declares or sends more than
+        :data:`MAX_UPLOAD_BYTES` (viser would otherwise hold a file of any size in memory before
+        the callback sees it). Handlers run after viser's own for the same message, in order on its
+        event loop; they use viser's transfer table (internal: pinned with viser 1.1.x), and
+        ``_on_upload`` checks the size again whatever they did."""
+        gui = self.server.gui
+        transfers = gui._current_file_upload_states
+        button = self.upload._impl.uuid
+        ws = gui._websock_interface
+
+        def refuse(client_id: Any, transfer: str, size: float) -> None:
+            state = transfers.pop(transfer, None)
+            if state is None:
+                return
+            log.info("refusing an upload of %.1f MiB (%s)", size / 2**20, quoted(state.get("filename")))
+            client = self.server.get_clients().get(client_id)
+            Panel.tell(
+                client,
+                "cannot open the result",
+                f"{size / 2**20:.1f} MiB, more than a result upload may have ({MAX_UPLOAD_BYTES // 2**20} MiB)",
+            )
+
+        def on_start(client_id: Any, message: viser._messages.FileTransferStartUpload) -> None:
+            if message.source_component_uuid == button and message.size_bytes > MAX_UPLOAD_BYTES:
+                refuse(client_id, message.transfer_uuid, message.size_bytes)
+
+        def on_part(client_id: Any, message: viser._messages.FileTransferPart) -> None:
+            state = transfers.get(message.transfer_uuid)
+            if state is not None and message.source_component_uuid == button:
+                if state["transferred_bytes"] > MAX_UPLOAD_BYTES:  # more than it declared
+                    refuse(client_id, message.transfer_uuid, state["transferred_bytes"])
+
+        ws.register_handler(viser._messages.FileTransferStartUpload, on_start)
+        ws.register_handler(viser._messages.FileTransferPart, on_part)
+
     # -- the timeline ----------------------------------------------------------------------------
     def _on_step(self, event: viser.GuiEvent) -> None:
         if event.client is None:
@@ -247,7 +286,7 @@ class ReplayPanel:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
         if not ok or not 0 <= value <= replay.n_steps - 1:
             Panel.tell(event.client, "step not changed", f"the step must be a number in [0, {replay.n_steps - 1}]")
-            show_value(self.step, replay.latest.replay.index if replay.latest.replay else 0)
+            show_value(self.step, float(replay.latest.replay.index if replay.latest.replay else 0))
             return
         replay.inbox.seek(int(round(value)))
 
@@ -282,7 +321,7 @@ class ReplayPanel:
         self.badge.content = replay_badge(frame)
         self.metrics.content = replay_markdown(snap, frame)
         if self.step.value != frame.index:
-            show_value(self.step, frame.index)
+            show_value(self.step, float(frame.index))
         label = "pause replay" if frame.playing else "play replay"
         if self.play.label != label:
             self.play.label = label
@@ -297,7 +336,7 @@ class ReplayPanel:
         self.live.show_live(not on)
         self.folder.order = REPLAY_ORDER if on else self._live_order  # on top while a replay is open
         if frame is not None:
-            self.step.max = max(frame.n_steps - 1, 1)
+            self.step.max = float(max(frame.n_steps - 1, 1))
             self.plot.scales = plot_scales(frame)
             self.plot.data = plot_data(frame)
             self._plotted = (frame.ident, frame.index)

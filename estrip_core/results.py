@@ -40,6 +40,10 @@ from .strip import StripState
 MAX_RESULT_BYTES = 128 * 1024 * 1024
 
 
+#: Joint values [m, rad] and obstacle positions [m] at most this large (a scene's own limit on lengths).
+LIMIT = 1e3
+
+
 class ResultError(EstripError):
     """A result file (or document) that is unreadable or malformed; the message names the key."""
 
@@ -152,8 +156,9 @@ def _optional_number(key: str, v: Any) -> float | None:
     return None if v is None else _number(key, v)
 
 
-def _array(key: str, v: Any, shape: tuple[int | None, ...]) -> np.ndarray:
-    """A list (of lists) of finite numbers of ``shape`` (None: any length >= 1) as a float array."""
+def _array(key: str, v: Any, shape: tuple[int | None, ...], limit: float = LIMIT) -> np.ndarray:
+    """A list (of lists) of finite numbers of ``shape`` (None: any length >= 1), each at most
+    ``limit`` in magnitude, as a float array."""
     what = f"a list of {shape[-1]} numbers" if len(shape) == 1 else f"a list of lists of {shape[-1]} numbers"
     if not isinstance(v, list):
         raise ResultError(f"{key} must be {what}, got {type(v).__name__}")
@@ -169,6 +174,8 @@ def _array(key: str, v: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     a = a.astype(float)
     if not np.all(np.isfinite(a)):
         raise ResultError(f"{key} must hold finite numbers (no NaN or infinity)")
+    if np.max(np.abs(a)) > limit:
+        raise ResultError(f"{key} must hold numbers of at most {limit:g} in magnitude, got {np.max(np.abs(a)):.3g}")
     return _frozen(a)
 
 
