@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from estrip_app.server import AppConfig, EstripApp
+from estrip_core import shipped_results
 from estrip_core.obstacles import wxyz_to_matrix
 
 CHROMIUM = os.environ.get("ESTRIP_CHROMIUM", "/usr/bin/chromium")
@@ -175,3 +176,66 @@ def test_gizmo_dragged_with_the_mouse_deforms_the_strip(app, page):
     _wait(lambda: app.loop.latest.state.joint_positions[:, :, 1].min() < plan_y - 0.03, 10)
     assert app.loop.latest.state.valid
     _shot(page, "dragged")
+
+
+@pytest.fixture
+def replay_app():
+    a = EstripApp(
+        AppConfig(port=0, light_geometry=True, animate=False, replay=str(shipped_results()["crossing"]))
+    ).start()
+    assert a.wait_ready(20)
+    yield a
+    a.stop()
+
+
+def _open(browser, app):
+    pg = browser.new_page(viewport=VIEWPORT)
+    pg.goto(app.url)
+    _wait(lambda: len(app.server.get_clients()) == 1, 30)
+    client = next(iter(app.server.get_clients().values()))
+    _wait(lambda: client.camera.image_width == VIEWPORT["width"], 30)
+    time.sleep(3.0)
+    return pg
+
+
+def test_a_replay_shows_the_strip_and_the_timeline(browser, replay_app):
+    app = replay_app
+    page = _open(browser, app)
+    try:
+        feed = app.feed
+        feed.replay.inbox.seek(20)
+        _wait(lambda: feed.latest.replay.index == 20 and app.publisher.last_published.replay.index == 20, 10)
+        shot = _shot(page, "replay")
+        view = shot[:, :600]
+        green = (view[:, :, 1] > view[:, :, 0] + 30) & (view[:, :, 1] > view[:, :, 2] + 20)
+        assert green.sum() > 1000, "no strip drawn"
+        badge = page.locator('[data-step="20"]')
+        assert badge.count() == 1 and "REPLAY" in badge.inner_text()
+        track = page.locator(f'[id="{app.replay_panel.step._impl.uuid}"]')
+        assert track.is_visible()
+        box = track.bounding_box()
+        assert box is not None and box["x"] > 600  # in the panel, beside the 3D view
+        assert page.get_by_text("play replay").is_visible() and page.get_by_text("back to live").is_visible()
+        assert not page.get_by_text("k_c contraction").is_visible()  # the live folders are hidden
+        # A click on the timeline in the page seeks there on the server.
+        n = feed.replay.n_steps
+        page.mouse.click(box["x"] + 0.75 * box["width"], box["y"] + box["height"] / 2)
+        _wait(lambda: abs(feed.latest.replay.index - 0.75 * (n - 1)) <= 0.1 * n, 10)
+        _shot(page, "replay_seek")
+    finally:
+        page.close()
+
+
+def test_the_live_app_opens_a_shipped_replay_and_goes_back(browser, app, page):
+    # The Replay folder is below the live ones; the live status above it changes height now and
+    # then, so the input is scrolled to by hand and clicked where it is (not "when stable").
+    dropdown = page.locator(f'[id="{app.replay_panel.shipped._impl.uuid}"]')
+    dropdown.evaluate("e => e.scrollIntoView({block: 'center'})")
+    dropdown.click(force=True)
+    page.get_by_role("option", name="execute_moving").click(force=True)
+    _wait(lambda: app.feed.replay is not None and app.feed.replay.label == "execute_moving", 20)
+    _wait(lambda: page.locator('[data-step="0"]').count() == 1, 20)
+    _shot(page, "replay_opened")
+    page.get_by_text("back to live").click(force=True)
+    _wait(lambda: app.feed.replay is None and not app.loop.paused, 10)
+    _wait(lambda: page.get_by_text("k_c contraction").is_visible(), 10)
