@@ -33,7 +33,7 @@ def parse_args(argv: list[str] | None) -> AppConfig:
         "--replay",
         default=None,
         metavar="RESULT",
-        help="show a result file of 'estrip run' step by step (with --scene: the scene it was run from)",
+        help="show a result file of 'estrip run' step by step (--scene: the scene it was run from, for an older file)",
     )
     a = p.parse_args(argv)
     if not 0 <= a.port <= 65535:

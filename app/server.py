@@ -54,8 +54,9 @@ class AppConfig:
         stall_timeout_s: a client whose unsent data has not shrunk for this long [s] has
             stopped reading; its connection is closed (app/watchdog.py).
         replay: a result file of ``estrip run`` to show first, step by step (app/replay.py); the
-            live strip then runs its scene (or ``scene``) once the replay is closed. With it,
-            ``scene`` is also the scene the result was run from (for a result without its own).
+            live strip runs its scene once the replay is closed. With it, ``scene`` is the scene
+            the result was run from, used in place of the one the file carries (a result written
+            before results carried their scene needs it).
     """
 
     host: str = "127.0.0.1"

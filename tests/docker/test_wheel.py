@@ -47,6 +47,8 @@ def test_wheel_ships_the_scenes_and_shipped_scenes_finds_them(tmp_path):
             assert z.read(f"estrip_core/scenes/{scene}") == (ROOT / "static" / "scenes" / scene).read_bytes()
         packaged = sorted(n.split("/")[-1] for n in names if n.startswith("estrip_core/environments/"))
         assert packaged == environments and environments
+        replays = sorted(p.name for p in (ROOT / "static" / "replays").glob("*.json"))
+        assert replays and sorted(n.split("/")[-1] for n in names if n.startswith("estrip_core/replays/")) == replays
         dist_info = wheel.name.split("-py")[0] + ".dist-info"
         assert {n.split("/")[0] for n in names} == {"estrip_core", "estrip_app", dist_info}
         app_sources = sorted(p.name for p in (ROOT / "app").glob("*.py"))
@@ -79,3 +81,26 @@ def test_wheel_ships_the_scenes_and_shipped_scenes_finds_them(tmp_path):
     assert files and all(Path(f).parent == site / "estrip_core" / "environments" for f in files), files
     assert Path(app_main) == site / "estrip_app" / "main.py"
     assert no_app, "a top-level 'app' package is importable beside the wheel's"
+
+    # The shipped results (for the app's replay) load from the wheel, the files their scenes
+    # name (../environments/...) from the environments packaged beside them, and replay.
+    probe = (
+        "import json, estrip_core as e; rs = {n: e.load_result(p) for n, p in e.shipped_results().items()}; "
+        "print(json.dumps({n: [str(e.shipped_results()[n]), e.ResultReplay(r).state(0).n_configs, "
+        "[o.geometry.source for o in r.scene.obstacles if o.geometry]] for n, r in rs.items()}))"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(site)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    loaded = json.loads(run.stdout.strip().splitlines()[-1])
+    assert sorted(f"{n}.json" for n in loaded) == replays
+    for path, n_configs, files in loaded.values():
+        assert Path(path).parent == site / "estrip_core" / "replays" and n_configs >= 1
+        assert all(Path(f).parent == site / "estrip_core" / "environments" for f in files), files
+    assert any(files for _, _, files in loaded.values()), "no shipped result names a file"
