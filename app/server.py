@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
 from .loop import StripLoop
+from .memory import MemoryKeeper, limit_arenas
 from .panel import Panel
 from .publisher import Publisher
 from .replay import Feed
@@ -85,6 +87,7 @@ class EstripApp:
         self.watchdog: StalledClientWatchdog | None = None
         self.feed: Feed | None = None
         self.replay_panel: ReplayPanel | None = None
+        self.memory: MemoryKeeper | None = None
 
     @property
     def port(self) -> int:
@@ -103,6 +106,7 @@ class EstripApp:
             scene = replay.scene  # back to live: the scene just watched
         else:
             scene = initial_scene(self.config.scene, self.config.robot)
+        limit_arenas()  # before the threads: memory stays flat over days (app/memory.py)
         install_malformed_client_filter()
         setup = build_setup(scene)
         inbox = self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
@@ -127,6 +131,7 @@ class EstripApp:
             server, feed, view, panel, rate_hz=self.config.display_hz, replay_panel=self.replay_panel
         )
         self.watchdog = StalledClientWatchdog(server, self.config.stall_timeout_s).start()
+        self.memory = MemoryKeeper(call=self._on_event_loop).start()
         if replay is not None:
             feed.open(replay, Path(self.config.replay or "").name)  # pauses the loop until "back to live"
         loop.start()
@@ -141,6 +146,13 @@ class EstripApp:
             return None
         scene = load_scene(self.config.scene) if self.config.scene is not None else None
         return ResultReplay(load_result(self.config.replay, scene=scene))
+
+    def _on_event_loop(self, fn: Callable[[], object]) -> None:
+        """Run ``fn`` on viser's event loop thread (its private loop: see app/watchdog.py)."""
+        loop = None if self.server is None else self.server._websock_server._background_event_loop
+        if loop is None:
+            raise RuntimeError("viser's event loop is not running")
+        loop.call_soon_threadsafe(fn)  # RuntimeError once it has closed
 
     def _display_changed(self, display: Display) -> None:
         if self.publisher is not None:
@@ -175,6 +187,8 @@ class EstripApp:
             self.loop.stop()
         if self.watchdog is not None:
             self.watchdog.stop()
+        if self.memory is not None:
+            self.memory.stop()
         if self.server is not None:
             abort_all(self.server)  # a client that does not read would hold up the close handshake
             self.server.stop()

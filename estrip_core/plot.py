@@ -64,12 +64,22 @@ def _spans(t: np.ndarray, on: np.ndarray) -> list[tuple[float, float]]:
     return spans
 
 
-def figure_bytes(result: RunResult, fmt: str, d0: float | None = None) -> bytes:
+def scene_name(doc: Any) -> str | None:
+    """The name of the scene a result document carries, or None."""
+    try:
+        name = doc["scene"]["name"]
+    except (KeyError, TypeError):
+        return None
+    return name if isinstance(name, str) and name else None
+
+
+def figure_bytes(result: RunResult, fmt: str, d0: float | None = None, title: str | None = None) -> bytes:
     """The figure of ``result`` as a PNG or SVG file's bytes.
 
     Args:
         fmt: ``"png"`` or ``"svg"``.
         d0: the influence distance [m], drawn as a dashed line in the clearance panel (None: not drawn).
+        title: what the run is called in the figure's title (None: the result's name).
 
     Raises:
         EstripError: matplotlib is not installed.
@@ -86,7 +96,7 @@ def figure_bytes(result: RunResult, fmt: str, d0: float | None = None) -> bytes:
     summary = result.summary
     valid = np.mean([s.valid for s in result.steps])
     fig.suptitle(
-        f"{result.name}: {result.robot_label}, {len(t)} steps, valid {100 * valid:.1f} %"
+        f"{(title or result.name)[:60]}: {result.robot_label}, {len(t)} steps, valid {100 * valid:.1f} %"
         + (f", {summary['updates']} updates" if isinstance(summary.get("updates"), int) else "")
     )
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from .errors import EstripError, SceneError, shown
-from .joints import gripper_joints
+from .joints import default_locked
 from .meshes import load_mesh, load_points, points_geometry
 from .obstacles import SHAPES, Obstacle
 from .params import StripParams
@@ -119,7 +119,7 @@ class Scene:
             robot: the scene's robot, already loaded (None: ``load_robot(self.robot)``).
         """
         robot = robot if robot is not None else load_robot(self.robot)
-        held = dict.fromkeys([*gripper_joints(robot), *self.locked_joints])  # the fingers are always held
+        held = dict.fromkeys([*default_locked(robot, self.path), *self.locked_joints])  # still fingers are held
         return ElasticStrip(
             robot, self.path, self.n_configs, self.params, task=self.task.build(robot), locked_joints=list(held)
         )
@@ -133,15 +133,15 @@ class Scene:
             if o.shape == "box":
                 d["size"] = o.size.tolist()
             elif o.shape == "mesh":
-                d["file"] = o.geometry.source
+                d["file"] = o.mesh_or_cloud.source
                 d["scale"] = o.scale.tolist()
             else:
                 d["radius"] = o.radius
             if o.shape == "points":
-                if o.geometry.source == "inline":
-                    d["points"] = o.geometry.vertices.tolist()
+                if o.mesh_or_cloud.source == "inline":
+                    d["points"] = o.mesh_or_cloud.vertices.tolist()
                 else:
-                    d["file"] = o.geometry.source
+                    d["file"] = o.mesh_or_cloud.source
             if o.shape in ("capsule", "cylinder"):
                 d["length"] = o.length
             d["position"] = o.position.tolist()

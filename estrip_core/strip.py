@@ -118,8 +118,19 @@ class StripState:
         return len(self.configurations)
 
 
+#: A configuration keeps its inertia until it has moved this much in some joint [rad or m].
+INERTIA_TOLERANCE = 0.05
+
 #: Fraction of an uncertifiable deformation step tried before the previous strip is kept.
 BACKTRACK = 0.1
+
+#: Rounds of putting back the configurations around failing pairs (a partial deformation).
+PARTIAL_ROUNDS = 2
+
+#: How a configuration's trust (the fraction of its displacement it takes) falls when a partial
+#: deformation puts it back, and grows again when it moves certified; below the least value it is
+#: 0 (the configuration stays put) until it is tried again, every TRUST_RETRY updates.
+TRUST_FALL, TRUST_GROWTH, TRUST_LEAST, TRUST_RETRY = 0.5, 1.25, 1.0 / 32.0, 16
 
 #: Planner paths kept as candidate routes.
 KEPT_PATHS = 3
@@ -180,6 +191,7 @@ class _Reference:
     spacing: np.ndarray  # (n-1, J) d_j^i of the unmodified trajectory (the route) [m]
     task: TaskReference  # planned configurations (n, nq) and the planned task there
     u: np.ndarray  # (n,) the configurations' plan parameters
+    posture: np.ndarray  # (n, nq) where the posture potential pulls (§2.7), before the task's posture
 
 
 @dataclass
@@ -236,7 +248,7 @@ class ElasticStrip:
         self.params = params if params is not None else StripParams(min_configs=n_configs)
         self.task = task if isinstance(task, Task) else Task.build(robot, task or "free")
         self.n_initial = int(n_configs)
-        self.locked = locked_mask(robot, locked_joints)
+        self.locked = locked_mask(robot, self.plan.waypoints, locked_joints)
         """Joints that never move, shape (nq,) bool."""
         model = robot.model
         self.certifier = Certifier(robot, capacity=max(2 * n_configs, 16))
@@ -295,6 +307,8 @@ class ElasticStrip:
         self._cert: Certificate | None = cert  # the last adopted certificate (its exact distances anchor the next)
         self._connected: np.ndarray | None = None if cert is None else cert.connected  # its pairs
         self._valid = False  # whether the current strip was certified by the last update
+        self._trust = np.ones(len(Q))  # fraction of its displacement each configuration takes
+        self._M_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (r, where computed, A(q))
         self._ref_cache: tuple[Route, bytes, _Reference] | None = None
         if route.origin == RouteOrigin.PLAN and route.path is self.plan:
             self.servo.reset(route.plan_parameter(r))
@@ -312,10 +326,14 @@ class ElasticStrip:
             q = self.plan.at(u)
             kin = self._plan_kin.compute(q, jacobians=False)
             task = self.servo.reference(q, kin)
+            posture = q
             if self.route.path is not self.plan:
-                kin = self._plan_kin.compute(self.route.path.at(r), jacobians=False)
+                q_route = self.route.path.at(r)
+                kin = self._plan_kin.compute(q_route, jacobians=False)
+                if self.task.mode == "free":  # free of a task, the strip keeps its own route's shape
+                    posture = q_route
             spacing = forces.plan_spacing(self._control_points(kin))
-            self._ref_cache = (self.route, key, _Reference(spacing, task, u))
+            self._ref_cache = (self.route, key, _Reference(spacing, task, u, posture))
         return self._ref_cache[2]
 
     def _plan_spacing(self, r: np.ndarray) -> np.ndarray:
@@ -394,19 +412,27 @@ class ElasticStrip:
         if p.route_share <= 0.0 or np.array_equal(cert.Q[0], cert.Q[-1]):  # off, or at the goal
             return cert
         self.credit.share = p.route_share
-        active, clear = self._cost(cert, world, p) if cert.valid else (np.inf, -np.inf)
+        # The pre-checks compare lengths with the strip's cost as the last evaluation had it
+        # (one update old, no distances computed for it); a switch compares the real costs.
+        span = np.inf
+        if cert.valid:
+            ev = self._eval
+            span = length(cert.Q)
+            if ev is not None and ev.clearance is not None and len(ev.Q) > 1:
+                span = max(span, route_cost(ev.Q, ev.clearance.min(axis=2), ev.d0))
         # In turn; a background search only when no other kind is due this update.
         kinds = ("plan", "shortcut", *(f"path{k}" for k in range(len(self._paths))))
         order = [kinds[(self._turn + k) % len(kinds)] for k in range(len(kinds))] + ["explore"]
         for k, kind in enumerate(order):
             family = "path" if kind.startswith("path") else kind
-            if not self._worth(kind, cert, active, p) or not self.credit.affordable(family):
+            if not self._worth(kind, cert, span, p) or not self.credit.affordable(family):
                 continue
             self._turn = (self._turn + min(k, len(kinds) - 1) + 1) % len(kinds)
             t0 = time.perf_counter()
             found = self._candidate(kind, cert, world, p)
             accept = False
             if found is not None:
+                active, clear = self._cost(cert, world, p) if cert.valid else (np.inf, -np.inf)
                 cost, found_clear = self._cost(found.certificate, world, p)
                 found = replace(found, cost=cost)
                 # Never closer to the obstacles than the strip is, or than d0: a route the
@@ -433,7 +459,9 @@ class ElasticStrip:
         return route_cost(cert.Q, d, p.d0), float(d.min())
 
     def _worth(self, kind: str, cert: Certificate, active: float, p: StripParams) -> bool:
-        """Whether a candidate of this kind could pay at all (cheap: lengths, a lower bound of costs)."""
+        """Whether a candidate of this kind could pay at all (cheap: ``active`` is the strip's
+        cost as last evaluated, and candidates are compared by their lengths, which their costs
+        are at least)."""
         q0, goal = cert.Q[0], cert.Q[-1]
         if kind == "shortcut":  # free mode only: a joint-space shortcut does not keep a task between configurations
             return (
@@ -593,7 +621,7 @@ class ElasticStrip:
 
     def _drop(self, keep: np.ndarray) -> None:
         """Keep only the configurations ``keep`` (increasing indices)."""
-        self._Q, self._r, self._born = self._Q[keep], self._r[keep], self._born[keep]
+        self._Q, self._r, self._born, self._trust = self._Q[keep], self._r[keep], self._born[keep], self._trust[keep]
         self._eval, self._connected = None, None
 
     def spine_ends(self) -> tuple[np.ndarray, np.ndarray]:
@@ -651,12 +679,50 @@ class ElasticStrip:
         return ev
 
     def _certified_step(self, dQ: np.ndarray, world: ObstacleSet, p: StripParams) -> tuple[Certificate, bool]:
-        """The certificate of the deformed strip, or of a tenth of the step, or of the previous
-        strip (then ``held``); the deformed one, uncertified, when none is certified."""
+        """The certificate of the deformed strip; else of the deformation where it connects; else
+        of a tenth of the step; else of the previous strip (then ``held``); the deformed one,
+        uncertified, when none is certified.
+
+        The second is the paper's own order (§2.6: each configuration is altered in turn and
+        kept only where its hulls still connect to its neighbours'): the configurations around
+        the pairs that fail go back to where they were, a few rounds, and the rest moves on, so
+        a strip that is blocked in one place keeps deforming everywhere else."""
         Q, r = self._Q, self._r
-        cert = self._certify(np.clip(Q + dQ, self._lower, self._upper), r, world, p)
+        # Each configuration takes the fraction of its displacement it has earned: one that a
+        # partial deformation put back takes less next time (a trust region per configuration),
+        # rather than trying the same failing deformation every update.
+        if self._updates % TRUST_RETRY == 0:
+            self._trust = np.maximum(self._trust, TRUST_LEAST)
+        dQ = dQ * self._trust[:, None]
+        moved = np.clip(Q + dQ, self._lower, self._upper)
+        cert = self._certify(moved, r, world, p)
         if cert.valid:
+            self._trust = np.minimum(self._trust * TRUST_GROWTH, 1.0)  # a still configuration stays still
             return cert, False
+        once = p.replace(insert_rounds=0)
+        step = moved.copy()
+        ok = cert.first if cert.first is not None else self._certify(step, r, world, once).connected
+        reverted = np.zeros(len(Q), dtype=bool)
+        for _ in range(PARTIAL_ROUNDS):
+            bad = np.flatnonzero(~ok)
+            if len(bad) == 0:
+                break
+            revert = np.unique(np.concatenate([bad, bad + 1]))
+            if np.array_equal(step[revert], Q[revert]):
+                break  # what fails does not move: reverting more would not help
+            step[revert] = Q[revert]
+            reverted[revert] = True
+            ok = self._certify(step, r, world, once).connected
+        if not np.array_equal(step, Q):
+            partial = self._certify(step, r, world, p)
+            if partial.valid:
+                self._trust = np.where(
+                    reverted,
+                    np.maximum(self._trust * TRUST_FALL, TRUST_LEAST),
+                    np.minimum(self._trust * TRUST_GROWTH, 1.0),
+                )
+                return partial, False
+        self._trust = np.maximum(self._trust * TRUST_FALL, TRUST_LEAST)
         shorter = self._certify(np.clip(Q + BACKTRACK * dQ, self._lower, self._upper), r, world, p)
         if shorter.valid:
             return shorter, False
@@ -676,7 +742,10 @@ class ElasticStrip:
     ) -> StripState:
         """Adopt ``cert``'s strip, evaluate it for the next update's forces, and say how it stands."""
         self._Q, self._r, self._cert, self._connected = cert.Q, cert.u, cert, cert.connected
-        self._eval = self._evaluate(self._Q, world, p, kin=cert.kin, self_terms=cert.self_distance.capsule)
+        kin = cert.kin if cert.kin.M is not None else replace(cert.kin, M=self._inertia(cert.Q, cert.u))
+        self._eval = self._evaluate(
+            self._Q, world, p, kin=kin, self_terms=cert.self_distance.capsule, ends=(cert.A, cert.B)
+        )
         bubbles = cert.hulls.bubbles()
         valid = cert.valid
         self._valid = valid
@@ -728,12 +797,14 @@ class ElasticStrip:
         kin: KinematicsBatch | None = None,
         reuse: _Evaluation | None = None,
         self_terms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        ends: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> _Evaluation:
         """Kinematics, inertia, obstacle and self distances of strip Q in ``world``.
 
         ``kin``: Q's kinematics with Jacobians, already computed (by the certificate); ``reuse``:
         an evaluation of the same Q in another world, whose Q-only terms are kept. Either saves
-        a kinematics pass per update. ``self_terms``: Q's capsule self-distances, likewise.
+        a kinematics pass per update. ``self_terms``: Q's capsule self-distances, likewise, and
+        ``ends`` its spine ends.
         """
         batch = self.certifier.kin
         if reuse is not None:
@@ -742,7 +813,7 @@ class ElasticStrip:
             kin = batch.compute(Q, jacobians=True, inertia=True)
         elif kin.M is None:
             kin = KinematicsBatch(kin.joint_pos, kin.joint_rot, kin.J, batch.inertia(Q))
-        A, B = self.certifier.spine_ends(kin)
+        A, B = ends if ends is not None else self.certifier.spine_ends(kin)
         if reuse is not None:
             self_d, self_pa, self_pb = reuse.self_d, reuse.self_pa, reuse.self_pb
         elif self_terms is not None:
@@ -755,6 +826,28 @@ class ElasticStrip:
         d = spine_distances(A, B, self._radius, world, p.d0)
         return _Evaluation(Q, world, p.d0, kin, d.clearance, d.normal, d.point, self_d, self_pa, self_pb)
 
+    def _inertia(self, Q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The joint-space inertia A(q) of configurations Q at route parameters r, (n, nv, nv):
+        a configuration that has moved less than ``INERTIA_TOLERANCE`` in every joint since its
+        inertia was computed keeps it (A only shapes the deformation's dynamics, §2.6; the
+        certificate does not depend on it, and a task's null space is exact for any A)."""
+        fresh = np.ones(len(Q), dtype=bool)
+        where = Q.copy()  # the configuration each row's inertia was computed at
+        M = None
+        if self._M_cache is not None:
+            r0, Q0, M0 = self._M_cache
+            old = np.searchsorted(r0, r).clip(0, len(r0) - 1)
+            same = (r0[old] == r) & (np.abs(Q - Q0[old]).max(axis=1) <= INERTIA_TOLERANCE)
+            M = np.empty((len(Q), *M0.shape[1:]))
+            M[same], where[same] = M0[old[same]], Q0[old[same]]
+            fresh = ~same
+        if M is None:
+            M = self.certifier.kin.inertia(Q)
+        elif fresh.any():
+            M[fresh] = self.certifier.kin.inertia(Q[fresh])
+        self._M_cache = (r.copy(), where, M)
+        return M
+
     def _remove_redundant(self, cert: Certificate, p: StripParams) -> tuple[Certificate, int]:
         """Drop configurations whose neighbours' hulls are connected (§2.6); returns the
         certificate of what is kept and how many were removed.
@@ -766,7 +859,9 @@ class ElasticStrip:
         """
         self._updates += 1
         old = np.searchsorted(self._r, cert.u).clip(0, len(self._r) - 1)  # both increasing
-        born = np.where(self._r[old] == cert.u, self._born[old], self._updates)
+        same = self._r[old] == cert.u
+        born = np.where(same, self._born[old], self._updates)
+        self._trust = np.where(same, self._trust[old], 1.0)  # a midpoint starts trusted
         n = len(cert.Q)
         self._born = born
         floor = max(p.min_configs, 2)
@@ -788,6 +883,7 @@ class ElasticStrip:
         keep[chosen] = False
         idx = np.flatnonzero(keep)
         self._born = born[idx]
+        self._trust = self._trust[idx]
         # A new pair (k-1, k+1) was certified above; every other pair keeps its answer.
         adjacent = np.diff(idx) == 1
         return cert.take(idx, np.where(adjacent, cert.connected[idx[:-1]], True)), n - len(idx)
@@ -840,16 +936,16 @@ class ElasticStrip:
         """
         Q, kin = ev.Q, ev.kin
         n = len(Q)
-        nv = kin.J.shape[2]
-        torque, K = np.zeros((n, nv)), np.zeros((n, nv, nv))
         J, support = kin.J, self._support
+        assert J is not None  # the evaluation computes the Jacobians
+        nv = J.shape[2]
+        torque, K = np.zeros((n, nv)), np.zeros((n, nv, nv))
         ref = self._reference(r)
         # Internal contraction forces at the joint frame origins (§2.5).
         P = self._control_points(kin)
-        F_int = forces.contraction_force(P, ref.spacing, p.k_c)
-        forces.add_contraction(torque, K, J, support, P, self._control_joint, F_int, p.k_c)
+        forces.add_contraction_forces(torque, K, J, support, P, self._control_joint, ref.spacing, p.k_c)
         # External repulsive forces at each spine's closest point to each obstacle (§2.5).
-        if ev.clearance is not None:
+        if ev.clearance is not None and ev.point is not None and ev.normal is not None:
             rows = (ev.point.reshape(n, -1, 3), ev.normal.reshape(n, -1, 3), ev.clearance.reshape(n, -1))
             joints = np.repeat(self._spine_joint, ev.clearance.shape[2])
             forces.add_repulsion(torque, K, J, support, *rows, joints, p.k_r, p.d0)
@@ -859,12 +955,12 @@ class ElasticStrip:
             d0 = np.where(self._repel, np.minimum(p.d0_self, self._self_d0_cap), -np.inf)
             a, b = self._spine_joint[self._self.pairs[:, 0]], self._spine_joint[self._self.pairs[:, 1]]
             forces.add_self_repulsion(torque, K, J, support, ev.self_pa, ev.self_pb, ev.self_d, a, b, p.k_r, d0)
-        torque += forces.joint_limit_torque(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
-        K += forces.joint_limit_stiffness(Q, self._lower, self._upper, p.k_limit, p.limit_margin)
-        if p.k_posture > 0:  # the posture potential of §2.7, V = k/2 |q_des - q|^2
-            torque += forces.posture_torque(Q, self.servo.desired_posture(ref.task.q), p.k_posture)
-            K += p.k_posture * np.eye(Q.shape[1])[None]
-        dQ = forces.joint_displacement(kin.M, K, torque, p.step, p.max_step)
+        # The joint-limit potential and the posture potential of §2.7 (V = k/2 |q_des - q|^2),
+        # then the step through the dynamic model, in one compiled call.
+        dQ = forces.potentials_and_step(
+            Q, self._lower, self._upper, p.k_limit, p.limit_margin, self.servo.desired_posture(ref.posture),
+            p.k_posture, kin.M, K, torque, p.step, p.max_step,
+        )  # fmt: skip
         dQ = self.servo.task_consistent(kin, Q, ref.u, ref.task, dQ, ev.world, ev.nearest, p)
         dQ[0] = dQ[-1] = 0.0  # start and goal are held
         return dQ

@@ -16,8 +16,11 @@ Pass criteria (``SoakReport.failures`` lists each one missed):
 - zero unhandled exceptions in the server's log (tracebacks, ERROR records);
 - the loop rate in every window (as long as the unloaded measurement, 30 s) stays above half
   its unloaded value;
-- the server's RSS grows less than 50 MB after the warm-up (in which the working set grows to
-  its size: insertions up to max_configs, caches, the first replans; reported separately);
+- the server's RSS grows less than ``max_growth_mb`` after the warm-up (in which the working
+  set grows to its size: insertions up to max_configs, caches, the first replans; reported
+  separately): 10 MB by default (a day-long deploy: ``--minutes 30`` must pass it), the CI
+  test's own bound for its 2 minutes (tests/soak/test_soak.py), which also bounds the growth of
+  the live heap (``max_heap_growth_mb``, :func:`heap_floor`);
 - every recorded state that was published as valid is collision-free under the independent
   judge (``tests/core/judge.py``: coal on the robot's real collision geometry, self-collision
   included, 8 samples between consecutive configurations);
@@ -47,9 +50,15 @@ from estrip_core.obstacles import Obstacle
 
 from ..app.viser_ws import ViserClient
 from ..core.judge import Judge
-from .users import PAUSE, next_action, slider_label
+from .users import GAIN_RANGES, PAUSE, next_action, slider_label
 
 ROOT = Path(__file__).resolve().parents[2]
+
+#: The server's RSS may grow at most this much after the warm-up [MB] (``max_growth_mb``).
+MAX_GROWTH_MB = 10.0
+
+#: The widgets a client uses (every client waits for all of them before it acts).
+WIDGETS = [*(slider_label(name) for name in GAIN_RANGES), "reset strip"]
 
 #: Log lines that mean an unhandled exception (or an error the app did not expect).
 BAD_LOG = ("Traceback", " ERROR ", "Exception in thread", "exception was never retrieved", "CRITICAL")
@@ -76,6 +85,10 @@ class SoakReport:
     rss_start_mb: float
     rss_max_mb: float
     rss_end_mb: float
+    malloc_end: dict[str, Any] | None
+    threads_end: int | None
+    heap_start_mb: float
+    heap_end_mb: float
     sessions: int
     actions: int
     frames_received: int
@@ -93,8 +106,19 @@ class SoakReport:
         return self.rss_max_mb - self.rss_start_mb
 
     @property
+    def heap_growth_mb(self) -> float:
+        """Growth of the live heap after the warm-up [MB]: see :func:`heap_floor`."""
+        return self.heap_end_mb - self.heap_start_mb
+
+    @property
     def ok(self) -> bool:
         return not self.failures
+
+    def _malloc(self) -> str:
+        m = self.malloc_end
+        if not m:
+            return "unknown"
+        return f"{m['in_use_mb']:.1f} MB in use, {m['free_mb']:.1f} MB free but kept, {m['heaps']} arenas"
 
     def text(self) -> str:
         lines = [
@@ -105,6 +129,9 @@ class SoakReport:
             f"RSS: {self.rss_load_start_mb:.1f} MB at load start, {self.rss_start_mb:.1f} after the warm-up, "
             f"max {self.rss_max_mb:.1f}, end {self.rss_end_mb:.1f} (growth after the warm-up "
             f"{self.rss_max_mb - self.rss_start_mb:+.1f} MB)",
+            f"live heap (malloc in use, lowest of 30 s): {self.heap_start_mb:.1f} MB after the warm-up, "
+            f"{self.heap_end_mb:.1f} at the end ({self.heap_growth_mb:+.1f} MB)",
+            f"malloc at the end: {self._malloc()}; {self.threads_end} threads",
             f"log: {len(self.bad_log_lines)} unhandled-exception lines",
             f"states: {self.states_recorded} recorded, {self.valid_states_checked} valid ones checked, "
             f"{len(self.colliding_states)} colliding",
@@ -131,6 +158,16 @@ def read_records(path: Path) -> list[dict[str, Any]]:
     return out
 
 
+def heap_floor(stats: list[dict[str, Any]], t0: float, t1: float) -> float:
+    """The lowest memory malloc had handed out between monotonic times t0 and t1 [MB].
+
+    RSS is a high-water mark: it catches memory malloc keeps (arenas, fragmentation) but moves
+    only in steps. The live heap swings by ~10 MB with the clients' traffic; its lowest value
+    over 30 s is what every moment of it holds, and rises with anything kept for good."""
+    values = [s["malloc"]["in_use_mb"] for s in stats if t0 <= s["wall"] <= t1 and s.get("malloc")]
+    return min(values) if values else float("nan")
+
+
 def rate(stats: list[dict[str, Any]], t0: float, t1: float) -> float:
     """Loop updates per second between monotonic times t0 and t1, from the stats records."""
     window = [s for s in stats if t0 <= s["wall"] <= t1]
@@ -152,7 +189,7 @@ def client_worker(url: str, seed: int, deadline: float, stats: ClientStats, edit
             continue
         try:
             try:
-                c.wait_for(lambda c: c.node("/strip/lines") and c.gui_by_label_or_none(slider_label("step")), 20)
+                c.wait_for(lambda c: c.node("/strip/lines") and all(c.gui_by_label_or_none(w) for w in WIDGETS), 20)
             except TimeoutError:
                 stats.failures.append("a client session never received the scene within 20 s")
                 continue
@@ -240,6 +277,9 @@ def run_soak(
     scene: str | None = None,
     edits: bool = False,
     keep: bool = False,
+    trace_memory: bool = False,
+    max_growth_mb: float = MAX_GROWTH_MB,
+    max_heap_growth_mb: float | None = None,
 ) -> SoakReport:
     """Run one soak (see the module docstring) and return its figures."""
     work = Path(tempfile.mkdtemp(prefix="estrip-soak-"))
@@ -250,6 +290,10 @@ def run_soak(
     cmd += ["--drive-for", str(settle_s + unloaded_s + 0.5), "--drive-users", str(clients)]
     if scene is not None:
         cmd += ["--scene", scene]
+    if trace_memory:  # tracemalloc's growth report from the end of the warm-up, once a minute
+        keep = True
+        baseline = settle_s + unloaded_s + warmup_s + 5.0
+        cmd += ["--trace-memory", str(work / "growth.jsonl"), "--trace-baseline", str(baseline)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with log_path.open("w") as log_file:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log_file, stderr=subprocess.STDOUT, env=env)
@@ -316,6 +360,10 @@ def run_soak(
         rss_start_mb=rss[0],
         rss_max_mb=max(rss),
         rss_end_mb=rss[-1],
+        malloc_end=loaded[-1].get("malloc") if loaded else None,
+        heap_start_mb=heap_floor(stats, t_warm, t_warm + 30.0),
+        heap_end_mb=heap_floor(stats, t_end - 30.0, t_end),
+        threads_end=loaded[-1].get("threads") if loaded else None,
         sessions=sum(s.sessions for s in all_stats),
         actions=sum(s.actions for s in all_stats),
         frames_received=sum(s.frames for s in all_stats),
@@ -333,8 +381,12 @@ def run_soak(
         failures.append(f"{len(bad_lines)} unhandled-exception lines in the log, first: {bad_lines[0]}")
     if not (report.loaded_hz_min > 0.5 * unloaded):
         failures.append(f"loop rate fell to {report.loaded_hz_min:.0f}/s, below half of {unloaded:.0f}/s unloaded")
-    if not (report.rss_growth_mb < 50.0):
-        failures.append(f"RSS grew {report.rss_growth_mb:.1f} MB after the warm-up (limit 50)")
+    if not (report.rss_growth_mb < max_growth_mb):
+        failures.append(f"RSS grew {report.rss_growth_mb:.1f} MB after the warm-up (limit {max_growth_mb:g})")
+    if max_heap_growth_mb is not None and not (report.heap_growth_mb < max_heap_growth_mb):
+        failures.append(
+            f"the live heap grew {report.heap_growth_mb:.1f} MB after the warm-up (limit {max_heap_growth_mb:g})"
+        )
     if checked < max(10, int(minutes * 60)):
         failures.append(f"only {checked} valid states were recorded and checked")
     if colliding:
@@ -366,9 +418,30 @@ def main(argv: list[str] | None = None) -> int:
         "falls below the reference, which is measured without additions)",
     )
     p.add_argument("--keep", action="store_true", help="keep the server log and record")
+    p.add_argument(
+        "--max-growth",
+        type=float,
+        default=MAX_GROWTH_MB,
+        help=f"RSS growth allowed after the warm-up [MB] (default {MAX_GROWTH_MB:g})",
+    )
+    p.add_argument(
+        "--trace-memory",
+        action="store_true",
+        help="run the server under tracemalloc (slower) and keep its growth report (growth.jsonl)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     a = p.parse_args(argv)
-    report = run_soak(a.minutes, a.clients, a.seed, warmup_s=a.warmup, scene=a.scene, edits=a.edits, keep=a.keep)
+    report = run_soak(
+        a.minutes,
+        a.clients,
+        a.seed,
+        warmup_s=a.warmup,
+        scene=a.scene,
+        edits=a.edits,
+        keep=a.keep,
+        trace_memory=a.trace_memory,
+        max_growth_mb=a.max_growth,
+    )
     if a.json:
         print(json.dumps({**report.__dict__, "rss_growth_mb": report.rss_growth_mb, "ok": report.ok}, indent=2))
     else:
