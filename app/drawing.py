@@ -3,8 +3,9 @@
 What is drawn (paper Fig. 7): the robot at its current configuration, a few translucent ghost
 robots along the strip, the strip itself as line segments joining each joint frame across
 consecutive configurations, the protective hulls' bubbles as one batched translucent sphere
-mesh, and the obstacles as solid shapes under transform gizmos. Consecutive hulls are coloured
-by connectedness: green connected, red not.
+mesh, and the obstacles under transform gizmos: primitives and meshes as solid surfaces (a mesh
+its own triangles), point clouds as points (at most ``MAX_DRAWN_POINTS`` of them). Consecutive
+hulls are coloured by connectedness: green connected, red not.
 
 Only the publisher thread touches these nodes. The drag and click handlers are given once, at
 construction; they run on viser's threads and write to the Inbox only (a refused pose is a
@@ -25,7 +26,16 @@ import viser
 
 from estrip_core import Obstacle, Robot, StripState
 
-from .geometry import BodyMesh, obstacle_mesh, placements, robot_meshes
+from .geometry import (
+    BodyMesh,
+    drawn_points,
+    gizmo_pose,
+    obstacle_mesh,
+    obstacle_pose,
+    placements,
+    robot_meshes,
+    shape_pivot,
+)
 from .inbox import Controls
 
 log = logging.getLogger("estrip.app")
@@ -104,6 +114,9 @@ DragHandler = Callable[[str, np.ndarray, np.ndarray, "viser.ClientHandle | None"
 #: Called with an obstacle's name when a client clicks its shape (viser's thread pool).
 ClickHandler = Callable[[str], None]
 
+#: An obstacle's shape node: a mesh (primitives and meshes) or a point cloud.
+ShapeHandle = viser.MeshHandle | viser.PointCloudHandle
+
 
 class SceneView:
     """Owns the scene nodes of one viser server; only the publisher thread calls it after construction.
@@ -138,18 +151,24 @@ class SceneView:
         self._n_bubbles = 1
         self.robot_nodes: list[tuple[BodyMesh, viser.MeshHandle]] = []
         self.ghost_nodes: list[tuple[BodyMesh, viser.BatchedMeshHandle]] = []
-        self._robot_key: tuple[str, bool] | None = None
         self._robot: Robot | None = None
-        self._data: tuple[Any, Any, Any] | None = None  # pin Data, visual and collision GeometryData
-        self.obstacles: dict[str, tuple[Obstacle, viser.TransformControlsHandle, viser.MeshHandle]] = {}
+        self._light: bool | None = None  # whether the robot node shows the collision geometry
+        self._shown: Any = None  # the GeometryModel the robot node shows (pin)
+        self._data: tuple[Any, Any, Any] | None = None  # pin Data, GeometryData of _shown and of the collision model
+        self.obstacles: dict[str, tuple[Obstacle, viser.TransformControlsHandle, ShapeHandle]] = {}
+        self._painted: dict[str, tuple[int, int, int]] = {}  # obstacle name -> its shape's colour as last set
         self.selected: str | None = None
         self._restores: dict[str, int] = {}  # Controls.restores as last acted on
 
     # -- robot -----------------------------------------------------------------------------
     def set_robot(self, robot: Robot, light_geometry: bool) -> None:
-        """(Re)create the robot and ghost nodes when the robot or the geometry choice changes."""
-        key = (robot.name, light_geometry)
-        if key == self._robot_key:
+        """(Re)create the robot and ghost nodes when the robot or the geometry choice changes.
+
+        The visual geometry is only touched when it is shown: a robot's visual meshes are read on
+        first use (``Robot.visual_model``), which is slow (the Panda's 134k triangles), and this
+        runs on the display thread.
+        """
+        if robot is self._robot and light_geometry == self._light:
             return
         for _, h in self.robot_nodes + self.ghost_nodes:
             h.remove()
@@ -178,21 +197,13 @@ class SceneView:
             )
             for m in robot_meshes(robot.collision_model)
         ]
-        self._robot_key = key
-        self._robot = robot
-        self._data = (
-            robot.model.createData(),
-            robot.visual_model.createData(),
-            robot.collision_model.createData(),
-        )
+        self._robot, self._light, self._shown = robot, light_geometry, shown
+        self._data = (robot.model.createData(), shown.createData(), robot.collision_model.createData())
 
     def _place_robot(self, q: np.ndarray, show: bool) -> None:
         robot = self._robot
         assert robot is not None and self._data is not None
-        light = self._robot_key is not None and self._robot_key[1]
-        gm = robot.collision_model if light else robot.visual_model
-        gd = self._data[2] if light else self._data[1]
-        pos, wxyz = placements(robot.model, gm, q[None], self._data[0], gd)
+        pos, wxyz = placements(robot.model, self._shown, q[None], self._data[0], self._data[1])
         for m, h in self.robot_nodes:
             h.visible = show
             if show:
@@ -234,6 +245,7 @@ class SceneView:
         names = {o.name for o in shown} if not rebuild else set()
         for name in [n for n in self.obstacles if n not in names]:
             _, ctl, _ = self.obstacles.pop(name)
+            self._painted.pop(name, None)
             _remove(ctl)
         for o in shown:
             scripted = controls.animate and o.motion is not None
@@ -245,7 +257,7 @@ class SceneView:
                 if o.name not in refused or _holds_pose(ctl):
                     try:
                         if scripted or o.name in refused:
-                            ctl.position, ctl.wxyz = pose.position, pose.wxyz
+                            ctl.position, ctl.wxyz = gizmo_pose(pose)
                         self.obstacles[o.name] = (o, ctl, mesh)
                         continue
                     except Exception:  # noqa: BLE001 - a gizmo a client left in a bad state: recreate it
@@ -254,18 +266,45 @@ class SceneView:
                 # setters fail on it, so the gizmo is recreated.
             if entry is not None:
                 _remove(entry[1])
+            self._painted.pop(o.name, None)
             self.obstacles[o.name] = self._add_obstacle(pose)
-        for name, (_, _, mesh) in self.obstacles.items():
-            mesh.color = SELECTED_COLOR if name == self.selected else OBSTACLE_COLOR
+        for name, (_, _, shape) in self.obstacles.items():
+            color = SELECTED_COLOR if name == self.selected else OBSTACLE_COLOR
+            if self._painted.get(name) != color:
+                _paint(shape, color)
+                self._painted[name] = color
 
-    def _add_obstacle(self, o: Obstacle) -> tuple[Obstacle, viser.TransformControlsHandle, viser.MeshHandle]:
+    def _add_obstacle(self, o: Obstacle) -> tuple[Obstacle, viser.TransformControlsHandle, ShapeHandle]:
+        """The gizmo at the obstacle's pivot (:func:`~estrip_app.geometry.shape_pivot`), its shape
+        under it in the obstacle's frame, and their callbacks."""
         scene = self.server.scene
-        size = o.radius if o.shape != "box" else float(np.max(o.size)) / 2
-        ctl = scene.add_transform_controls(
-            f"/obstacles/{o.name}", scale=max(0.5, 2.5 * size), position=o.position, wxyz=o.wxyz
-        )
-        vertices, faces = obstacle_mesh(o)
-        mesh = scene.add_mesh_simple(f"/obstacles/{o.name}/shape", vertices, faces, color=OBSTACLE_COLOR)
+        position, wxyz = gizmo_pose(o)
+        ctl = scene.add_transform_controls(f"/obstacles/{o.name}", scale=gizmo_scale(o), position=position, wxyz=wxyz)
+        pivot = shape_pivot(o)
+        offset = -pivot  # the shape's frame (the obstacle's) seen from the gizmo's
+        shape: ShapeHandle
+        if o.shape == "points":
+            assert o.geometry is not None  # an Obstacle's invariant
+            shape = scene.add_point_cloud(
+                f"/obstacles/{o.name}/shape",
+                drawn_points(o.geometry.vertices),
+                colors=OBSTACLE_COLOR,
+                point_size=2 * o.radius,  # the points' diameter [m]
+                point_shape="circle",
+                precision="float32",
+                position=offset,
+            )
+        else:
+            vertices, faces = obstacle_mesh(o)
+            shape = scene.add_mesh_simple(
+                f"/obstacles/{o.name}/shape",
+                vertices,
+                faces,
+                color=OBSTACLE_COLOR,
+                flat_shading=o.shape == "mesh",  # furniture has edges (trimesh shares a box's corners)
+                position=offset,
+            )
+        self._painted[o.name] = OBSTACLE_COLOR
         name, on_drag, on_click = o.name, self._on_drag, self._on_click
 
         # async: viser then runs a gizmo's callbacks in message order on its event loop (a
@@ -276,14 +315,16 @@ class SceneView:
         # is always queued after that relay and overrides it everywhere.
         @ctl.on_update
         async def _(event: viser.TransformControlsEvent) -> None:
-            pose = np.array(event.target.position), np.array(event.target.wxyz)
+            pose = obstacle_pose(pivot, np.array(event.target.position), np.array(event.target.wxyz))
             asyncio.get_running_loop().call_soon(on_drag, name, *pose, event.client)
 
-        @mesh.on_click
-        def _(event: viser.SceneNodePointerEvent) -> None:
-            on_click(name)
+        if isinstance(shape, viser.MeshHandle):  # viser's point clouds take no clicks: pick it in 'selected'
 
-        return o, ctl, mesh
+            @shape.on_click
+            def _(event: viser.SceneNodePointerEvent) -> None:
+                on_click(name)
+
+        return o, ctl, shape
 
     # -- every frame -----------------------------------------------------------------------
     def update(self, state: StripState | None, display: Display, d0: float) -> None:
@@ -341,6 +382,23 @@ def set_props(handle: viser.SceneNodeHandle, **props: np.ndarray) -> None:
         impl.api._queue_scene_message(viser._messages.SceneNodeUpdateMessage(impl.name, updates))
 
 
+def gizmo_scale(o: Obstacle) -> float:
+    """Size of an obstacle's gizmo [m]: 2.5 times its half size, at least 0.5 (a mesh's or a
+    cloud's at most 1.5: a room-sized cloud's gizmo would hide the scene)."""
+    if o.geometry is not None:
+        v = np.asarray(o.geometry.vertices, float)
+        return float(np.clip(2.5 * np.max(v.max(axis=0) - v.min(axis=0)) / 2, 0.5, 1.5))
+    size = o.radius if o.shape != "box" else float(np.max(o.size)) / 2
+    return max(0.5, 2.5 * size)
+
+
+def _paint(shape: ShapeHandle, color: tuple[int, int, int]) -> None:
+    if isinstance(shape, viser.PointCloudHandle):
+        shape.colors = color  # type: ignore[assignment]  # viser casts an RGB tuple
+    else:
+        shape.color = color
+
+
 def _remove(handle: viser.SceneNodeHandle) -> None:
     try:
         handle.remove()
@@ -355,4 +413,11 @@ def _holds_pose(ctl: viser.TransformControlsHandle) -> bool:
 
 
 def _same_shape(a: Obstacle, b: Obstacle) -> bool:
-    return a.shape == b.shape and a.radius == b.radius and a.length == b.length and np.array_equal(a.size, b.size)
+    """Whether ``a`` and ``b`` are drawn the same (a mesh or a cloud: the same geometry object)."""
+    return (
+        a.shape == b.shape
+        and a.radius == b.radius
+        and a.length == b.length
+        and np.array_equal(a.size, b.size)
+        and a.geometry is b.geometry
+    )

@@ -162,8 +162,18 @@ def placements(
     return pos, matrix_to_wxyz(rot)
 
 
+#: At most this many points of a cloud are drawn: an even subsample beyond (software WebGL in a
+#: browser without a GPU draws 20 000 points at its frame rate; the certificate uses every point).
+MAX_DRAWN_POINTS = 20_000
+
+
 def obstacle_mesh(o: Obstacle) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) and faces (F, 3) of an obstacle in its own frame (for capsules and cylinders)."""
+    """Vertices (V, 3) float32 [m] and faces (F, 3) uint32 of an obstacle's surface in its own frame
+    (capsules and cylinders along local z; a mesh: its own triangles, scaled as the file was read).
+    A point cloud has no surface: see :func:`drawn_points`."""
+    if o.shape == "mesh":
+        assert o.geometry is not None  # an Obstacle's invariant
+        return np.asarray(o.geometry.vertices, np.float32), np.asarray(o.geometry.faces, np.uint32)
     if o.shape == "capsule":
         m = trimesh.creation.capsule(height=o.length, radius=o.radius, count=[16, 16])
     elif o.shape == "cylinder":
@@ -173,3 +183,65 @@ def obstacle_mesh(o: Obstacle) -> tuple[np.ndarray, np.ndarray]:
     else:
         m = trimesh.creation.icosphere(subdivisions=3, radius=o.radius)
     return np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32)
+
+
+def drawn_points(points: np.ndarray, cap: int = MAX_DRAWN_POINTS) -> np.ndarray:
+    """The points of a cloud that are drawn: all of them up to ``cap``, else ``cap`` of them spread
+    evenly over the array (a file's order keeps each part of the scene in proportion).
+
+    Args:
+        points: (N, 3) [m].
+
+    Returns:
+        (min(N, cap), 3) float32.
+    """
+    p = np.asarray(points, np.float32)
+    if len(p) <= cap:
+        return p
+    return p[np.round(np.linspace(0, len(p) - 1, cap)).astype(np.int64)]
+
+
+def shape_pivot(o: Obstacle) -> np.ndarray:
+    """Where an obstacle's gizmo sits, in the obstacle's frame [m], shape (3,): its origin for a
+    primitive (its centre), the centre of the bounding box for a mesh or a cloud (whose origin
+    may be on the floor or, for a sensor's cloud, the world's origin, far from its points)."""
+    if o.geometry is None:
+        return np.zeros(3)
+    v = np.asarray(o.geometry.vertices, float)
+    return (v.min(axis=0) + v.max(axis=0)) / 2
+
+
+def rotate(wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``v`` (3,) rotated by the unit quaternion ``wxyz`` (4,)."""
+    w, u = float(wxyz[0]), np.asarray(wxyz[1:], float)
+    t = 2.0 * np.cross(u, v)
+    return np.asarray(v, float) + w * t + np.cross(u, t)
+
+
+def gizmo_pose(o: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+    """The pose of an obstacle's gizmo in the world: position (3,) [m] at its pivot
+    (:func:`shape_pivot`) and the obstacle's orientation wxyz (4,)."""
+    pivot = shape_pivot(o)
+    if not pivot.any():
+        return o.position, o.wxyz
+    return o.position + rotate(o.wxyz, pivot), o.wxyz
+
+
+def obstacle_pose(pivot: np.ndarray, position: np.ndarray, wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An obstacle's pose from a pose a client sent for its gizmo (the inverse of :func:`gizmo_pose`).
+
+    The client's values are unchecked: what is not a finite position (3,) and a non-zero
+    quaternion (4,) is returned as it came, for the Inbox to refuse with its own words.
+    """
+    if not np.any(pivot):
+        return position, wxyz
+    try:
+        with np.errstate(all="ignore"):
+            p, q = np.asarray(position, float).reshape(3), np.asarray(wxyz, float).reshape(4)
+            n = float(np.linalg.norm(q))
+            if not (np.isfinite(p).all() and np.isfinite(q).all() and np.isfinite(n) and n > 1e-9):
+                return position, wxyz
+            q = q / n
+            return p - rotate(q, pivot), q
+    except (TypeError, ValueError, OverflowError):
+        return position, wxyz

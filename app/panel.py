@@ -28,9 +28,9 @@ import viser
 from estrip_core import (
     TASK_MODES,
     EstripError,
-    Obstacle,
     ParameterError,
     PlannerStatus,
+    RobotSpec,
     Scene,
     Status,
     StripParams,
@@ -41,7 +41,7 @@ from estrip_core import (
 
 from .drawing import Display
 from .inbox import Controls, Inbox
-from .setups import build_setup, scene_for_robot
+from .setups import build_setup, new_obstacle, robot_label, scene_for_robot, shipped_meshes
 from .snapshot import LoopSnapshot
 
 log = logging.getLogger("estrip.app")
@@ -228,10 +228,11 @@ class Panel:
             self.preset = gui.add_dropdown("preset", options=presets, initial_value=initial_preset)
             self._preset = initial_preset  # the preset shown as chosen (a refused name is put back to it)
             self.preset.on_update(self._on_preset)
-            names = robot_names()
-            self.robot = gui.add_dropdown(
-                "robot", options=names, initial_value=snap.scene.robot if snap.scene.robot in names else names[0]
-            )
+            # File robots this app has run (--robot, a scene's or a preset's robot mapping), by their
+            # label in the dropdown: a client picks a label, never a path.
+            self._file_robots: dict[str, RobotSpec] = {}
+            choice = self._robot_choice(snap.scene.robot)
+            self.robot = gui.add_dropdown("robot", options=self._robot_options(), initial_value=choice)
             self.robot.on_update(self._on_robot)
             mode = snap.scene.task.mode
             self.task_mode = gui.add_dropdown(
@@ -263,6 +264,13 @@ class Panel:
             self.add_sphere.on_click(lambda e: self._add("sphere", e.client))
             self.add_box = gui.add_button("add box")
             self.add_box.on_click(lambda e: self._add("box", e.client))
+            # The shipped environments' meshes, one button each (a click carries no name to check).
+            self.add_meshes: dict[str, viser.GuiButtonHandle] = {}
+            for mesh, path in shipped_meshes().items():
+                hint = f"The shipped mesh {path.name}, on the floor beside the strip."
+                button = gui.add_button(f"add {mesh}", hint=hint)
+                button.on_click(self._add_callback(mesh))
+                self.add_meshes[mesh] = button
             self.remove = gui.add_button("remove selected")
             self.remove.on_click(self._on_remove)
 
@@ -287,6 +295,30 @@ class Panel:
                 client.add_notification(title, body, color=color, auto_close_seconds=6.0)
             except Exception:  # noqa: BLE001 - the client may be gone already
                 log.debug("could not notify a client", exc_info=True)
+
+    def _robot_choice(self, robot: str | RobotSpec) -> str:
+        """The robot dropdown's option for ``robot``: its name, or a file robot's label (registered
+        the first time, with its options shown to every browser; ``label (2)`` when the label is
+        taken, e.g. by a named robot)."""
+        if isinstance(robot, str):
+            return robot
+        with self._lock:
+            for label, spec in self._file_robots.items():
+                if spec == robot:
+                    return label
+            label, k = robot_label(robot), 1
+            while label in robot_names() or label in self._file_robots:
+                k += 1
+                label = f"{robot_label(robot)} ({k})"
+            self._file_robots[label] = robot
+            if hasattr(self, "robot"):  # (not yet while the dropdown is being made)
+                self.robot.options = self._robot_options()
+            return label
+
+    def _robot_options(self) -> list[str]:
+        """The robot dropdown's options: every robot name, then the file robots run so far."""
+        with self._lock:
+            return [*robot_names(), *self._file_robots]
 
     def refresh_obstacles(self, controls: Controls) -> None:
         """Keep the selection dropdown's options in step with the obstacles of ``controls`` (from
@@ -325,6 +357,12 @@ class Panel:
 
         return callback
 
+    def _add_callback(self, kind: str) -> Callable[[viser.GuiEvent], None]:
+        def callback(event: viser.GuiEvent) -> None:
+            self._add(kind, event.client)
+
+        return callback
+
     def _display_callback(self, field: str) -> Callable[[viser.GuiEvent], None]:
         def callback(event: viser.GuiEvent) -> None:
             self.display = replace(self.display, **{field: bool(event.target.value)})
@@ -341,36 +379,49 @@ class Panel:
             self.tell(event.client, "unknown preset", f"{quoted(name)} is not a shipped scene")
             event.target.value = self._preset  # for every browser: viser has shown them the name
             return
+        previous, self._preset = self._preset, name  # chosen while its file loads: reconcile keeps it
         try:
-            scene = load_scene(presets[name])
+            scene = load_scene(presets[name])  # a file robot's first load takes seconds
         except EstripError as exc:
+            self._preset = previous
             self.tell(event.client, f"cannot load {name}", str(exc))
+            event.target.value = previous
             return
-        self._preset = name
         self.inbox.request_build(f"scene {name}", lambda: build_setup(scene), keep_world=False)
 
     def _on_robot(self, event: viser.GuiEvent) -> None:
         name = event.target.value
         snap = self.latest()
-        # Latest value wins: going back to the running robot cancels a pending switch (a
-        # programmatic re-sync, with no client, never does).
-        if name == snap.scene.robot and (event.client is None or self.inbox.snapshot().build is None):
+        running = self._robot_choice(snap.scene.robot)
+        if event.client is None:
+            # The app itself showing what runs (sync_to, a put-back), never a wish: from a snapshot
+            # older than the newest setup it would name the previous robot and switch back to it.
             return
-        if name not in robot_names():
-            self.tell(event.client, "unknown robot", f"{quoted(name)} is not one of {', '.join(robot_names())}")
-            event.target.value = snap.scene.robot
+        # Latest value wins: going back to the running robot cancels a pending switch.
+        if name == running and self.inbox.snapshot().build is None:
             return
+        target: str | RobotSpec | None = None
+        if isinstance(name, str):  # a name, or the label of a file robot run before: never a path
+            with self._lock:
+                target = name if name in robot_names() else self._file_robots.get(name)
+        if target is None:
+            self.tell(event.client, "unknown robot", f"{quoted(name)} is not one of {', '.join(self._robot_options())}")
+            event.target.value = running
+            return
+        robot: str | RobotSpec = target
         c = self.inbox.snapshot()
         scene = snap.scene
         self.inbox.request_build(
-            f"robot {name}", lambda: build_setup(scene_for_robot(name, scene, c.obstacles, c.params)), keep_world=True
+            f"robot {name}", lambda: build_setup(scene_for_robot(robot, scene, c.obstacles, c.params)), keep_world=True
         )
 
     def _on_task_mode(self, event: viser.GuiEvent) -> None:
         mode = event.target.value
         snap = self.latest()
         running = snap.scene.task.mode
-        if mode == running and (event.client is None or self.inbox.snapshot().build is None):
+        if event.client is None:  # the app showing what runs, never a wish (see _on_robot)
+            return
+        if mode == running and self.inbox.snapshot().build is None:
             return
         if mode not in TASK_MODES:
             self.tell(event.client, "unknown task mode", f"{quoted(mode)} is not one of {', '.join(TASK_MODES)}")
@@ -415,21 +466,16 @@ class Panel:
             self.inbox.refuse_pose(name)
             self.tell(client, f"{name} not moved", str(exc))
 
-    def _add(self, shape: str, client: viser.ClientHandle | None) -> None:
+    def _add(self, kind: str, client: viser.ClientHandle | None) -> None:
+        """Add a sphere, a box or a shipped mesh (``kind``, from the button: see ``new_obstacle``)."""
         snap = self.latest()
-        name = self.inbox.unique_name(shape)
-        # Near the middle of the strip, above it, so that dragging it down bends the strip.
+        name = self.inbox.unique_name(kind)
         state = snap.state
-        centre = np.zeros(3) if state is None else np.asarray(state.joint_positions).reshape(-1, 3).mean(axis=0)
-        position = centre + np.array([0.0, 0.9, 0.3])
-        if shape == "sphere":
-            o = Obstacle(name=name, shape="sphere", radius=0.15, position=position)
-        else:
-            o = Obstacle(name=name, shape="box", size=np.array([0.3, 0.3, 0.3]), position=position)
         try:
+            o = new_obstacle(kind, name, None if state is None else state.joint_positions)
             controls = self.inbox.add_obstacle(o)
         except EstripError as exc:
-            self.tell(client, f"cannot add {shape}", str(exc))
+            self.tell(client, f"cannot add {kind}", str(exc))
             return
         self.refresh_obstacles(controls)
         show_value(self.selected, name)
@@ -466,7 +512,7 @@ class Panel:
         wanted["animate"] = (self.animate, c.animate)
         wanted.update({f"show {f}": (h, getattr(self.display, f)) for f, h in self.show.items()})
         if c.build is None:  # a switch being built shows its target meanwhile
-            wanted["robot"] = (self.robot, snap.scene.robot)
+            wanted["robot"] = (self.robot, self._robot_choice(snap.scene.robot))
             wanted["preset"] = (self.preset, self._preset)
             mode = snap.scene.task.mode
             if mode in TASK_MODES:
@@ -489,8 +535,9 @@ class Panel:
     def sync_to(self, snap: LoopSnapshot) -> None:
         """After a new setup: show its robot, task mode and gains (programmatic, no client), the
         gains from the controls of ``snap``."""
-        if self.robot.value != snap.scene.robot:
-            show_value(self.robot, snap.scene.robot)
+        robot = self._robot_choice(snap.scene.robot)  # a new file robot joins the options first
+        if self.robot.value != robot:
+            show_value(self.robot, robot)
         mode = snap.scene.task.mode
         if mode in TASK_MODES and self.task_mode.value != mode:
             show_value(self.task_mode, mode)

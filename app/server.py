@@ -21,6 +21,8 @@ from pathlib import Path
 
 import viser
 
+from estrip_core import RobotSpec
+
 from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
@@ -41,7 +43,7 @@ class AppConfig:
     Attributes:
         host: interface to bind; loopback by default (viser has no authentication).
         port: TCP port; 0 picks a free one (tests).
-        robot: robot to run (None: the scene's).
+        robot: robot to run, a name or a file robot (None: the scene's).
         scene: scene file (None: the default shipped scene).
         light_geometry: show collision meshes instead of visual meshes (slow machines).
         max_rate_hz: optional cap on the strip update rate [Hz] (None: as fast as it can).
@@ -53,7 +55,7 @@ class AppConfig:
 
     host: str = "127.0.0.1"
     port: int = 8080
-    robot: str | None = None
+    robot: str | RobotSpec | None = None
     scene: str | Path | None = None
     light_geometry: bool = False
     max_rate_hz: float | None = None

@@ -6,10 +6,11 @@ A pure library: no UI, no threads, no sockets. Start with :func:`load_robot`,
 """
 
 from .errors import EstripError, ParameterError, RobotError, SceneError
+from .meshes import load_mesh
 from .obstacles import Obstacle, ObstacleSet
 from .params import StripParams
 from .plan import PlannedPath
-from .robot import Robot, default_plan, load_robot, robot_names
+from .robot import Robot, RobotSpec, default_plan, load_robot, robot_names
 from .runner import run_scene
 from .scene import Scene, load_scene, parse_scene, shipped_scenes
 from .status import PlannerStatus, Status
@@ -27,6 +28,7 @@ __all__ = [
     "PlannerStatus",
     "Robot",
     "RobotError",
+    "RobotSpec",
     "Scene",
     "SceneError",
     "Status",
@@ -36,6 +38,7 @@ __all__ = [
     "TaskMode",
     "TaskSpec",
     "default_plan",
+    "load_mesh",
     "load_robot",
     "load_scene",
     "parse_scene",
