@@ -12,11 +12,13 @@ import time
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from estrip_app.server import AppConfig, EstripApp
 from estrip_core import load_scene, run_scene
 
+from ..core.test_robot_files import write_arm, write_srdf
 from .viser_ws import ViserClient
 
 
@@ -169,3 +171,110 @@ def test_the_default_bind_is_loopback_only():
         assert _listeners(app.port) == {"0100007F"}  # 127.0.0.1 only: no 0.0.0.0, no ::
     finally:
         app.stop()
+
+
+# -- a user's robot: --robot PATH.urdf ------------------------------------------------------------
+def test_cli_runs_a_robot_from_its_urdf_and_srdf_with_a_default_plan(tmp_path):
+    urdf = write_arm(tmp_path)
+    srdf = write_srdf(tmp_path / "arm.srdf", [("link1", "link3")])
+    args = ["--robot", str(urdf), "--srdf", str(srdf), "--tool", "tool", "--package-dir", str(tmp_path)]
+    proc, url = start_cli(*args, "--no-animate")
+    try:
+        with ViserClient(url) as c:
+            # The arm's four collision bodies (light geometry), the strip, and its label as the robot.
+            c.wait_for(
+                lambda c: len([n for n in c.nodes if n.startswith("/robot/")]) == 4 and c.node("/strip/lines"), 30
+            )
+            c.wait_for(lambda c: c.gui_by_label_or_none("robot") and c.gui_by_label("robot")["value"] == "arm", 10)
+            assert "arm" in c.gui_by_label("robot")["props"]["options"]
+            c.wait_for(lambda c: 'data-status="valid"' in c.html(), 20)
+
+            def swept(c) -> float:  # the default plan of a fixed arm: its first joint sweeps 2 rad
+                p = _strip(c).reshape(-1, 3)
+                far = np.hypot(p[:, 0], p[:, 1]) > 0.05
+                return float(np.ptp(np.arctan2(p[far, 1], p[far, 0]))) if far.any() else 0.0
+
+            c.wait_for(lambda c: swept(c) > 1.5, 10)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_cli_puts_a_urdf_robot_on_the_mobile_base(tmp_path):
+    proc, url = start_cli("--robot", str(write_arm(tmp_path)), "--mobile", "--no-animate")
+    try:
+        with ViserClient(url) as c:
+            c.wait_for(
+                lambda c: c.gui_by_label_or_none("robot") and c.gui_by_label("robot")["value"] == "mobile_arm", 30
+            )
+            c.wait_for(lambda c: len([n for n in c.nodes if n.startswith("/robot/")]) == 5, 10)  # and the base box
+            c.wait_for(lambda c: np.ptp(_strip(c)[:, :, 0]) > 2.5, 10)  # the base drives 3 m
+    finally:
+        proc.kill()
+        proc.wait(5)
+
+
+def _strip(c: ViserClient) -> np.ndarray:
+    """The strip's lines as the client has them, (N, 2, 3) [m]."""
+    return np.asarray(c.node("/strip/lines")["props"]["points"], float).reshape(-1, 2, 3)
+
+
+def _bad_cli(tmp_path: Path, case: str) -> tuple[list[str], str]:
+    """Arguments that must be refused, and a word the one error line names."""
+    urdf = write_arm(tmp_path)
+    if case == "missing urdf":
+        return ["--robot", str(tmp_path / "nope.urdf")], "nope.urdf"
+    if case == "malformed xml":
+        urdf.write_text(urdf.read_text()[:-20])
+        return ["--robot", str(urdf)], "malformed xml"
+    if case == "no collision geometry":
+        urdf.write_text('<?xml version="1.0"?><robot name="x"><link name="a"/></robot>')
+        return ["--robot", str(urdf)], "no collision geometry"
+    if case == "unknown tool frame":
+        return ["--robot", str(urdf), "--tool", "gripper"], "gripper"
+    if case == "srdf names an unknown link":
+        return ["--robot", str(urdf), "--srdf", str(write_srdf(tmp_path / "a.srdf", [("link1", "elbow")]))], "elbow"
+    if case == "missing srdf":
+        return ["--robot", str(urdf), "--srdf", str(tmp_path / "none.srdf")], "none.srdf"
+    if case == "package dir not a directory":
+        return ["--robot", str(urdf), "--package-dir", str(tmp_path / "nowhere")], "nowhere"
+    raise AssertionError(case)
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        "missing urdf",
+        "malformed xml",
+        "no collision geometry",
+        "unknown tool frame",
+        "srdf names an unknown link",
+        "missing srdf",
+        "package dir not a directory",
+    ],
+)
+def test_cli_bad_robot_files_are_one_line_and_exit_2(tmp_path, case):
+    args, needle = _bad_cli(tmp_path, case)
+    r = subprocess.run(
+        [sys.executable, "-m", "estrip_app.main", "--port", "0", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("estrip-app: ") and needle in lines[0].lower(), r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""  # refused before anything listens
+
+
+def test_cli_robot_file_options_need_a_urdf():
+    r = subprocess.run(
+        [sys.executable, "-m", "estrip_app.main", "--port", "0", "--robot", "ur5", "--mobile"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "--robot PATH.urdf" in r.stderr and "Traceback" not in r.stderr

@@ -175,3 +175,47 @@ def test_gizmo_dragged_with_the_mouse_deforms_the_strip(app, page):
     _wait(lambda: app.loop.latest.state.joint_positions[:, :, 1].min() < plan_y - 0.03, 10)
     assert app.loop.latest.state.valid
     _shot(page, "dragged")
+
+
+def _orange(img: np.ndarray) -> np.ndarray:
+    """Pixels of the obstacles' orange (230, 150, 40), lit or in shade."""
+    r, g, b = img[:, :, 0], img[:, :, 1], img[:, :, 2]
+    return (r > 110) & (r > g + 25) & (g > b + 25)
+
+
+def _green(img: np.ndarray) -> np.ndarray:
+    """Pixels of the strip's green (connected hulls: lines and bubbles)."""
+    return (img[:, :, 1] > img[:, :, 0] + 30) & (img[:, :, 1] > img[:, :, 2] + 20)
+
+
+def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_strip(app, page):
+    # Pick the preset as a person does: open the dropdown, click the option (with the mouse at
+    # their boxes: a locator's click waits for a quiet page, which software WebGL never is).
+    box = page.locator(f'[id="{app.panel.preset._impl.uuid}"]').bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    option = page.get_by_role("option", name="workshop", exact=True)
+    option.wait_for(timeout=30_000)
+    box = option.bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    _wait(lambda: app.loop.latest.scene.name == "workshop" and app.loop.latest.state is not None, 60)
+    _wait(lambda: app.publisher.last_published.scene.name == "workshop", 10)
+    _wait(lambda: {"table", "shelf"} <= set(app.view.obstacles), 10)
+    camera = next(iter(app.server.get_clients().values())).camera
+    camera.position, camera.look_at = (-0.6, -3.8, 2.4), (2.2, 0.2, 0.5)  # the whole workshop left of the panel
+    _wait(lambda: np.allclose(camera.position, (-0.6, -3.8, 2.4), atol=1e-3), 10)  # as the browser reports it
+    full = _shot(page, "workshop")
+    view = full[:, :600]
+    # A corner of the table's top and the shelf's back panel (it faces the camera): clear of the gizmos.
+    for name, point in (("table", (1.0, 0.6, 0.74)), ("shelf", (2.3, -0.95, 1.25))):
+        x, y = (int(round(v)) for v in _project(camera, np.array(point)))
+        assert 0 <= x < 600 and 0 <= y < VIEWPORT["height"], f"the {name} is out of view at ({x}, {y})"
+        window = _orange(full[max(0, y - 8) : y + 9, max(0, x - 8) : x + 9])
+        assert window.mean() > 0.6, f"the {name} is not drawn at ({x}, {y}): {window.mean():.2f} orange"
+    assert _orange(view).sum() > 8000  # table and shelf are large; the ball alone is not
+    assert _green(view).sum() > 1000  # the strip: lines and bubbles
+    _redraw(app, page, "lines", False)
+    _redraw(app, page, "bubbles", False)
+    _redraw(app, page, "ghosts", False)
+    no_strip = _shot(page, "workshop_no_strip")
+    assert int(_changed(full, no_strip).sum()) > 3000, "hiding the strip changed little: it was not drawn"
+    assert page.locator('[data-status="valid"]').count() == 1
