@@ -6,6 +6,7 @@ A pure library: no UI, no threads, no sockets. Start with :func:`load_robot`,
 """
 
 from .errors import EstripError, ParameterError, RobotError, SceneError
+from .meshes import load_mesh
 from .obstacles import Obstacle, ObstacleSet
 from .params import StripParams
 from .plan import PlannedPath
@@ -19,7 +20,7 @@ from .results import (
     parse_result,
     shipped_results,
 )
-from .robot import Robot, default_plan, load_robot, robot_names
+from .robot import Robot, RobotSpec, default_plan, load_robot, robot_names
 from .runner import run_scene
 from .scene import Scene, load_scene, parse_scene, shipped_scenes
 from .status import PlannerStatus, Status
@@ -40,6 +41,7 @@ __all__ = [
     "ResultStep",
     "Robot",
     "RobotError",
+    "RobotSpec",
     "RunResult",
     "Scene",
     "SceneError",
@@ -51,6 +53,7 @@ __all__ = [
     "TaskSpec",
     "decode_result",
     "default_plan",
+    "load_mesh",
     "load_result",
     "load_robot",
     "load_scene",
