@@ -22,6 +22,8 @@ from pathlib import Path
 
 import viser
 
+from estrip_core import ResultReplay, RobotSpec, load_result, load_scene
+
 from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
@@ -29,6 +31,8 @@ from .loop import StripLoop
 from .memory import MemoryKeeper, limit_arenas
 from .panel import Panel
 from .publisher import Publisher
+from .replay import Feed
+from .replay_panel import ReplayPanel
 from .setups import build_setup, initial_scene
 from .snapshot import LoopSnapshot
 from .watchdog import StalledClientWatchdog, abort_all
@@ -43,7 +47,7 @@ class AppConfig:
     Attributes:
         host: interface to bind; loopback by default (viser has no authentication).
         port: TCP port; 0 picks a free one (tests).
-        robot: robot to run (None: the scene's).
+        robot: robot to run, a name or a file robot (None: the scene's).
         scene: scene file (None: the default shipped scene).
         light_geometry: show collision meshes instead of visual meshes (slow machines).
         max_rate_hz: optional cap on the strip update rate [Hz] (None: as fast as it can).
@@ -51,17 +55,22 @@ class AppConfig:
         animate: play the scene's scripted obstacle motion from the start.
         stall_timeout_s: a client whose unsent data has not shrunk for this long [s] has
             stopped reading; its connection is closed (app/watchdog.py).
+        replay: a result file of ``estrip run`` to show first, step by step (app/replay.py); the
+            live strip runs its scene once the replay is closed. With it, ``scene`` is the scene
+            the result was run from, used in place of the one the file carries (a result written
+            before results carried their scene needs it).
     """
 
     host: str = "127.0.0.1"
     port: int = 8080
-    robot: str | None = None
+    robot: str | RobotSpec | None = None
     scene: str | Path | None = None
     light_geometry: bool = False
     max_rate_hz: float | None = None
     display_hz: float = 30.0
     animate: bool = True
     stall_timeout_s: float = 20.0
+    replay: str | Path | None = None
 
 
 class EstripApp:
@@ -76,6 +85,8 @@ class EstripApp:
         self.view: SceneView | None = None
         self.inbox: Inbox | None = None
         self.watchdog: StalledClientWatchdog | None = None
+        self.feed: Feed | None = None
+        self.replay_panel: ReplayPanel | None = None
         self.memory: MemoryKeeper | None = None
 
     @property
@@ -90,7 +101,11 @@ class EstripApp:
 
     def start(self) -> EstripApp:
         """Load the scene (raises EstripError for a bad one, before anything listens), then serve."""
-        scene = initial_scene(self.config.scene, self.config.robot)
+        replay = self._replay()
+        if replay is not None and self.config.robot is None:
+            scene = replay.scene  # back to live: the scene just watched
+        else:
+            scene = initial_scene(self.config.scene, self.config.robot)
         limit_arenas()  # before the threads: memory stays flat over days (app/memory.py)
         install_malformed_client_filter()
         setup = build_setup(scene)
@@ -106,14 +121,31 @@ class EstripApp:
 
         # Callbacks are handed out here, once: widgets and gizmos -> the panel's callbacks -> the Inbox.
         panel = self.panel = Panel(server, inbox, latest, self._display_changed, display)
-        view = self.view = SceneView(server, on_drag=panel.on_drag, on_click=panel.select)
-        publisher = self.publisher = Publisher(server, loop, view, panel, rate_hz=self.config.display_hz)
+        # The publisher shows the feed: the loop's snapshots, or a replay's (app/replay.py), whose
+        # gizmos refuse drags; the replay panel opens and plays replays.
+        feed = self.feed = Feed(loop)
+        feed.set_live_drag(panel.on_drag)
+        view = self.view = SceneView(server, on_drag=feed.on_drag, on_click=panel.select)
+        self.replay_panel = ReplayPanel(server, feed, panel)
+        publisher = self.publisher = Publisher(
+            server, feed, view, panel, rate_hz=self.config.display_hz, replay_panel=self.replay_panel
+        )
         self.watchdog = StalledClientWatchdog(server, self.config.stall_timeout_s).start()
         self.memory = MemoryKeeper(call=self._on_event_loop).start()
+        if replay is not None:
+            feed.open(replay, Path(self.config.replay or "").name)  # pauses the loop until "back to live"
         loop.start()
         publisher.start()
         log.info("serving %s on %s", scene.name, self.url)
         return self
+
+    def _replay(self) -> ResultReplay | None:
+        """The result file to show first (``config.replay``), read and checked before anything
+        listens (EstripError for a bad one); None without one."""
+        if self.config.replay is None:
+            return None
+        scene = load_scene(self.config.scene) if self.config.scene is not None else None
+        return ResultReplay(load_result(self.config.replay, scene=scene))
 
     def _on_event_loop(self, fn: Callable[[], object]) -> None:
         """Run ``fn`` on viser's event loop thread (its private loop: see app/watchdog.py)."""
@@ -149,6 +181,8 @@ class EstripApp:
         """Stop the publisher, the loop and the server (well within 2 s)."""
         if self.publisher is not None:
             self.publisher.stop()
+        if self.feed is not None:
+            self.feed.stop()
         if self.loop is not None:
             self.loop.stop()
         if self.watchdog is not None:

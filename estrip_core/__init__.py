@@ -6,10 +6,21 @@ A pure library: no UI, no threads, no sockets. Start with :func:`load_robot`,
 """
 
 from .errors import EstripError, ParameterError, RobotError, SceneError
+from .meshes import load_mesh
 from .obstacles import Obstacle, ObstacleSet
 from .params import StripParams
 from .plan import PlannedPath
-from .robot import Robot, default_plan, load_robot, robot_names
+from .results import (
+    ResultError,
+    ResultReplay,
+    ResultStep,
+    RunResult,
+    decode_result,
+    load_result,
+    parse_result,
+    shipped_results,
+)
+from .robot import Robot, RobotSpec, default_plan, load_robot, robot_names
 from .runner import run_scene
 from .scene import Scene, load_scene, parse_scene, shipped_scenes
 from .status import PlannerStatus, RouteOrigin, Status
@@ -26,8 +37,13 @@ __all__ = [
     "PlannedPath",
     "PlannerStatus",
     "RouteOrigin",
+    "ResultError",
+    "ResultReplay",
+    "ResultStep",
     "Robot",
     "RobotError",
+    "RobotSpec",
+    "RunResult",
     "Scene",
     "SceneError",
     "Status",
@@ -36,12 +52,17 @@ __all__ = [
     "Task",
     "TaskMode",
     "TaskSpec",
+    "decode_result",
     "default_plan",
+    "load_mesh",
+    "load_result",
     "load_robot",
     "load_scene",
+    "parse_result",
     "parse_scene",
     "robot_names",
     "run_scene",
+    "shipped_results",
     "shipped_scenes",
 ]
 

@@ -1,4 +1,5 @@
-"""The ``estrip`` command: ``estrip robots``, ``estrip run SCENE [--out RESULT]``, ``estrip bench``."""
+"""The ``estrip`` command: ``estrip robots``, ``estrip run SCENE [--out RESULT]``, ``estrip bench``,
+``estrip plot RESULT --out FILE.png|svg``."""
 
 from __future__ import annotations
 
@@ -88,8 +89,9 @@ def check_writable(path: Path) -> Path:
     return target
 
 
-def write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to the regular file ``path`` so that it is either its old self or the whole new file.
+def write_atomically(path: Path, text: str | bytes) -> None:
+    """Write ``text`` (a str as UTF-8, or bytes: a figure) to the regular file ``path`` so that it is
+    either its old self or the whole new file.
 
     The text goes to a new temporary file beside it, which then replaces it (one rename): an
     interrupted run (Ctrl-C, a full disk, a kill) never leaves a truncated result file. A
@@ -111,8 +113,8 @@ def write_atomically(path: Path, text: str) -> None:
     tmp: str | None = None
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        with open(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        with open(fd, "wb") as f:
+            f.write(text.encode("utf-8") if isinstance(text, str) else text)
             f.flush()
             os.fchmod(f.fileno(), old_mode)
             os.fsync(f.fileno())
@@ -186,6 +188,23 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import FORMATS, figure_bytes, scene_d0, scene_name
+    from .results import parse_result, read_result_file
+
+    out = Path(args.out)
+    fmt = FORMATS.get(out.suffix.lower())
+    if fmt is None:
+        raise EstripError(f"--out must end in {' or '.join(FORMATS)}, got {str(out)!r}")
+    check_writable(out)  # a regular file (or a new one) in a writable directory, as for estrip run
+    path = Path(args.result)
+    doc = read_result_file(path)
+    result = parse_result(doc, name=path.stem, base_dir=path.parent, read_scene=False)  # no robot needed
+    write_atomically(out, figure_bytes(result, fmt, d0=scene_d0(doc), title=scene_name(doc)))
+    print(f"{result.name}: {len(result.steps)} steps plotted to {out}")
+    return 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -209,6 +228,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--quick", action="store_true", help="only the smallest case (smoke test)")
     bench.set_defaults(func=_cmd_bench)
+    plot = sub.add_parser("plot", help="draw a result file: min clearance, configurations, update time, status")
+    plot.add_argument("result", help="result file (JSON) of 'estrip run'")
+    plot.add_argument("--out", required=True, help="figure file to write: .png or .svg")
+    plot.set_defaults(func=_cmd_plot)
     return parser
 
 

@@ -97,11 +97,12 @@ def test_a_ball_dragged_through_the_strip_and_away_leaves_it_on_the_plan_in_a_fe
     a, b = straight[0], straight[-1]
     assert _segment_distance(s.configurations, a, b).max() > 0.2
     away = at((1.5, -1.6, 0.8))  # at rest beyond the path, on the other side
-    for k in range(1, 101):
-        s = strip.step(away)
+    updates = 0
+    while updates < 100:
+        s, updates = strip.step(away), updates + 1
         if s.valid and _segment_distance(s.configurations, a, b).max() < 0.03:
             break
-    assert k <= 30, f"still off the plan after {k} updates"
+    assert updates <= 30, f"still off the plan after {updates} updates"
     assert s.route == RouteOrigin.PLAN
 
 
