@@ -370,8 +370,8 @@ class ElasticStrip:
 
     @property
     def plan_log(self) -> list[dict]:
-        """One summary per finished planning attempt (timings)."""
-        return self.supervisor.log
+        """One summary per finished planning attempt (timings), the last ``supervisor.LOG_LENGTH``."""
+        return list(self.supervisor.log)
 
     def _search(self, world: ObstacleSet, p: StripParams, seed: int) -> planning.RRTConnect:
         """A planner for the strip as it stands: its certified parts before the first and after

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import inspect
 import weakref
+from collections import deque
 from collections.abc import Callable
 from typing import Protocol
 
@@ -40,6 +41,9 @@ class Search(Protocol):
 SearchFactory = Callable[[ObstacleSet, StripParams, int], Search]
 
 
+#: Summaries of finished searches kept (:attr:`ReplanSupervisor.log`): the newest ones.
+LOG_LENGTH = 200
+
 class ReplanSupervisor:
     """The replanning state machine of one strip.
 
@@ -60,8 +64,8 @@ class ReplanSupervisor:
         """Paths handed to the strip so far."""
         self.failures = 0
         """Searches that found nothing within their budget."""
-        self.log: list[dict] = []
-        """One summary per finished search (timings)."""
+        self.log: deque[dict] = deque(maxlen=LOG_LENGTH)
+        """One summary per finished search (timings), the last ``LOG_LENGTH``: a live app runs for days."""
         self.last: Search | None = None
         """The last finished search."""
         self.search: Search | None = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import resource
 
 from estrip_core.cli import main
 
@@ -34,7 +35,9 @@ def test_bench_quick_json(capsys):
     assert abs(row["ratio_to_floor"] - row["update_ms_median"] / row["floor_ms"]) < 0.01 * row["ratio_to_floor"] + 0.01
     assert abs(row["updates_per_s"] - 1e3 / row["update_ms_median"]) < 1.0
     assert row["update_ms_p99"] >= row["update_ms_median"]
-    assert 0 < row["peak_rss_mb"] < 4000
+    # The process's peak RSS at the end of the case (here the test process's, whatever ran before).
+    peak_now = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    assert 50 < row["peak_rss_mb"] <= peak_now + 0.1
 
 
 def test_bench_unknown_case_is_a_clear_error(capsys):

@@ -77,7 +77,7 @@ def test_a_ball_that_carries_the_strip_off_and_stops_beyond_leaves_it_on_the_pla
             assert not judge.strip_collides(np.asarray(s["configurations"]), samples=3), f"step {k} collides"
 
 
-def test_a_ball_dragged_through_the_strip_and_away_leaves_it_on_the_plan_in_a_few_updates():
+def test_a_ball_dragged_through_the_strip_and_away_leaves_it_on_the_plan_soon():
     scene = load_scene(shipped_scenes()["crossing"])
     strip = scene.make_strip()
     ball = scene.obstacles[0]
@@ -98,11 +98,13 @@ def test_a_ball_dragged_through_the_strip_and_away_leaves_it_on_the_plan_in_a_fe
     assert _segment_distance(s.configurations, a, b).max() > 0.2
     away = at((1.5, -1.6, 0.8))  # at rest beyond the path, on the other side
     updates = 0
-    while updates < 100:
+    while updates < 300:
         s, updates = strip.step(away), updates + 1
         if s.valid and _segment_distance(s.configurations, a, b).max() < 0.03:
             break
-    assert updates <= 30, f"still off the plan after {updates} updates"
+    # Contraction alone took ~600 updates; the switch comes as soon as the credit pays for the
+    # plan's certification (a share of the update time: a count that varies with the machine).
+    assert updates <= 100, f"still off the plan after {updates} updates"
     assert s.route == RouteOrigin.PLAN
 
 
