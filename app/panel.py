@@ -229,8 +229,12 @@ class Panel:
 
         with self._folder("Scene"):
             presets = list(shipped_scenes())
-            initial_preset = snap.scene.name if snap.scene.name in presets else presets[0]
-            self.preset = gui.add_dropdown("preset", options=presets, initial_value=initial_preset)
+            # The scene running is what the dropdown shows: a scene file the app was started with
+            # (--scene) is listed first under its name (choosing it again changes nothing; it is
+            # not a preset a client can load), never another scene's name in its place.
+            initial_preset = snap.scene.name
+            options = presets if initial_preset in presets else [initial_preset, *presets]
+            self.preset = gui.add_dropdown("preset", options=options, initial_value=initial_preset)
             self._preset = initial_preset  # the preset shown as chosen (a refused name is put back to it)
             self.preset.on_update(self._on_preset)
             # File robots this app has run (--robot, a scene's or a preset's robot mapping), by their
@@ -391,6 +395,8 @@ class Panel:
         if event.client is None and name in (self._preset, self.latest().scene.name):
             return  # put back (or re-synced) by the app itself
         presets = shipped_scenes()
+        if name == self._preset and name not in presets:
+            return  # the scene file the app runs, chosen again: nothing to load
         if name not in presets:  # only the shipped files: never a path from a client
             self.tell(event.client, "unknown preset", f"{quoted(name)} is not a shipped scene")
             event.target.value = self._preset  # for every browser: viser has shown them the name

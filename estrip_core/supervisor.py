@@ -44,6 +44,7 @@ SearchFactory = Callable[[ObstacleSet, StripParams, int], Search]
 #: Summaries of finished searches kept (:attr:`ReplanSupervisor.log`): the newest ones.
 LOG_LENGTH = 200
 
+
 class ReplanSupervisor:
     """The replanning state machine of one strip.
 

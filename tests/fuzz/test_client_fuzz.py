@@ -240,6 +240,21 @@ def send_batch(app: EstripApp, batch: list[dict[str, Any]]) -> None:
         time.sleep(0.05)
     finally:
         attacker.close()
+    settle(app)
+
+
+def settle(app: EstripApp, quiet_s: float = 0.3, timeout: float = 5.0) -> None:
+    """Wait until the Inbox has not changed for ``quiet_s``: viser dispatches a batch's messages
+    after the client has sent them, so one example's last pose must not land in the next."""
+    deadline = time.monotonic() + timeout
+    version, since = app.inbox.snapshot().version, time.monotonic()
+    while time.monotonic() < deadline:
+        time.sleep(0.02)
+        now = app.inbox.snapshot().version
+        if now != version:
+            version, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            return
 
 
 # -- tests --------------------------------------------------------------------------------------
