@@ -27,8 +27,9 @@ RUN apt-get update \
 # scenes travel inside the package (estrip_core/scenes), the robot models (meshes included) come
 # with the example-robot-data wheel, so nothing is fetched at run time. No bytecode from pip:
 # docker/slim.py writes it for the modules the app imports, and removes what the app never uses
-# (the other robots' models, C++ headers and build files, unlinked libraries, symbols, tests,
-# pip) and checks that every robot `estrip robots` lists still loads.
+# (the other robots' models and the kept ones' unused meshes, C++ headers and build files,
+# sources and type stubs, Pillow's optional codecs, unlinked libraries, symbols, tests, pip) and
+# checks that every robot `estrip robots` lists and every shipped scene's robot still loads.
 COPY pyproject.toml README.md /src/
 COPY estrip_core /src/estrip_core
 COPY app /src/app
@@ -55,12 +56,15 @@ RUN apt-get update \
 COPY --from=build /opt/estrip /opt/estrip
 
 # The strip's kernels (numba) are compiled here, once, into a cache the image ships: a
-# container's first update does not wait ~7 s for them. The root filesystem may be read-only at
-# run time, where numba will not use a cache in place: estrip_core.jit then copies it (~2 MB)
-# into a private directory under /tmp (a tmpfs) and loads it from there. A host with another CPU
-# recompiles there, once per container.
+# container's first update does not wait ~7 s for them. The bench compiles those of its cases,
+# a headless run of every shipped scene those the app's presets use (the exact GJK clearances,
+# the planner's, ...; ~1 min). The root filesystem may be read-only at run time, where numba
+# will not use a cache in place: estrip_core.jit then copies it (~4 MB) into a private
+# directory under /tmp (a tmpfs) and loads it from there. A host with another CPU recompiles
+# there, once per container. (The chown is of that cache alone, in the same layer: no copy.)
 ENV NUMBA_CACHE_DIR=/home/estrip/.cache/numba
 RUN estrip bench --quick > /dev/null \
+    && python -c "from estrip_core import load_scene, run_scene, shipped_scenes; [run_scene(load_scene(p)) for p in shipped_scenes().values()]" \
     && chown -R estrip:estrip /home/estrip/.cache
 
 USER 10001:10001
