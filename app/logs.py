@@ -11,6 +11,8 @@ of a connection handler keeps its traceback.
 from __future__ import annotations
 
 import logging
+import os
+import sys
 import types
 
 #: The function of viser's that receives and decodes a client's messages
@@ -49,8 +51,17 @@ def install_malformed_client_filter() -> None:
 
 
 def configure_logging(level: int = logging.INFO) -> None:
-    """``estrip-app``'s logging: timestamps and levels on stderr; libraries at WARNING."""
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    """``estrip-app``'s logging: timestamps and levels on stderr; libraries at WARNING.
+
+    The handler writes to its own duplicate of file descriptor 2: loading a robot's meshes
+    silences fd 2 for a moment (:func:`estrip_core.robot._quiet_stderr`, for the C++ loaders'
+    warnings), process-wide, and a line another thread logged meanwhile was lost.
+    """
+    try:
+        stream = os.fdopen(os.dup(sys.stderr.fileno()), "w", buffering=1, encoding="utf-8", errors="replace")
+    except (OSError, ValueError):  # stderr is not a file (captured): it cannot be silenced by fd either
+        stream = sys.stderr
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=stream)
     for noisy in ("websockets", "viser", "trimesh"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
     install_malformed_client_filter()

@@ -10,6 +10,7 @@ the publisher thread and read only the snapshot they are given, never the Inbox.
 
 from __future__ import annotations
 
+import html
 import json
 import logging
 import math
@@ -60,6 +61,8 @@ GAIN_SLIDERS: dict[str, tuple[str, float, float, float]] = {
 class AppStatus(str, Enum):
     """What the badge says when there is no strip state to report (the app's own words)."""
 
+    PREPARING = "preparing"
+    """The first strip is being built: on a fresh install its kernels compile (seconds)."""
     STARTING = "starting"
     """No update of this setup yet."""
     ERROR = "error"
@@ -127,11 +130,21 @@ def status_html(snap: LoopSnapshot, loop_alive: bool = True) -> str:
         extra += " · at the goal"
     elif snap.executing:
         extra += " · executing"
+    return _badge(status, color, extra)
+
+
+def preparing_html(scene_name: str) -> str:
+    """The badge a browser sees while the app builds its first strip (before the panel exists):
+    on a fresh install the strip's kernels compile first, which takes seconds."""
+    return _badge(AppStatus.PREPARING, "#1c7ed6", f" · {scene_name}: compiling the strip's kernels (first start only)…")
+
+
+def _badge(status: Status | AppStatus, color: str, extra: str) -> str:
     label = status.value.replace("_", " ").upper()
     return (
         f'<div style="padding:6px 10px;border-radius:6px;background:{color};color:white;'
         f'font-weight:600;font-family:sans-serif" data-status="{status.value}">{label}'
-        f'<span style="font-weight:400">{extra}</span></div>'
+        f'<span style="font-weight:400">{html.escape(extra)}</span></div>'
     )
 
 

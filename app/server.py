@@ -29,7 +29,7 @@ from .inbox import Inbox
 from .logs import install_malformed_client_filter
 from .loop import StripLoop
 from .memory import MemoryKeeper, limit_arenas
-from .panel import Panel
+from .panel import Panel, preparing_html
 from .publisher import Publisher
 from .replay import Feed
 from .replay_panel import ReplayPanel
@@ -100,7 +100,9 @@ class EstripApp:
         return f"http://{host}:{self.port}"
 
     def start(self) -> EstripApp:
-        """Load the scene (raises EstripError for a bad one, before anything listens), then serve."""
+        """Load the scene (raises EstripError for a bad one, before anything listens), serve
+        (status "preparing"), build the first strip (EstripError: the server stops again), then
+        hand the page to the panel and start the loop and the publisher."""
         replay = self._replay()
         if replay is not None and self.config.robot is None:
             scene = replay.scene  # back to live: the scene just watched
@@ -108,12 +110,22 @@ class EstripApp:
             scene = initial_scene(self.config.scene, self.config.robot)
         limit_arenas()  # before the threads: memory stays flat over days (app/memory.py)
         install_malformed_client_filter()
-        setup = build_setup(scene)
-        inbox = self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
-        loop = self.loop = StripLoop(inbox, setup, max_rate_hz=self.config.max_rate_hz)
+        # Serve at once, saying "preparing", while the first strip is built: on a fresh install
+        # its kernels compile first (seconds), and a browser opened meanwhile must not find nothing.
         server = self.server = viser.ViserServer(host=self.config.host, port=self.config.port, label="Elastic Strips")
         server.scene.set_up_direction("+z")
         self._camera()
+        preparing = server.gui.add_html(preparing_html(scene.name))
+        log.info("preparing %s on %s", scene.name, self.url)
+        try:
+            setup = build_setup(scene)
+        except BaseException:
+            server.stop()  # a plan that does not fit its robot: nothing keeps serving
+            self.server = None
+            raise
+        preparing.remove()
+        inbox = self.inbox = Inbox(scene.obstacles, scene.params, animate=self.config.animate)
+        loop = self.loop = StripLoop(inbox, setup, max_rate_hz=self.config.max_rate_hz)
         display = Display(light_geometry=self.config.light_geometry)
 
         def latest() -> LoopSnapshot:

@@ -174,5 +174,9 @@ class RouteCredit:
         return self.credit >= min(self.expected.get(kind, 0.0), CREDIT_CAP)
 
     def spend(self, kind: str, seconds: float) -> None:
-        self.credit -= seconds
-        self.expected[kind] = seconds
+        """A check of ``kind`` took ``seconds``. One slow check (a kernel compiled on first use, a
+        pause of the machine) must not starve the next for long: the debt is bounded by
+        CREDIT_CAP, and the expectation at most doubles from one check to the next."""
+        self.credit = max(self.credit - seconds, -CREDIT_CAP)
+        last = self.expected.get(kind)
+        self.expected[kind] = seconds if last is None else min(seconds, 2.0 * last)

@@ -134,8 +134,11 @@ INERTIA_TOLERANCE = 0.05
 #: Fraction of an uncertifiable deformation step tried before the previous strip is kept.
 BACKTRACK = 0.1
 
+#: Updates between looks at the candidate routes while the strip is certified.
+ROUTE_EVERY = 4
+
 #: Largest joint offset [m or rad] of a strip still "on" its plan route (no return to the plan is tried).
-ON_PLAN = 1e-3
+ON_PLAN = 0.01
 
 #: Updates before a configuration whose removal failed is tried again.
 REMOVAL_RETRY = 8
@@ -309,6 +312,8 @@ class ElasticStrip:
         self.credit = RouteCredit(self.params.route_share)
         self._paths: deque[np.ndarray] = deque(maxlen=KEPT_PATHS)  # planner paths, candidate routes
         self._turn = 0  # the next kind of candidate to check
+        self._route_tick = 0  # updates since the candidates were last looked at
+        self._pushed = False  # an obstacle came within d0 of the strip since it last snapped to the plan
         self._explorer: planning.RRTConnect | None = None
         self._explore_wait = 0
         self._last_update_s = 0.0
@@ -430,6 +435,15 @@ class ElasticStrip:
         if p.route_share <= 0.0 or np.array_equal(cert.Q[0], cert.Q[-1]):  # off, or at the goal
             return cert
         self.credit.share = p.route_share
+        if self._eval is not None and self._eval.min_clearance < p.d0:
+            self._pushed = True
+        # A certified strip looks at its candidates every ROUTE_EVERY updates (even the cheap
+        # pre-checks cost ~0.15 ms, a fifth of an update; a switch a few milliseconds later
+        # changes nothing a user sees); an uncertified one every update.
+        self._route_tick += 1
+        if cert.valid and self._route_tick < ROUTE_EVERY:
+            return cert
+        self._route_tick = 0
         # The pre-checks compare lengths with the strip's cost as the last evaluation had it
         # (one update old, no distances computed for it); a switch compares the real costs.
         span = np.inf
@@ -458,14 +472,11 @@ class ElasticStrip:
                 # the plan, once clear of every obstacle's influence (see routes.py).
                 least = p.d0 if found.route.origin == RouteOrigin.PLAN else min(p.d0, clear)
                 if found.route.origin == RouteOrigin.PLAN:
-                    if self.route.origin == RouteOrigin.PLAN:
-                        # On the plan's route already, the strip snaps back from a detour that
-                        # is longer by route_gain (a strip that its own forces, contraction and
-                        # self-repulsion, hold a little off the plan would otherwise be snapped
-                        # back and drift off again, over and over).
-                        pays = cheaper(cost, active, 0.0, p.route_gain)
-                    else:
-                        pays = back_to_plan(cost, active, p.route_hysteresis)
+                    # On the plan's route already, the strip snaps back from a detour only once
+                    # per obstacle's visit (see _worth): a strip that its own forces (contraction,
+                    # self-repulsion, posture) hold a little off the plan would otherwise be
+                    # snapped back and drift off again, over and over.
+                    pays = back_to_plan(cost, active, p.route_hysteresis)
                 else:
                     pays = cheaper(cost, active, p.route_hysteresis, p.route_gain)
                 # (anything certified beats a strip that is not)
@@ -473,6 +484,7 @@ class ElasticStrip:
             self.credit.spend(family, time.perf_counter() - t0)
             if found is not None and accept:
                 self.switches += 1
+                self._pushed = False
                 self._follow(found.route, found.certificate.Q, found.certificate.u, found.certificate)
                 return found.certificate
             break
@@ -499,10 +511,12 @@ class ElasticStrip:
                 and cheaper(float(np.linalg.norm(goal - q0)), active, p.route_hysteresis, p.route_gain)
             )
         if kind == "plan":
-            if self.route.origin == RouteOrigin.PLAN:  # on it: worth it only where the strip left it
-                if off_route(cert.Q, self.route.path.waypoints) < ON_PLAN:
-                    return False
-            return back_to_plan(length(self._plan_route(cert).path.waypoints), active, p.route_hysteresis)
+            plan = length(self._plan_route(cert).path.waypoints)
+            if self.route.origin == RouteOrigin.PLAN and not (
+                self._pushed and off_route(cert.Q, self.route.path.waypoints) >= ON_PLAN
+            ):  # on it: only from a detour an obstacle pushed it into (once per push, see above)
+                return False
+            return back_to_plan(plan, active, p.route_hysteresis)
         if kind.startswith("path") or kind == "explore":  # free-space paths: they would not keep a task
             if self.task.mode != "free":
                 return False

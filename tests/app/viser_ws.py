@@ -128,6 +128,8 @@ class ViserClient:
                 self.nodes[m["name"]]["updated"] = now
             elif t == "RemoveSceneNodeMessage":
                 self.nodes.pop(m["name"], None)
+            elif t == "GuiRemoveMessage":
+                self.gui.pop(m["uuid"], None)
             elif "uuid" in m and "props" in m and t != "NotificationShowMessage":
                 self.gui[m["uuid"]] = {**m, "props": dict(m["props"])}
             elif t == "GuiUpdateMessage" and m["uuid"] in self.gui:

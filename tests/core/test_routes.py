@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 
 from estrip_core import ObstacleSet, RouteOrigin, load_scene, run_scene, shipped_scenes
-from estrip_core.routes import back_to_plan, cheaper, off_route, shortcut_pairs, shortest_chain
+from estrip_core.routes import CREDIT_CAP, RouteCredit, back_to_plan, cheaper, off_route, shortcut_pairs, shortest_chain
 
 from .judge import Judge
 
@@ -53,6 +53,25 @@ def test_the_shortest_chain_takes_certified_jumps_only():
     np.testing.assert_array_equal(shortest_chain(len(Q), i, j, ok, Q), [0, 2, 3, 4])
     np.testing.assert_array_equal(shortest_chain(len(Q), i, j, np.ones_like(ok), Q), [0, 4])
     np.testing.assert_array_equal(shortest_chain(len(Q), i, j, np.zeros_like(ok), Q), [0, 1, 2, 3, 4])
+
+
+def test_the_credit_funds_checks_from_a_share_of_the_update_time_and_forgives_a_spike():
+    credit = RouteCredit(0.05)
+    assert credit.affordable("plan")  # never checked: no expectation yet
+    credit.spend("plan", 0.001)
+    assert not credit.affordable("plan")  # in debt
+    for _ in range(41):
+        credit.earn(0.001)  # 41 updates of 1 ms earn 2.05 ms: the debt, and the 1 ms the next check takes
+    assert credit.affordable("plan")
+    credit.spend("plan", 5.0)  # one check took 5 s (a compile): the debt stays bounded ...
+    assert credit.credit == -CREDIT_CAP
+    assert credit.expected["plan"] == 0.002  # ... and the next check is expected to take at most twice the last
+    for _ in range(2 * int(CREDIT_CAP / (0.05 * 0.001)) + 1):
+        credit.earn(0.001)
+    assert credit.affordable("plan")  # checks resume after 2 * CREDIT_CAP / share of update time
+    for _ in range(10_000):
+        credit.earn(0.001)
+    assert credit.credit == CREDIT_CAP  # nor does credit pile up
 
 
 # -- the situations ----------------------------------------------------------------------------
