@@ -14,6 +14,7 @@ import logging
 import os
 import sys
 import types
+from typing import TextIO
 
 #: The function of viser's that receives and decodes a client's messages
 #: (``viser/infra/_infra.py``); an exception raised in it or below comes from the client's bytes.
@@ -57,6 +58,7 @@ def configure_logging(level: int = logging.INFO) -> None:
     silences fd 2 for a moment (:func:`estrip_core.robot._quiet_stderr`, for the C++ loaders'
     warnings), process-wide, and a line another thread logged meanwhile was lost.
     """
+    stream: TextIO
     try:
         stream = os.fdopen(os.dup(sys.stderr.fileno()), "w", buffering=1, encoding="utf-8", errors="replace")
     except (OSError, ValueError):  # stderr is not a file (captured): it cannot be silenced by fd either

@@ -352,7 +352,7 @@ class ElasticStrip:
             if self.route.path is not self.plan:
                 q_route = self.route.path.at(r)
                 kin = self._plan_kin.compute(q_route, jacobians=False)
-                if self.task.mode == "free":  # free of a task, the strip keeps its own route's shape
+                if not self.servo.keeps_task:  # free of a task, the strip keeps its own route's shape
                     posture = q_route
             spacing = forces.plan_spacing(self._control_points(kin))
             self._ref_cache = (self.route, key, _Reference(spacing, task, u, posture))
@@ -400,7 +400,7 @@ class ElasticStrip:
             locked=self.locked,
             seed=seed,
             anchors=anchors,
-            shortcuts=1 if self.task.mode == "free" else 3,  # free mode: the strip's own shortcuts go on
+            shortcuts=3 if self.servo.keeps_task else 1,  # free of a task, the strip's own shortcuts go on
         )
 
     def replan(self, world: ObstacleSet, params: StripParams | None = None) -> bool:
@@ -505,7 +505,7 @@ class ElasticStrip:
         q0, goal = cert.Q[0], cert.Q[-1]
         if kind == "shortcut":  # free mode only: a joint-space shortcut does not keep a task between configurations
             return (
-                self.task.mode == "free"
+                not self.servo.keeps_task
                 and cert.valid
                 and len(cert.Q) > 2
                 and cheaper(float(np.linalg.norm(goal - q0)), active, p.route_hysteresis, p.route_gain)
@@ -518,7 +518,7 @@ class ElasticStrip:
                 return False
             return back_to_plan(plan, active, p.route_hysteresis)
         if kind.startswith("path") or kind == "explore":  # free-space paths: they would not keep a task
-            if self.task.mode != "free":
+            if self.servo.keeps_task:
                 return False
         if kind == "explore":
             straight = float(np.linalg.norm(goal - q0))

@@ -338,6 +338,10 @@ class TaskServo:
     #: Plan parameters at which the plan's features are sampled for :meth:`plan_parameters`.
     DENSE = 257
 
+    #: Whether the servo keeps a task (free: no): a joint-space shortcut or a free-space path
+    #: does not keep one between its configurations, so the strip offers such routes only when not.
+    keeps_task: bool = False
+
     def __init__(self, robot: Robot, task: Task, plan: PlannedPath, locked: np.ndarray | None = None):
         self.robot, self.task, self.plan = robot, task, plan
         self.locked = np.zeros(robot.nq, dtype=bool) if locked is None else np.asarray(locked, dtype=bool)
@@ -421,6 +425,8 @@ class _NullSpaceServo(TaskServo):
     ``Jbar``; e is the error to the planned task. Where the task is suspended a configuration
     moves freely (``dq_0``); on resumption the servo's weight ramps back up.
     """
+
+    keeps_task = True
 
     def __init__(self, robot: Robot, task: Task, plan: PlannedPath, locked: np.ndarray | None = None):
         super().__init__(robot, task, plan, locked)
