@@ -67,8 +67,6 @@ class ReplanSupervisor:
         """Searches that found nothing within their budget."""
         self.log: deque[dict] = deque(maxlen=LOG_LENGTH)
         """One summary per finished search (timings), the last ``LOG_LENGTH``: a live app runs for days."""
-        self.last: Search | None = None
-        """The last finished search."""
         self.search: Search | None = None
         """The running search, if any."""
         self.status = PlannerStatus.IDLE
@@ -90,7 +88,7 @@ class ReplanSupervisor:
             return None
         self.log.append(self.search.summary())
         self.requested = False
-        self.last, search, self.search = self.search, self.search, None
+        search, self.search = self.search, None  # its trees go (only the summary and the path are kept)
         if status == SearchStatus.FOUND:
             self.replans += 1
             self.status = PlannerStatus.REPLANNED

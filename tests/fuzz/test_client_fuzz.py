@@ -280,6 +280,14 @@ def test_random_client_messages_never_hurt_the_app(app, observer, gui, data):
 @fuzz_settings(15)
 @given(st.lists(st.tuples(vector, vector), min_size=1, max_size=6))
 def test_random_gizmo_poses_keep_the_obstacle_valid(app, observer, poses):
+    # The ball's script paused (an earlier test's random messages may have started it): a gizmo
+    # update viser cannot parse leaves the gizmo where the app showed it, and viser still reports
+    # that pose; while the ball moves on its script it is then taken where it was shown, which
+    # is not the refusal this test checks.
+    if app.inbox.snapshot().animate:
+        observer.set_gui("animate obstacles", False)
+        wait_until(lambda: not app.inbox.snapshot().animate, 5)
+        settle(app)
     base = Baseline(app)
     ball = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
     batch = [{"type": "TransformControlsDragStartMessage", "name": "/obstacles/ball", "owner": ""}]

@@ -176,6 +176,25 @@ def drive(app: EstripApp, seconds: float, users: int, seed: int, stop: threading
         stop.wait(rng.uniform(*PAUSE) / users)
 
 
+def load_offered_robots() -> None:
+    """Load every robot the app offers into ``load_robot``'s cache (the named ones and the
+    shipped scenes'), and build each preset's strip once (its mesh and point hierarchies are
+    kept per file, like the robots)."""
+    from estrip_core import load_robot, load_scene, robot_names, shipped_scenes
+
+    log = logging.getLogger("estrip.soak")
+    for robot in robot_names():
+        try:
+            load_robot(robot)
+        except Exception:  # noqa: BLE001 - the soak goes on; the app reports a robot that fails
+            log.exception("warm-up: robot %s did not load", robot)
+    for name, path in shipped_scenes().items():
+        try:
+            load_scene(path).make_strip()
+        except Exception:  # noqa: BLE001
+            log.exception("warm-up: preset %s did not build", name)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tests.soak.serve")
     p.add_argument("--port", type=int, required=True)
@@ -199,6 +218,12 @@ def main(argv: list[str] | None = None) -> int:
     app = EstripApp(AppConfig(port=a.port, scene=a.scene, light_geometry=True, animate=not a.no_animate)).start()
     app.wait_ready(30)
     logging.getLogger("estrip.soak").info("serving on %s, recording to %s", app.url, a.record)
+    # The app keeps the robots it has loaded (``load_robot``'s cache, at most 16: models,
+    # collision and visual geometry, 10-70 MB each) and the hierarchies of the mesh and point
+    # files it has read: a bounded working set, not a leak. The soak's users switch robots and
+    # presets at random, so one first visited after the warm-up would be measured as growth
+    # (29.9 MB of live heap in one CI run): every robot and preset is loaded during the warm-up.
+    threading.Thread(target=load_offered_robots, name="SoakRobotWarmup", daemon=True).start()
     if a.trace_memory is not None:
         args = (a.trace_memory, a.trace_baseline, a.trace_every, stop)
         threading.Thread(target=trace_growth, args=args, name="SoakMemoryTrace", daemon=True).start()
