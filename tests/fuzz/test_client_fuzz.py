@@ -280,16 +280,17 @@ def test_random_client_messages_never_hurt_the_app(app, observer, gui, data):
 @fuzz_settings(15)
 @given(st.lists(st.tuples(vector, vector), min_size=1, max_size=6))
 def test_random_gizmo_poses_keep_the_obstacle_valid(app, observer, poses):
-    # The ball's script paused (an earlier test's random messages may have started it): a gizmo
-    # update viser cannot parse leaves the gizmo where the app showed it, and viser still reports
-    # that pose; while the ball moves on its script it is then taken where it was shown, which
-    # is not the refusal this test checks.
+    # The ball's script paused (an earlier test's random messages may have started it).
     if app.inbox.snapshot().animate:
         observer.set_gui("animate obstacles", False)
         wait_until(lambda: not app.inbox.snapshot().animate, 5)
         settle(app)
     base = Baseline(app)
     ball = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
+    # Where the ball is shown (and certified against): a paused script holds it where it was,
+    # which is not its Inbox pose (the script's start). A drag viser reports at the shown pose
+    # takes it there: the world the strip sees does not change, the script stops.
+    held = next(o for o in app.loop.latest.obstacles if o.name == "ball").position.copy()
     batch = [{"type": "TransformControlsDragStartMessage", "name": "/obstacles/ball", "owner": ""}]
     batch += [
         {"type": "TransformControlsUpdateMessage", "name": "/obstacles/ball", "wxyz": q, "position": p, "owner": ""}
@@ -301,7 +302,8 @@ def test_random_gizmo_poses_keep_the_obstacle_valid(app, observer, poses):
     now = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
     accepted = [p for p, q in poses if _acceptable(p, q)]
     if not accepted:
-        np.testing.assert_array_equal(now.position, ball.position)  # every pose refused: it has not moved
+        # Every pose refused: it has not moved (from where it was, or from where it was shown).
+        assert np.array_equal(now.position, ball.position) or np.array_equal(now.position, held), now.position
 
 
 def _acceptable(p, q) -> bool:
