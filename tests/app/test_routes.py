@@ -11,6 +11,7 @@ import numpy as np
 
 from estrip_core import RouteOrigin
 
+from ..core.test_routes import segment_distance
 from .conftest import strip_points
 
 THROUGH = (1.5, 0.0, 0.8)  # the crossing scene's ball (r = 0.2 m) right on the planned base path
@@ -51,8 +52,6 @@ def test_a_ball_dragged_through_the_strip_and_beyond_leaves_it_back_on_the_plan_
     state = app.loop.latest.state
     assert state.valid and state.route == RouteOrigin.PLAN
     a, b = (np.asarray(q, float) for q in (app.loop.latest.scene.path[0], app.loop.latest.scene.path[-1]))
-    t = np.clip((state.configurations - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
-    off = np.linalg.norm(state.configurations - (a + t[:, None] * (b - a)), axis=1)  # from the straight plan
-    assert off.max() < RECOVER
+    assert segment_distance(state.configurations, a, b).max() < RECOVER  # from the straight plan
     if state.switches:  # the status says it (the strip snapped back to the plan: a switch)
         client.wait_for(lambda c: f"**route** plan · **switches** {state.switches}" in _markdown(c), 5)

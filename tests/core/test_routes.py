@@ -14,7 +14,7 @@ from estrip_core.routes import CREDIT_CAP, RouteCredit, back_to_plan, cheaper, o
 from .judge import Judge
 
 
-def _segment_distance(Q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def segment_distance(Q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distances of the rows of Q from the segment a-b (computed here, not by the library)."""
     d = b - a
     t = np.clip((Q - a) @ d / (d @ d), 0.0, 1.0)
@@ -84,10 +84,10 @@ def test_a_ball_that_carries_the_strip_off_and_stops_beyond_leaves_it_on_the_pla
     summary, steps = result["summary"], result["steps"]
     assert summary["valid_fraction"] == 1.0 and summary["switches"] >= 1
     a, b = np.asarray(scene.path[0], float), np.asarray(scene.path[-1], float)
-    widest = max(_segment_distance(np.asarray(s["configurations"]), a, b).max() for s in steps)
+    widest = max(segment_distance(np.asarray(s["configurations"]), a, b).max() for s in steps)
     assert widest > 0.5, "the ball never carried the strip off: the scene shows nothing"
     final = np.asarray(steps[-1]["configurations"])
-    assert _segment_distance(final, a, b).max() < 0.03  # the judge's --recover 0.03
+    assert segment_distance(final, a, b).max() < 0.03  # the judge's --recover 0.03
     assert steps[-1]["route"] == "plan"
     for k in range(0, len(steps), 25):
         s = steps[k]
@@ -114,12 +114,12 @@ def test_a_ball_dragged_through_the_strip_and_away_leaves_it_on_the_plan_soon():
             break
     assert s.valid and s.min_clearance > 0.0, "the strip never got round the ball"
     a, b = straight[0], straight[-1]
-    assert _segment_distance(s.configurations, a, b).max() > 0.2
+    assert segment_distance(s.configurations, a, b).max() > 0.2
     away = at((1.5, -1.6, 0.8))  # at rest beyond the path, on the other side
     updates = 0
     while updates < 300:
         s, updates = strip.step(away), updates + 1
-        if s.valid and _segment_distance(s.configurations, a, b).max() < 0.03:
+        if s.valid and segment_distance(s.configurations, a, b).max() < 0.03:
             break
     # Contraction alone took ~600 updates; the switch comes as soon as the credit pays for the
     # plan's certification (a share of the update time: a count that varies with the machine).
