@@ -159,6 +159,7 @@ class SceneView:
         self._painted: dict[str, tuple[int, int, int]] = {}  # obstacle name -> its shape's colour as last set
         self.selected: str | None = None
         self._restores: dict[str, int] = {}  # Controls.restores as last acted on
+        self._written: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # gizmo poses as last set from here
 
     # -- robot -----------------------------------------------------------------------------
     def set_robot(self, robot: Robot, light_geometry: bool) -> None:
@@ -233,11 +234,13 @@ class SceneView:
                 scripted motion plays, and the refused poses (``restores``).
             rebuild: recreate every gizmo (a new scene was loaded: poses come from the file).
 
-        A gizmo is only moved from here while its obstacle follows a script, or to undo a refused
-        pose; otherwise the gizmo *is* the obstacle's pose and writing it back would fight the
-        user. A gizmo put back or recreated takes the pose of ``controls.obstacles``: the refusal
-        and that pose are one Inbox value, so the pose is never older than the refusal (the next
-        drag then starts from where the obstacle really is).
+        A gizmo is only moved from here while its obstacle follows a script (playing, or paused
+        and held where the update saw it: the gizmo, the drawn shape and the certified world
+        agree, so a drag that starts without moving changes nothing), or to undo a refused pose;
+        otherwise the gizmo *is* the obstacle's pose and writing it back would fight the user. A
+        gizmo put back or recreated takes the pose of ``controls.obstacles`` (a scripted one: the
+        pose shown): the refusal and that pose are one Inbox value, so the pose is never older
+        than the refusal (the next drag then starts from where the obstacle really is).
         """
         placed = {o.name: o for o in controls.obstacles}
         refused = {n for n, k in controls.restores.items() if self._restores.get(n, 0) != k}
@@ -246,9 +249,13 @@ class SceneView:
         for name in [n for n in self.obstacles if n not in names]:
             _, ctl, _ = self.obstacles.pop(name)
             self._painted.pop(name, None)
+            self._written.pop(name, None)
             _remove(ctl)
         for o in shown:
-            scripted = controls.animate and o.motion is not None
+            # A scripted obstacle is drawn where its script has it, playing or paused (held
+            # where the loop's update saw it when paused, not at its placed pose): its gizmo
+            # follows that pose whenever it changed since it was last written there.
+            scripted = o.motion is not None
             latest = placed.get(o.name)
             pose = o if scripted or latest is None or not _same_shape(latest, o) else latest
             entry = self.obstacles.get(o.name)
@@ -256,8 +263,10 @@ class SceneView:
                 _, ctl, mesh = entry
                 if o.name not in refused or _holds_pose(ctl):
                     try:
-                        if scripted or o.name in refused:
-                            ctl.position, ctl.wxyz = gizmo_pose(pose)
+                        target = gizmo_pose(pose)
+                        if o.name in refused or (scripted and not _same_pose(self._written.get(o.name), target)):
+                            ctl.position, ctl.wxyz = target
+                            self._written[o.name] = target
                         self.obstacles[o.name] = (o, ctl, mesh)
                         continue
                     except Exception:  # noqa: BLE001 - a gizmo a client left in a bad state: recreate it
@@ -268,6 +277,7 @@ class SceneView:
                 _remove(entry[1])
             self._painted.pop(o.name, None)
             self.obstacles[o.name] = self._add_obstacle(pose)
+            self._written[o.name] = gizmo_pose(pose)
         for name, (_, _, shape) in self.obstacles.items():
             color = SELECTED_COLOR if name == self.selected else OBSTACLE_COLOR
             if self._painted.get(name) != color:
@@ -410,6 +420,11 @@ def _holds_pose(ctl: viser.TransformControlsHandle) -> bool:
     """Whether the gizmo's stored pose is float (3,) and (4,): its setters can overwrite it in place."""
     p, q = np.asarray(ctl.position), np.asarray(ctl.wxyz)
     return p.shape == (3,) and q.shape == (4,) and p.dtype.kind == "f" and q.dtype.kind == "f"
+
+
+def _same_pose(a: tuple[np.ndarray, np.ndarray] | None, b: tuple[np.ndarray, np.ndarray]) -> bool:
+    """Whether gizmo poses ``a`` (None: never written) and ``b`` ((3,) [m], wxyz (4,)) are the same."""
+    return a is not None and np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
 def _same_shape(a: Obstacle, b: Obstacle) -> bool:
