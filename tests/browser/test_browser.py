@@ -266,15 +266,35 @@ def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_stri
     _wait(lambda: {"table", "shelf"} <= set(app.view.obstacles), 10)
     camera = next(iter(app.server.get_clients().values())).camera
     camera.position, camera.look_at = (-0.6, -3.8, 2.4), (2.2, 0.2, 0.5)  # the whole workshop left of the panel
-    _wait(lambda: np.allclose(camera.position, (-0.6, -3.8, 2.4), atol=1e-3), 10)  # as the browser reports it
-    full = _shot(page, "workshop")
+    _wait(  # as the browser reports it: where it is and where it looks
+        lambda: (
+            np.allclose(camera.position, (-0.6, -3.8, 2.4), atol=1e-3)
+            and np.allclose(camera.look_at, (2.2, 0.2, 0.5), atol=1e-3)
+        ),
+        10,
+    )
+
+    def furniture(full: np.ndarray) -> list[str]:
+        """What is wrong with a shot: the table's top corner or the shelf's back panel (it faces
+        the camera; both clear of the gizmos) not drawn orange where they project."""
+        wrong = []
+        for name, point in (("table", (1.0, 0.6, 0.74)), ("shelf", (2.3, -0.95, 1.25))):
+            x, y = (int(round(v)) for v in _project(camera, np.array(point)))
+            if not (0 <= x < 600 and 0 <= y < VIEWPORT["height"]):
+                wrong.append(f"the {name} is out of view at ({x}, {y})")
+                continue
+            window = _orange(full[max(0, y - 8) : y + 9, max(0, x - 8) : x + 9])
+            if window.mean() <= 0.6:
+                wrong.append(f"the {name} is not drawn at ({x}, {y}): {window.mean():.2f} orange")
+        return wrong
+
+    # Software WebGL draws the new scene's meshes over several settled-looking frames: the
+    # furniture has 30 s to appear where it projects.
+    deadline = time.monotonic() + 30.0
+    while (wrong := furniture(full := _shot(page, "workshop"))) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not wrong, "; ".join(wrong)
     view = full[:, :600]
-    # A corner of the table's top and the shelf's back panel (it faces the camera): clear of the gizmos.
-    for name, point in (("table", (1.0, 0.6, 0.74)), ("shelf", (2.3, -0.95, 1.25))):
-        x, y = (int(round(v)) for v in _project(camera, np.array(point)))
-        assert 0 <= x < 600 and 0 <= y < VIEWPORT["height"], f"the {name} is out of view at ({x}, {y})"
-        window = _orange(full[max(0, y - 8) : y + 9, max(0, x - 8) : x + 9])
-        assert window.mean() > 0.6, f"the {name} is not drawn at ({x}, {y}): {window.mean():.2f} orange"
     assert _orange(view).sum() > 8000  # table and shelf are large; the ball alone is not
     assert _green(view).sum() > 1000  # the strip: lines and bubbles
     _redraw(app, page, "lines", False)

@@ -92,6 +92,14 @@ def state_record(snap: Any) -> dict[str, Any] | None:
     }
 
 
+def compiled_signatures() -> int:
+    """How many typed versions of estrip_core's kernels this process holds (compiled or loaded
+    from numba's cache): each is machine code kept for good, a step of native heap."""
+    from tests.docker.kernels import kernels
+
+    return sum(len(d.signatures) for d in kernels().values())
+
+
 def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event) -> None:
     """Write stats once a second and published states ``sample_hz`` times a second until ``stop``."""
     period = 1.0 / sample_hz
@@ -125,6 +133,7 @@ def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event)
                 else {"runs": app.memory.runs, "collect_s": app.memory.collect_s},
                 "threads": memtrace.os_threads(),
                 "malloc": memtrace.malloc_stats(),
+                "kernels": compiled_signatures(),
             }
             if tracemalloc.is_tracing():
                 stats["traced_mb"] = tracemalloc.get_traced_memory()[0] / 2**20
