@@ -304,19 +304,28 @@ def placement_view(data: pin.Data) -> np.ndarray | None:
 
 
 class BatchKinematics:
-    """Kinematics of up to ``capacity`` configurations with one ``Data`` each (grows on demand)."""
+    """Kinematics of configurations with one ``Data`` each, ``capacity`` of them at a time.
+
+    The ``Data`` are made once: a larger batch (a planner's samples, a long candidate) is
+    computed in chunks of ``capacity``. Grown on demand, the pool would keep the largest batch
+    it was ever asked for (a Data is ~150 kB for a 9-DOF arm on a base): a live heap that
+    rises with every record-sized search.
+    """
 
     def __init__(self, robot: Robot, capacity: int = 64):
+        if capacity < 1:
+            raise ValueError(f"capacity must be at least 1, not {capacity}")
         self.model = robot.model
         self.nj = self.model.njoints
+        self.capacity = capacity
         self._datas: list[pin.Data] = []
         self._placements: list[np.ndarray] = []  # (nj, 12) per Data, see placement_view
         self._strided = True  # False: the layout check failed, read one view per joint
         self._J_views: list[np.ndarray] = []
         self._M_views: list[np.ndarray] = []
-        self._grow(capacity)
+        self._make(capacity)
 
-    def _grow(self, capacity: int) -> None:
+    def _make(self, capacity: int) -> None:
         while len(self._datas) < capacity:
             d = self.model.createData()
             self._datas.append(d)
@@ -339,14 +348,11 @@ class BatchKinematics:
         rot = np.ascontiguousarray(blocks[..., :9].reshape(n, self.nj, 3, 3).transpose(0, 1, 3, 2))
         return np.ascontiguousarray(blocks[..., 9:]), rot
 
-    def data(self, i: int) -> pin.Data:
-        """The ``Data`` holding configuration i of the last :meth:`compute` (read-only use)."""
-        return self._datas[i]
-
     def inertia(self, Q: np.ndarray) -> np.ndarray:
         """Joint-space inertia A(q) of the configurations ``Q`` (n, nq), shape (n, nv, nv)."""
         n = len(Q)
-        self._grow(n)
+        if n > self.capacity:
+            return np.concatenate([self.inertia(Q[i : i + self.capacity]) for i in range(0, n, self.capacity)])
         model, datas = self.model, self._datas
         for i in range(n):
             pin.crba(model, datas[i], Q[i])
@@ -357,7 +363,14 @@ class BatchKinematics:
     def compute(self, Q: np.ndarray, jacobians: bool = True, inertia: bool = False) -> KinematicsBatch:
         """Kinematics of the configurations ``Q`` (n, nq)."""
         n = len(Q)
-        self._grow(n)
+        if n > self.capacity:
+            parts = [self.compute(Q[i : i + self.capacity], jacobians, inertia) for i in range(0, n, self.capacity)]
+            return KinematicsBatch(
+                joint_pos=np.concatenate([k.joint_pos for k in parts]),
+                joint_rot=np.concatenate([k.joint_rot for k in parts]),
+                J=np.concatenate([k.J for k in parts if k.J is not None]) if jacobians else None,
+                M=np.concatenate([k.M for k in parts if k.M is not None]) if inertia else None,
+            )
         model = self.model
         datas = self._datas
         if jacobians:

@@ -14,7 +14,7 @@ def test_strided_placements_match_pinocchio_and_the_fallback(monkeypatch):
     for name in robot_names():
         robot = load_robot(name)
         Q = rng.uniform(np.maximum(robot.lower, -3), np.minimum(robot.upper, 3), (5, robot.nq))
-        batch = BatchKinematics(robot, 2)  # grows to 5 on demand
+        batch = BatchKinematics(robot, 2)  # 5 configurations: in chunks of 2
         assert batch._strided, f"{name}: the layout check failed on this Pinocchio"
         kin = batch.compute(Q, jacobians=False)
         for i, q in enumerate(Q):
@@ -67,3 +67,23 @@ def test_a_placement_view_keeps_its_data_alive(mobile_ur5):
     for _ in range(50):  # reuse the freed memory if it were freed
         model.createData()
     np.testing.assert_array_equal(view[4, 9:], want)
+
+
+def test_a_batch_larger_than_the_pool_is_computed_in_chunks_and_keeps_no_more_data(mobile_ur5):
+    """A planner's batch of hundreds of configurations: the same kinematics, Jacobians and
+    inertia as one Data per configuration, and the pool stays at its capacity (it used to grow
+    to the largest batch ever asked for, ~150 kB per Data, kept for good)."""
+    robot = mobile_ur5
+    rng = np.random.default_rng(1)
+    Q = rng.uniform(np.maximum(robot.lower, -3), np.minimum(robot.upper, 3), (23, robot.nq))
+    small, whole = BatchKinematics(robot, 4), BatchKinematics(robot, 32)
+    kin, ref = small.compute(Q, jacobians=True, inertia=True), whole.compute(Q, jacobians=True, inertia=True)
+    assert len(small._datas) == 4 and small.capacity == 4
+    for name in ("joint_pos", "joint_rot", "J", "M"):
+        assert getattr(kin, name).shape == getattr(ref, name).shape
+        np.testing.assert_array_equal(getattr(kin, name), getattr(ref, name))
+    np.testing.assert_array_equal(small.inertia(Q), ref.M)
+    assert small.compute(Q, jacobians=False).J is None
+    data = robot.model.createData()
+    pin.computeJointJacobians(robot.model, data, Q[-1])
+    np.testing.assert_array_equal(kin.J[-1], data.J)

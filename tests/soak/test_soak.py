@@ -15,6 +15,11 @@ The memory bounds, from the soaks' records on the development machine (issue 16)
   3.3 MB in that window (it reused memory the app had kept): under the RSS bound. The live heap
   (:func:`tests.soak.soak.heap_floor`) grew 2.07 MB with it, 0.49 MB without (1.40 MB in a later
   window). Heap bound: 1.8 MB (thin margins both ways: one run each).
+- Two CI runs then failed the heap bound (+2.9 and +2.8 MB; RSS +0.1 and +0.4), and 3-minute
+  soaks here grew +10.8 and +11.4 MB, in steps of 3-6 MB that came with planner searches: the
+  strip's kinematics kept one pin ``Data`` (~150 kB) per configuration of the largest batch a
+  search had certified. With a fixed pool (larger batches in chunks) the same soaks: +0.1 MB
+  (2 minutes) and -0.5 MB (3 minutes). The bound stays.
 """
 
 from __future__ import annotations
