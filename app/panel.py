@@ -14,6 +14,7 @@ import html
 import json
 import logging
 import math
+import re
 import reprlib
 import threading
 import time
@@ -34,6 +35,7 @@ from estrip_core import (
     RobotSpec,
     RouteOrigin,
     Scene,
+    SceneError,
     Status,
     StripParams,
     load_scene,
@@ -263,6 +265,13 @@ class Panel:
                 initial_value=mode if mode in TASK_MODES else TASK_MODES[0],
             )
             self.task_mode.on_update(self._on_task_mode)
+            self.locked = gui.add_text(
+                "locked joints",
+                initial_value=locked_text(snap.scene),
+                hint="Joints held at their planned values, comma-separated (the plan must keep them "
+                "still; still gripper fingers are held anyway). A change restarts the strip from the plan.",
+            )
+            self.locked.on_update(self._on_locked)
             self.animate = gui.add_checkbox("animate obstacles", initial_value=inbox.snapshot().animate)
             self.animate.on_update(lambda e: self.inbox.set_animate(bool(e.target.value)))
             self.play = gui.add_button("play execution", hint="Move the robot along the strip (pause to stop).")
@@ -466,6 +475,24 @@ class Panel:
         scene = replace(snap.scene, task=replace(snap.scene.task, mode=mode), obstacles=c.obstacles, params=c.params)
         self.inbox.request_build(f"task mode {mode}", lambda: build_setup(scene), keep_world=True)
 
+    def _on_locked(self, event: viser.GuiEvent) -> None:
+        text = event.target.value
+        if event.client is None:  # the app showing what runs, never a wish (see _on_robot)
+            return
+        snap = self.latest()
+        try:
+            names = joint_list(text)
+            if names == snap.scene.locked_joints and self.inbox.snapshot().build is None:
+                return
+            c = self.inbox.snapshot()
+            scene = replace(snap.scene, obstacles=c.obstacles, params=c.params).with_locked_joints(snap.robot, names)
+        except EstripError as exc:
+            self.tell(event.client, "locked joints not changed", str(exc))
+            event.target.value = locked_text(snap.scene)  # for every browser: viser has shown them the text
+            return
+        label = ", ".join(names) or "none"
+        self.inbox.request_build(f"locked joints {label}", lambda: build_setup(scene), keep_world=True)
+
     def _on_play(self, event: viser.GuiEvent) -> None:
         if self.latest().at_goal and not self.inbox.snapshot().executing:
             self.tell(event.client, "at the goal", "reset strip to run the path again", color="yellow")
@@ -552,6 +579,7 @@ class Panel:
             mode = snap.scene.task.mode
             if mode in TASK_MODES:
                 wanted["task mode"] = (self.task_mode, mode)
+            wanted["locked joints"] = (self.locked, locked_text(snap.scene))
         if self.selected.value not in self.selected.options:
             wanted["selected"] = (self.selected, "(none)")
         for key, (handle, good) in wanted.items():
@@ -576,6 +604,8 @@ class Panel:
         mode = snap.scene.task.mode
         if mode in TASK_MODES and self.task_mode.value != mode:
             show_value(self.task_mode, mode)
+        if self.locked.value != locked_text(snap.scene):
+            show_value(self.locked, locked_text(snap.scene))
         # Only gains that changed by something other than their slider (a preset) are shown;
         # under the lock that slider callbacks hold, so a value just moved is never put back.
         with self._lock:
@@ -604,6 +634,26 @@ class Panel:
             return
         a = np.array(h)
         self.plot.data = (a[:, 0] - now, a[:, 1], a[:, 2])
+
+
+#: Longest text the "locked joints" field takes [characters] (every joint of a large robot).
+LOCKED_TEXT_MAX = 2000
+
+
+def locked_text(scene: Scene) -> str:
+    """What the "locked joints" field shows: the scene's locked joints, comma-separated."""
+    return ", ".join(scene.locked_joints)
+
+
+def joint_list(text: object) -> tuple[str, ...]:
+    """The joint names a client typed in "locked joints": separated by commas or spaces.
+
+    Raises:
+        SceneError: not a string, or longer than :data:`LOCKED_TEXT_MAX`.
+    """
+    if not isinstance(text, str) or len(text) > LOCKED_TEXT_MAX:
+        raise SceneError(f"joint names separated by commas, at most {LOCKED_TEXT_MAX} characters: not {quoted(text)}")
+    return tuple(n for n in re.split(r"[,\s]+", text) if n)
 
 
 def show_value(handle: viser.GuiInputHandle[Any], value: object) -> None:

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import EstripError, SceneError, shown
-from .joints import default_locked
+from .joints import default_locked, locked_mask
 from .meshes import load_mesh, load_points, points_geometry
 from .obstacles import SHAPES, Obstacle
 from .params import StripParams
@@ -123,6 +124,17 @@ class Scene:
         return ElasticStrip(
             robot, self.path, self.n_configs, self.params, task=self.task.build(robot), locked_joints=list(held)
         )
+
+    def with_locked_joints(self, robot: Robot, names: Sequence[str]) -> Scene:
+        """This scene with the joints ``names`` of ``robot`` (this scene's robot, loaded) locked
+        instead of its own: checked now, before any strip is built (the app's control).
+
+        Raises:
+            SceneError: a name that is not a joint of the robot, or a joint the plan moves.
+        """
+        names = tuple(dict.fromkeys(names))
+        locked_mask(robot, self.path, [*default_locked(robot, self.path), *names])
+        return replace(self, locked_joints=names)
 
     def to_dict(self) -> dict[str, Any]:
         """The scene as a JSON-ready dict in the file format (round-trips through ``parse_scene``; the

@@ -137,3 +137,20 @@ def test_a_plan_that_moves_a_locked_joint_is_refused_and_a_moving_gripper_is_not
     assert not strip.locked[f1]
     with pytest.raises(SceneError, match="not a joint of robot 'panda'"):
         ElasticStrip(panda, path, 8, locked_joints=["elbow"])
+
+
+def test_with_locked_joints_checks_a_set_before_any_strip_is_built(mobile_ur5):
+    """What the app's field calls: the new set replaces the scene's own, repeats collapse, and a
+    name that is not a joint or a joint the plan moves is refused naming it."""
+    from estrip_core import load_scene
+
+    scene = load_scene(shipped_scenes()["crossing"])  # drives base_x only
+    locked = scene.with_locked_joints(mobile_ur5, ["elbow_joint", "wrist_1_joint", "elbow_joint"])
+    assert locked.locked_joints == ("elbow_joint", "wrist_1_joint") and scene.locked_joints == ()
+    assert locked.with_locked_joints(mobile_ur5, []).locked_joints == ()
+    with pytest.raises(SceneError, match="no_such_joint"):
+        scene.with_locked_joints(mobile_ur5, ["no_such_joint"])
+    with pytest.raises(SceneError, match="base_x"):
+        scene.with_locked_joints(mobile_ur5, ["elbow_joint", "base_x"])
+    strip = locked.make_strip(mobile_ur5)
+    assert strip.locked[[5, 6]].all() and strip.locked.sum() == 2

@@ -288,8 +288,9 @@ def test_random_gizmo_poses_keep_the_obstacle_valid(app, observer, poses):
     base = Baseline(app)
     ball = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
     # Where the ball is shown (and certified against): a paused script holds it where it was,
-    # which is not its Inbox pose (the script's start). A drag viser reports at the shown pose
-    # takes it there: the world the strip sees does not change, the script stops.
+    # which is not its Inbox pose (the script's start). Its gizmo shows that held pose
+    # (tests/app/test_paused_script.py), and the drag's start reports the gizmo's pose: the ball
+    # is placed there, the world the strip sees does not change, the script stops.
     held = next(o for o in app.loop.latest.obstacles if o.name == "ball").position.copy()
     batch = [{"type": "TransformControlsDragStartMessage", "name": "/obstacles/ball", "owner": ""}]
     batch += [
