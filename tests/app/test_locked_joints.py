@@ -32,15 +32,23 @@ def test_a_joint_locked_in_the_field_never_moves_while_the_ball_bends_the_strip(
     others = [i for i in range(robot.nq) if i not in held and robot.joint_names[i] != "base_x"]
     client.drag("/obstacles/ball", ON_PATH)  # the ball onto the path: the strip bends round it
     first = app.loop.latest.seq
-    moved = 0.0
-    while app.loop.latest.seq < first + 300:
+    moved, valid_after_bending = 0.0, False
+    deadline = time.monotonic() + 20.0
+    # Every state seen holds the locked joints at the plan's values (through the invalid and
+    # replanning states a ball dropped onto the strip may cause), until the strip has bent and
+    # is certified again.
+    while time.monotonic() < deadline and not (valid_after_bending and app.loop.latest.seq >= first + 300):
         state = app.loop.latest.state
+        if state is None:  # a new setup's first update not yet made
+            time.sleep(0.002)
+            continue
         Q = state.configurations
         np.testing.assert_array_equal(Q[:, held], np.broadcast_to(plan, (len(Q), len(held))))
         moved = max(moved, float(np.abs(Q[:, others] - start[others]).max()))
+        valid_after_bending = moved > 0.05 and state.valid
         time.sleep(0.002)
     assert moved > 0.05  # the joints not locked did move off the plan
-    assert app.loop.latest.state.valid
+    assert valid_after_bending, "the strip was not certified again within 20 s"
 
 
 def test_a_bad_lock_is_refused_and_the_field_put_back(app, client):
