@@ -229,9 +229,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.getLogger("estrip.soak").info("serving on %s, recording to %s", app.url, a.record)
     # The app keeps the robots it has loaded (``load_robot``'s cache, at most 16: models,
     # collision and visual geometry, 10-70 MB each) and the hierarchies of the mesh and point
-    # files it has read: a bounded working set, not a leak. The soak's users switch robots and
-    # presets at random, so one first visited after the warm-up would be measured as growth
-    # (29.9 MB of live heap in one CI run): every robot and preset is loaded during the warm-up.
+    # files it has read: a bounded working set, not a leak. Every robot and preset is loaded
+    # during the warm-up so that none first loaded later counts as growth. (This was added for
+    # 29.9 MB of live-heap growth in one CI run, read then as robots first visited; the soak's
+    # users never switch robots or presets (tests/soak/users.py), and that growth was most
+    # likely the kinematics pool's, fixed since. The soak's figures are measured with it.)
     threading.Thread(target=load_offered_robots, name="SoakRobotWarmup", daemon=True).start()
     if a.trace_memory is not None:
         args = (a.trace_memory, a.trace_baseline, a.trace_every, stop)
