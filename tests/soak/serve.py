@@ -100,6 +100,21 @@ def compiled_signatures() -> int:
     return sum(len(d.signatures) for d in kernels().values())
 
 
+def loop_cpu() -> tuple[int, float] | None:
+    """(thread id, CPU seconds) of the strip loop's thread, or None while none runs.
+
+    Its CPU time grows only while it holds the GIL or runs a kernel without it: waiting for the
+    GIL costs it none. Its share of wall time is what clients can take from it, whatever the
+    world (the update rate also follows the gains and obstacles the clients set)."""
+    for th in threading.enumerate():
+        if th.name == "StripLoop" and th.ident is not None and th.is_alive():
+            try:
+                return th.ident, time.clock_gettime(time.pthread_getcpuclockid(th.ident))
+            except OSError:  # it ended between the two calls
+                return None
+    return None
+
+
 def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event) -> None:
     """Write stats once a second and published states ``sample_hz`` times a second until ``stop``."""
     period = 1.0 / sample_hz
@@ -124,6 +139,7 @@ def record(app: EstripApp, out: TextIO, sample_hz: float, stop: threading.Event)
                 "seq": loop.latest.seq,
                 "loop_hz": loop.latest.loop_hz,
                 "loop_running": loop.running,
+                "loop_cpu": loop_cpu(),
                 "step_errors": loop.step_errors,
                 "frames": app.publisher.frames,
                 "publish_errors": app.publisher.errors,

@@ -14,8 +14,12 @@ either with a close handshake or by dropping its socket; then it comes back.
 Pass criteria (``SoakReport.failures`` lists each one missed):
 
 - zero unhandled exceptions in the server's log (tracebacks, ERROR records);
-- the loop rate in every window (as long as the unloaded measurement, 30 s) stays above half
-  its unloaded value;
+- the clients do not starve the loop: in every window as long as the unloaded measurement
+  (30 s), the loop thread's share of wall time on a CPU stays above half its unloaded share
+  (:func:`cpu_share`), and the loop never goes ``MAX_STALL_S`` without an update. The update
+  rate is reported beside it but is no criterion: it follows the world the clients make (the
+  random gains alone change an update's cost by 2-3x: 30-s windows of a 30-minute soak ranged
+  from 257 to 753 updates/s with no trend), so a rate bound fails on the dice, not on the server;
 - the server's RSS grows less than ``max_growth_mb`` after the warm-up (in which the working
   set grows to its size: insertions up to max_configs, caches, the first replans; reported
   separately): 10 MB by default (a day-long deploy: ``--minutes 30`` must pass it), the CI
@@ -30,6 +34,7 @@ Pass criteria (``SoakReport.failures`` lists each one missed):
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import random
@@ -56,6 +61,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 #: The server's RSS may grow at most this much after the warm-up [MB] (``max_growth_mb``).
 MAX_GROWTH_MB = 10.0
+#: The loop may go at most this long without an update [s] (a planning slice is capped at 0.1 s).
+MAX_STALL_S = 2.0
 
 #: The widgets a client uses (every client waits for all of them before it acts).
 WIDGETS = [*(slider_label(name) for name in GAIN_RANGES), "reset strip"]
@@ -81,6 +88,10 @@ class SoakReport:
     unloaded_hz: float
     loaded_hz_min: float
     loaded_hz_mean: float
+    unloaded_cpu: float
+    loaded_cpu_min: float
+    loaded_cpu_mean: float
+    max_stall_s: float
     rss_load_start_mb: float
     rss_start_mb: float
     rss_max_mb: float
@@ -126,6 +137,9 @@ class SoakReport:
             f"{self.frames_received} server frames received",
             f"loop rate: unloaded {self.unloaded_hz:.0f}/s, loaded min {self.loaded_hz_min:.0f}/s "
             f"(30 s windows), mean {self.loaded_hz_mean:.0f}/s",
+            f"loop thread on a CPU: unloaded {self.unloaded_cpu:.0%} of wall time, loaded min "
+            f"{self.loaded_cpu_min:.0%} (30 s windows), mean {self.loaded_cpu_mean:.0%}; longest stretch "
+            f"without an update {self.max_stall_s:.1f} s",
             f"RSS: {self.rss_load_start_mb:.1f} MB at load start, {self.rss_start_mb:.1f} after the warm-up, "
             f"max {self.rss_max_mb:.1f}, end {self.rss_end_mb:.1f} (growth after the warm-up "
             f"{self.rss_max_mb - self.rss_start_mb:+.1f} MB)",
@@ -174,6 +188,33 @@ def rate(stats: list[dict[str, Any]], t0: float, t1: float) -> float:
     if len(window) < 2:
         return float("nan")
     return (window[-1]["seq"] - window[0]["seq"]) / (window[-1]["wall"] - window[0]["wall"])
+
+
+def cpu_share(stats: list[dict[str, Any]], t0: float, t1: float) -> float:
+    """The loop thread's CPU seconds per wall second between monotonic times t0 and t1.
+
+    Pairs of consecutive stats records count only if both saw the same loop thread (a rebuilt
+    loop's clock starts again). NaN if no pair is in the window."""
+    window = [s for s in stats if t0 <= s["wall"] <= t1 and s.get("loop_cpu")]
+    cpu = wall = 0.0
+    for a, b in itertools.pairwise(window):
+        if a["loop_cpu"][0] == b["loop_cpu"][0]:
+            cpu += b["loop_cpu"][1] - a["loop_cpu"][1]
+            wall += b["wall"] - a["wall"]
+    return cpu / wall if wall > 0 else float("nan")
+
+
+def longest_stall(stats: list[dict[str, Any]], t0: float, t1: float) -> float:
+    """The longest wall time [s] between t0 and t1 in which the loop published no update, as
+    the stats records (one a second) see it: between the first and the last that saw the same
+    update (a lower bound; 0 while every record sees a new one)."""
+    window = [s for s in stats if t0 <= s["wall"] <= t1]
+    longest, since = 0.0, window[0]["wall"] if window else t0
+    for a, b in itertools.pairwise(window):
+        if b["seq"] != a["seq"]:
+            since = b["wall"]
+        longest = max(longest, b["wall"] - since)
+    return longest
 
 
 def client_worker(url: str, seed: int, deadline: float, stats: ClientStats, edits: bool = False) -> None:
@@ -344,6 +385,8 @@ def run_soak(
     starts = np.arange(t_load, t_end - unloaded_s / 2, unloaded_s)
     windows = [rate(stats, t, min(t + unloaded_s, t_end)) for t in starts]
     windows = [w for w in windows if np.isfinite(w)]
+    cpu_windows = [cpu_share(stats, t, min(t + unloaded_s, t_end)) for t in starts]
+    cpu_windows = [w for w in cpu_windows if np.isfinite(w)]
     loaded = [s for s in stats if t_load <= s["wall"] <= t_end]
     rss = [s["rss_mb"] for s in loaded if s["wall"] >= t_warm] or [float("nan")]
     log_lines = log_path.read_text().splitlines()
@@ -356,6 +399,10 @@ def run_soak(
         unloaded_hz=unloaded,
         loaded_hz_min=min(windows) if windows else float("nan"),
         loaded_hz_mean=rate(stats, t_load, t_end),
+        unloaded_cpu=cpu_share(stats, t_unloaded, t_load),
+        loaded_cpu_min=min(cpu_windows) if cpu_windows else float("nan"),
+        loaded_cpu_mean=cpu_share(stats, t_load, t_end),
+        max_stall_s=longest_stall(stats, t_unloaded, t_end),
         rss_load_start_mb=loaded[0]["rss_mb"] if loaded else float("nan"),
         rss_start_mb=rss[0],
         rss_max_mb=max(rss),
@@ -379,8 +426,13 @@ def run_soak(
         failures.extend(st.failures)
     if bad_lines:
         failures.append(f"{len(bad_lines)} unhandled-exception lines in the log, first: {bad_lines[0]}")
-    if not (report.loaded_hz_min > 0.5 * unloaded):
-        failures.append(f"loop rate fell to {report.loaded_hz_min:.0f}/s, below half of {unloaded:.0f}/s unloaded")
+    if not (report.loaded_cpu_min > 0.5 * report.unloaded_cpu):
+        failures.append(
+            f"the loop thread's CPU share fell to {report.loaded_cpu_min:.0%} of wall time, below half of "
+            f"{report.unloaded_cpu:.0%} unloaded: the clients starve the loop"
+        )
+    if not (report.max_stall_s < MAX_STALL_S):
+        failures.append(f"the loop went {report.max_stall_s:.1f} s without an update (limit {MAX_STALL_S:g} s)")
     if not (report.rss_growth_mb < max_growth_mb):
         failures.append(f"RSS grew {report.rss_growth_mb:.1f} MB after the warm-up (limit {max_growth_mb:g})")
     if max_heap_growth_mb is not None and not (report.heap_growth_mb < max_heap_growth_mb):
