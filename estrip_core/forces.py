@@ -47,6 +47,27 @@ def contraction_force(P: np.ndarray, d: np.ndarray, k_c: float) -> np.ndarray:
     return F
 
 
+def chord_points(Q: np.ndarray) -> np.ndarray:
+    """Where the joint-space tension pulls each configuration, shape (n, nq): the point of the
+    chord between its neighbours at its own share of their spacing (the internal-force law of
+    §2.5 applied to the configurations themselves), the ends where they are.
+
+    It takes slack out of the strip without moving configurations along it: on a straight
+    strip every configuration is its own chord point.
+
+    Args:
+        Q: the strip's configurations, shape (n, nq).
+    """
+    C = np.array(Q, dtype=float)
+    if len(Q) < 3:
+        return C
+    d = np.linalg.norm(np.diff(Q, axis=0), axis=1)
+    total = d[:-1] + d[1:]
+    ratio = np.where(total > _STILL, d[:-1] / np.where(total > _STILL, total, 1.0), 0.5)
+    C[1:-1] = Q[:-2] + ratio[:, None] * (Q[2:] - Q[:-2])
+    return C
+
+
 def repulsive_force(distance: np.ndarray, normal: np.ndarray, k_r: float, d0: float) -> np.ndarray:
     """External repulsive force F_ext = k_r (d0 - d) n inside the influence distance (§2.5) [N].
 

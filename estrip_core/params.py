@@ -58,6 +58,12 @@ class StripParams:
     """Gain of the posture potential toward the desired posture (§2.7), inertia-weighted
     (a joint acceleration per unit posture error) [1/s^2]; in the task modes it acts in the
     null space, in free mode directly. 0 switches it off."""
+    k_tension: float = 2.0
+    """Gain of the joint-space tension toward each configuration's chord point (free mode; a
+    potential like the posture's) [1/s^2]. The contraction of §2.5 acts on control points
+    (joint origins): motions those do not see (a wrist's turn, an arm's self-motion) are held
+    only by the weak posture, and in clutter the repulsions drift them, lengthening a detour in
+    joint space without gaining clearance. 0 switches it off (the paper's strip)."""
     k_task: float = 1.0
     """Fraction of the task-frame error the task servo closes per update, in [0, 1] (§3)."""
     task_suspend: float = 0.12

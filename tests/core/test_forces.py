@@ -36,6 +36,28 @@ def test_contraction_force_is_independent_of_elongation():
     np.testing.assert_allclose(F.contraction_force(3 * P, d, 1.0), 0.0, atol=1e-12)
 
 
+def test_chord_points_leave_a_straight_strip_and_its_ends_where_they_are():
+    rng = np.random.default_rng(1)
+    s = np.sort(rng.uniform(0, 1, 9))  # unequal spacing along a line in a 7-joint space
+    Q = s[:, None] * rng.normal(size=7)
+    np.testing.assert_allclose(F.chord_points(Q), Q, atol=1e-12)
+    kinked = Q.copy()
+    kinked[4] += 0.3
+    C = F.chord_points(kinked)
+    np.testing.assert_array_equal(C[[0, -1]], kinked[[0, -1]])  # the ends are held
+
+
+def test_chord_points_are_on_the_chord_at_the_configurations_share_of_the_spacing():
+    Q = np.array([[0.0, 0.0], [1.0, 1.0], [3.0, 0.0]])
+    d1, d2 = np.sqrt(2.0), np.sqrt(5.0)
+    expected = Q[0] + d1 / (d1 + d2) * (Q[2] - Q[0])  # computed here from the definition
+    np.testing.assert_allclose(F.chord_points(Q)[1], expected)
+    # The tension shortens: a step toward the chord point never lengthens the strip.
+    Q2 = Q.copy()
+    Q2[1] += 0.5 * (F.chord_points(Q)[1] - Q[1])
+    assert np.linalg.norm(np.diff(Q2, axis=0), axis=1).sum() < d1 + d2
+
+
 def test_repulsive_force_is_minus_the_potential_gradient():
     world = ObstacleSet.from_obstacles(
         [Obstacle(name="b", shape="box", size=np.array([0.4, 0.3, 0.2]), position=np.zeros(3))]

@@ -143,3 +143,29 @@ def test_an_end_effector_task_is_kept_across_a_blocked_stretch_and_resumed(ur5):
             assert s["task_error"] <= 0.002
     last = steps[-1]
     assert last["status"] == "valid" and last["task_error"] <= 0.002 and last["route"] == "plan"
+
+
+def test_in_a_static_clutter_the_tension_keeps_a_detour_short_and_certified(panda):
+    """clutter_panda: the planner's detour (~2.8 rad of joint travel) was drawn out to ~4.9 rad
+    by the repulsions in 100 updates and kept there (the wrist's and the arm's self-motions,
+    which no control point sees, drift under them). With the joint-space tension it stays
+    within ~1.5x of it; every valid step free under the judge."""
+    scene = load_scene(shipped_scenes()["clutter_panda"])
+
+    def final_length(k_tension: float) -> tuple[float, dict]:
+        s = dataclasses.replace(scene, params=scene.params.replace(k_tension=k_tension))
+        result = run_scene(s)
+        Q = np.asarray(result["steps"][-1]["configurations"])
+        return float(np.linalg.norm(np.diff(Q, axis=0), axis=1).sum()), result
+
+    slack, _ = final_length(0.0)
+    taut, result = final_length(scene.params.k_tension)
+    assert scene.params.k_tension > 0.0
+    assert taut < 0.85 * slack, f"tension: {taut:.2f} rad, without: {slack:.2f} rad"
+    steps = result["steps"]
+    assert steps[-1]["valid"] and result["summary"]["valid_fraction"] >= 0.99
+    for k in range(0, len(steps), 20):
+        st = steps[k]
+        if st["valid"]:
+            judge = Judge(panda, list(scene.obstacles), st["t"])
+            assert not judge.strip_collides(np.asarray(st["configurations"]), samples=3), f"step {k} collides"
