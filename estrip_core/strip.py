@@ -422,11 +422,44 @@ class ElasticStrip:
         u = self.servo.plan_parameters(path, float(self._u[0]))
         return Route(PlannedPath(self.robot, path), u, RouteOrigin.PLANNER)
 
-    def _adopt_path(self, path: np.ndarray) -> None:
-        """Follow a planner's path (K, nq), certified in the world it was planned in, as it is."""
+    def _adopt_path(self, path: np.ndarray, world: ObstacleSet, p: StripParams) -> None:
+        """Follow a planner's path (K, nq), certified in the world it was planned in.
+
+        The planner samples joint space, so with a task its path's frame wanders off the plan
+        (30 cm for an arm that ducks under a ball). Its configurations are first projected onto
+        the task where the null space allows (:meth:`TaskServo.project`: task-constrained
+        sampling, the projection after the search); the projected path is followed if it is
+        certified in ``world``, else the path as it is (the servo then pulls it back, and the
+        configurations off the task say ``task_suspended``)."""
         route = self._planner_route(path)
+        taken = self._projected_route(route, world, p) if self.servo.keeps_task else None
+        if taken is not None:
+            route, cert = taken
+            self._paths.append(route.path.waypoints)
+            self._follow(route, cert.Q, cert.u, cert)
+            return
         self._paths.append(route.path.waypoints)
         self._follow(route, route.path.waypoints.copy(), route.path.knots.copy())
+
+    def _projected_route(self, route: Route, world: ObstacleSet, p: StripParams) -> tuple[Route, Certificate] | None:
+        """``route`` with its inner waypoints projected onto the task (those the projection brings
+        within ``task_tolerance`` of it and keeps ``replan_margin`` clear of ``world``), certified
+        in ``world``; None if none moves or the certificate fails."""
+        W = route.path.waypoints
+        if len(W) < 3:
+            return None
+        P, e_pos = self.servo.project(W[1:-1], route.u[1:-1])
+        on = e_pos <= p.task_tolerance
+        if on.any() and world.count:
+            A, B = self.certifier.spine_ends(self.certifier.kin.compute(P[on], jacobians=False))
+            on[on] = spine_distances(A, B, self._radius, world, p.replan_margin).nearest() >= p.replan_margin
+        if not on.any():
+            return None
+        Q = W.copy()
+        Q[1:-1][on] = P[on]
+        projected = self._planner_route(Q)
+        found = self._certified_candidate(projected, projected.path.knots, world, p)
+        return None if found is None else (projected, found.certificate)
 
     def _alternatives(self, cert: Certificate, world: ObstacleSet, p: StripParams) -> Certificate:
         """Check one candidate route (in turn: a shortcut of the strip, the plan re-anchored at
@@ -700,7 +733,7 @@ class ElasticStrip:
         self.credit.earn(self._last_update_s)
         path = self.supervisor.advance(p)
         if path is not None:
-            self._adopt_path(path)
+            self._adopt_path(path, world, p)
         ev = self._evaluation(world, p)
         dQ = self._displacement(ev, self._r, p)
         cert, held = self._certified_step(dQ, world, p)

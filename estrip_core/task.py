@@ -245,6 +245,12 @@ def null_space_projector(J: np.ndarray, Jbar: np.ndarray) -> np.ndarray:
 #: Largest task-frame error [m] of an inserted midpoint that is corrected onto the task.
 MIDPOINT_CORRECTION = 0.01
 
+#: A yielded configuration's projection onto the task is tried every this many updates.
+RESUME_EVERY = 8
+
+#: Newton steps of a projection onto the task (:meth:`_NullSpaceServo.project`).
+PROJECTION_ITERATIONS = 8
+
 
 @dataclass(frozen=True)
 class TaskReference:
@@ -303,7 +309,26 @@ class Suspension:
         """Suspended at parameters ``u``, shape (len(u),) bool."""
         return np.interp(u, self.u, self.off.astype(float)) > 0.5
 
-    def update(self, u: np.ndarray, planned: np.ndarray, actual: np.ndarray | None, params: StripParams) -> np.ndarray:
+    def held_off(
+        self, u: np.ndarray, planned: np.ndarray, actual: np.ndarray | None, params: StripParams
+    ) -> np.ndarray:
+        """The configurations at ``u`` whose task is off but not infeasible, (n,) bool: only the
+        hystereses hold them (their task bodies' planned pose is clear by ``task_suspend``, their
+        own clearance above ``task_yield``, but one of the two short of ``task_resume``, which an
+        obstacle resting beside the strip may never give)."""
+        if actual is None:
+            return np.zeros(len(u), dtype=bool)
+        short = (planned < params.task_resume) | (actual < params.task_resume)
+        return self.suspended(u) & (planned >= params.task_suspend) & (actual >= params.task_yield) & short
+
+    def update(
+        self,
+        u: np.ndarray,
+        planned: np.ndarray,
+        actual: np.ndarray | None,
+        params: StripParams,
+        resumable: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Suspend or resume each configuration at ``u``; returns the servo weights, shape (n,).
 
         Args:
@@ -312,13 +337,21 @@ class Suspension:
                 resumes above ``task_resume``.
             actual: each configuration's own clearance [m], shape (n,), or None without
                 obstacles: below ``task_yield`` the null space did not keep it clear, so it yields
-                until its clearance exceeds ``task_resume``.
+                until its clearance exceeds ``task_resume`` ...
+            resumable: configurations that resume all the same, (n,) bool: held off by the
+                hystereses only, their projection onto the task was found clear
+                (:meth:`_NullSpaceServo._resumable`).
         """
         was_off = self.suspended(u)
         w = self.weights(u)
-        off = (planned < params.task_suspend) | (was_off & (planned < params.task_resume))
+        still = was_off & (planned < params.task_resume)
         if actual is not None:
-            off |= (actual < params.task_yield) | (was_off & (actual < params.task_resume))
+            still |= was_off & (actual < params.task_resume)
+        if resumable is not None:
+            still &= ~resumable
+        off = (planned < params.task_suspend) | still
+        if actual is not None:
+            off |= actual < params.task_yield
         w = np.where(off, 0.0, np.minimum(1.0, w + params.task_ramp))
         self.u, self.weight, self.off = np.array(u, dtype=float), w, off
         return w
@@ -397,6 +430,11 @@ class TaskServo:
         """Configurations ``Q`` (k, nq) at parameters ``u`` moved onto their planned task."""
         return Q
 
+    def project(self, Q: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Configurations ``Q`` (k, nq) moved onto their planned task at ``u``, and their
+        remaining task errors [m] (k,): free of a task, as they are."""
+        return np.array(Q, dtype=float), np.zeros(len(Q))
+
     def features(self, Q: np.ndarray) -> np.ndarray:
         """What locates a configuration along the task, shape (k, f): the configuration itself
         (free mode: the plan is a joint-space path)."""
@@ -441,6 +479,7 @@ class _NullSpaceServo(TaskServo):
         self._aux = BatchKinematics(robot, capacity=16)  # midpoints moved onto the task
         self._plan_aux = BatchKinematics(robot, capacity=16)
         self._terms: tuple[KinematicsBatch, TaskReference, np.ndarray, np.ndarray] | None = None
+        self._resume_clock = 0  # updates with yielded configurations (see _resumable)
 
     def jacobian_error(self, kin: KinematicsBatch, Q: np.ndarray, ref: TaskReference):
         """Task Jacobian (n, m, nv) and task error (n, m) of ``Q`` against the planned task ``ref``."""
@@ -474,7 +513,9 @@ class _NullSpaceServo(TaskServo):
         the task would press against its limit is locked too and the task re-solved without it
         (the other joints then do what they can, instead of the clamp holding that one)."""
         Jt, e = self._terms_of(kin, Q, ref)
-        w = self.suspension.update(u, self.planned_clearance(ref, world, params), clearance, params)
+        planned = self.planned_clearance(ref, world, params)
+        resumable = self._resumable(Q, u, planned, world, clearance, params)
+        w = self.suspension.update(u, planned, clearance, params, resumable)
         dQ = dQ.copy()
         dQ[:, self.locked] = 0.0
         held = np.broadcast_to(self.locked, Q.shape).copy()
@@ -489,6 +530,54 @@ class _NullSpaceServo(TaskServo):
         dq[held] = 0.0
         peak = np.abs(dq).max(axis=-1, keepdims=True)
         return dq * np.minimum(1.0, params.max_step / np.maximum(peak, 1e-300))
+
+    def _resumable(self, Q, u, planned, world, clearance, params) -> np.ndarray | None:
+        """The configurations held off by the hystereses only (:meth:`Suspension.held_off`)
+        whose projection onto the task keeps them clear, (n,) bool, or None when none is tried.
+
+        A configuration that yielded (it came within ``task_yield`` of an obstacle) used to wait
+        for ``task_resume`` of clearance, which an obstacle resting beside it never gives: the
+        task stayed off, its frame 5-30 cm from the plan, although the null space could hold it.
+        It is projected onto the task instead (:meth:`project`) and resumes where the
+        projection is on the task and clear by ``task_yield`` plus the suspension's own
+        hysteresis (``task_resume - task_suspend``). Tried every ``RESUME_EVERY`` updates."""
+        if clearance is None or world.count == 0:
+            return None
+        candidates = self.suspension.held_off(u, planned, clearance, params)
+        if not candidates.any():
+            return None
+        self._resume_clock += 1
+        if self._resume_clock % RESUME_EVERY:
+            return None
+        idx = np.flatnonzero(candidates)
+        P, e_pos = self.project(Q[idx], u[idx])
+        kin = self._aux.compute(P, jacobians=False)
+        A, B = world_ends(self.robot.spines, kin.joint_pos, kin.joint_rot)
+        need = params.task_yield + (params.task_resume - params.task_suspend)
+        clear = spine_distances(A, B, self.robot.spines.radius, world, need).nearest()
+        out = np.zeros(len(Q), dtype=bool)
+        out[idx] = (clear >= need) & (e_pos <= params.task_tolerance)
+        return out
+
+    def project(self, Q: np.ndarray, u: np.ndarray, iterations: int = PROJECTION_ITERATIONS):
+        """Configurations ``Q`` (k, nq) moved onto their planned task at ``u`` by Newton steps
+        through the servo (``q += Jbar e``, the locked joints held, the limits clipped): the
+        projection of task-constrained sampling. Returns the configurations (k, nq) and their
+        remaining task-frame position errors [m] (k,)."""
+        P = np.array(Q, dtype=float)
+        if len(P) == 0:
+            return P, np.zeros(0)
+        q_plan = self.plan.at(u)
+        ref = self.reference(q_plan, self._plan_aux.compute(q_plan, jacobians=False))
+        held = np.broadcast_to(self.locked, P.shape)
+        for _ in range(iterations):
+            kin = self._aux.compute(P, jacobians=True, inertia=True)
+            assert kin.M is not None
+            Jt, e = self.jacobian_error(kin, P, ref)
+            P = np.clip(P + self._null_space_step(Jt, kin.M, held, np.zeros_like(P), e), self.lower, self.upper)
+        kin = self._aux.compute(P, jacobians=True, inertia=False)
+        _, e = self.jacobian_error(kin, P, ref)
+        return P, self.errors(e)[0]
 
     @staticmethod
     def _null_space_step(J: np.ndarray, M: np.ndarray, held: np.ndarray, dq0: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -169,3 +169,30 @@ def test_in_a_static_clutter_the_tension_keeps_a_detour_short_and_certified(pand
         if st["valid"]:
             judge = Judge(panda, list(scene.obstacles), st["t"])
             assert not judge.strip_collides(np.asarray(st["configurations"]), samples=3), f"step {k} collides"
+
+
+def test_after_a_replan_in_end_effector_mode_the_tool_is_back_on_the_plan_while_the_ball_stays(mobile_ur5):
+    """ee_planner: a ball dropped onto the elbow's sweep makes the strip collide; the planner's
+    joint-space path is adopted (its tool 15-30 cm off the planned tool path). Projected onto the
+    task where the null space allows, and resumed where the projection is clear, the strip has
+    its tool back on the plan within ~0.3 s while the ball is still there (it stayed 10 cm off,
+    task_suspended, for the 2 s the ball stayed: 108 of 300 steps). Measured against the scene's
+    plan throughout; every valid step free under the judge."""
+    scene = load_scene(shipped_scenes()["ee_planner"])
+    result = run_scene(scene)
+    summary, steps = result["summary"], result["steps"]
+    assert summary["replans"] >= 1 and any(s["route"] == "planner" for s in steps)
+    suspended = [k for k, s in enumerate(steps) if s["status"] == "task_suspended"]
+    assert suspended and len(suspended) <= 40, f"{len(suspended)} steps task_suspended"
+    ball_there = [s for s in steps if 1.5 <= s["t"] <= 2.9]  # the ball rests on the elbow's sweep
+    assert all(s["valid"] and s["task_error"] <= 0.002 for s in ball_there)
+    for s in steps:
+        if s["status"] == "valid":
+            assert s["task_error"] <= 0.002
+    last = steps[-1]
+    assert last["status"] == "valid" and last["route"] == "plan" and last["task_error"] <= 0.002
+    for k in range(0, len(steps), 25):
+        s = steps[k]
+        if s["valid"]:
+            judge = Judge(mobile_ur5, list(scene.obstacles), s["t"])
+            assert not judge.strip_collides(np.asarray(s["configurations"]), samples=3), f"step {k} collides"

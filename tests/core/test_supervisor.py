@@ -129,3 +129,27 @@ def test_suspension_hysteresis_and_ramp():
     assert s.update(u, far, own, p)[1] > 0.0
     # Read at other parameters (configurations inserted, removed): interpolated.
     assert not s.suspended(np.array([0.1, 0.9])).any()
+
+
+def test_a_configuration_held_off_by_the_hystereses_only_resumes_when_marked_resumable():
+    p = StripParams(task_suspend=0.12, task_resume=0.17, task_ramp=0.5, task_yield=0.005)
+    u = np.linspace(0, 1, 4)
+    s = Suspension(u)
+    far = np.full(4, 1.0)
+    own = far.copy()
+    own[1] = 0.001  # it yields
+    s.update(u, far, own, p)
+    planned = far.copy()
+    planned[2] = 0.1  # infeasible: its task bodies' planned pose is within task_suspend
+    s.update(u, planned, own, p)
+    own[1] = 0.1  # clear again, but short of task_resume: held off by the hysteresis only
+    planned[2] = 0.14  # in the planned hysteresis band
+    held = s.held_off(u, planned, own, p)
+    np.testing.assert_array_equal(held, [False, True, True, False])
+    assert s.update(u, planned, own, p)[1] == 0.0  # without a mark it waits for task_resume
+    w = s.update(u, planned, own, p, resumable=held)
+    assert w[1] == 0.5 and w[2] == 0.5 and not s.suspended(u).any()
+    # A mark never overrides infeasibility or a clearance below task_yield.
+    planned[2], own[1] = 0.1, 0.001
+    w = s.update(u, planned, own, p, resumable=np.ones(4, dtype=bool))
+    assert w[1] == 0.0 and w[2] == 0.0

@@ -124,3 +124,34 @@ def test_task_build_rejects_bad_input(mobile_ur5, ur5):
     base = Task.build(mobile_ur5, "base")
     assert base.dim == 3 and list(base.base_dofs) == [0, 1, 2]
     assert Task.build(mobile_ur5, "end_effector").frame == mobile_ur5.tool_frame
+
+
+def test_projection_onto_the_task_reaches_the_planned_frame_and_holds_locked_joints(mobile_ur5):
+    """TaskServo.project (task-constrained sampling's projection): configurations 0.2-0.3 rad
+    off the plan end on the planned tool pose, by Newton steps through the servo."""
+    from estrip_core.plan import PlannedPath
+
+    q0 = np.array([0.0, 0.0, 0.0, 0.0, -1.2, 1.5, -0.3, 1.57, 0.0])
+    q1 = q0.copy()
+    q1[0] = 2.0
+    plan = PlannedPath(mobile_ur5, np.stack([q0, q1]))
+    task = Task.build(mobile_ur5, "end_effector", "tool0")
+    locked = np.zeros(mobile_ur5.nq, dtype=bool)
+    locked[8] = True  # the last wrist joint
+    servo = tasks.make_servo(mobile_ur5, task, plan, locked)
+    u = np.linspace(0.1, 0.9, 6)
+    rng = np.random.default_rng(3)
+    Q = plan.at(u) + rng.uniform(0.2, 0.3, (6, mobile_ur5.nq)) * rng.choice([-1, 1], (6, mobile_ur5.nq))
+    Q[:, 8] = 0.0
+    P, e_pos = servo.project(Q, u)
+    assert e_pos.max() < 1e-6
+    np.testing.assert_array_equal(P[:, 8], 0.0)
+    # Checked with Pinocchio, independently of the servo's own error.
+    model, data = mobile_ur5.model, mobile_ur5.model.createData()
+    fid = model.getFrameId("tool0")
+    for q, q_ref in zip(P, plan.at(u), strict=True):
+        pin.framesForwardKinematics(model, data, q_ref)
+        ref = data.oMf[fid].copy()
+        pin.framesForwardKinematics(model, data, q)
+        assert np.linalg.norm(data.oMf[fid].translation - ref.translation) < 1e-6
+        assert np.linalg.norm(pin.log3(ref.rotation.T @ data.oMf[fid].rotation)) < 1e-5
