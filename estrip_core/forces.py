@@ -350,12 +350,25 @@ def add_contraction_forces(torque, K, J, support, P, joint, d, k_c: float) -> No
 
 
 @jit
-def _potentials_and_step(Q, lower, upper, k_l, margin, Q_des, k_p, M, K, torque, step, max_step, A, dq):
-    """Add the joint-limit and posture potentials to ``torque`` and ``K`` (in place), then solve
-    ``(M + step K) dq = step torque`` (Cholesky, in the scratch A) and scale dq to ``max_step``.
-    Returns False at the first matrix that is not positive definite (the caller decides)."""
+def _potentials_and_step(Q, lower, upper, k_l, margin, Q_des, k_p, k_t, M, K, torque, step, max_step, A, dq):
+    """Add the joint-limit, posture and tension potentials to ``torque`` and ``K`` (in place),
+    then solve ``(M + step K) dq = step torque`` (Cholesky, in the scratch A) and scale dq to
+    ``max_step``. Returns False at the first matrix that is not positive definite (the caller
+    decides)."""
     n, nv = Q.shape
     for c in range(n):
+        if k_t > 0.0 and 0 < c < n - 1:  # toward the chord point (chord_points), stiffness k_t I
+            d_prev = d_next = 0.0
+            for k in range(nv):
+                d_prev += (Q[c, k] - Q[c - 1, k]) ** 2
+                d_next += (Q[c + 1, k] - Q[c, k]) ** 2
+            d_prev, d_next = np.sqrt(d_prev), np.sqrt(d_next)
+            total = d_prev + d_next
+            ratio = d_prev / total if total > _STILL else 0.5
+            for k in range(nv):
+                chord = Q[c - 1, k] + ratio * (Q[c + 1, k] - Q[c - 1, k])
+                torque[c, k] += k_t * (chord - Q[c, k])
+                K[c, k, k] += k_t
         for k in range(nv):
             lo, hi = Q[c, k] - lower[k], upper[k] - Q[c, k]
             if lo < margin:
@@ -403,16 +416,18 @@ def potentials_and_step(
     torque,
     step: float,
     max_step: float,
+    k_tension: float = 0.0,
 ) -> np.ndarray:
     """:func:`joint_displacement` with the joint-limit (:func:`joint_limit_torque`,
-    :func:`joint_limit_stiffness`) and posture (:func:`posture_torque`, stiffness
-    ``k_posture I``) potentials added to ``torque`` and ``K`` first (in place), compiled."""
+    :func:`joint_limit_stiffness`), posture (:func:`posture_torque`, stiffness ``k_posture I``)
+    and tension (``k_tension (chord_points(Q) - Q)``, stiffness ``k_tension I`` on the inner
+    configurations) potentials added to ``torque`` and ``K`` first (in place), compiled."""
     n, nv = Q.shape
     dq, A = np.empty((n, nv)), np.empty((n, nv, nv))
     M64 = _f64(M)
     if _potentials_and_step(
         _f64(Q), _f64(lower), _f64(upper), float(k_limit), float(margin), _f64(Q_desired), float(k_posture),
-        M64, K, torque, float(step), float(max_step), A, dq,
+        float(k_tension), M64, K, torque, float(step), float(max_step), A, dq,
     ):  # fmt: skip
         return dq
     return joint_displacement(M64, K, torque, step, max_step)  # not positive definite: LU decides

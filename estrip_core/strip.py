@@ -1016,18 +1016,11 @@ class ElasticStrip:
         p = self.params.replace(insert_rounds=0)
         return self._certify(self._Q, self._r, world, p).connected.copy()
 
-    def _desired(self, Q: np.ndarray, posture: np.ndarray, p: StripParams) -> tuple[np.ndarray, float]:
-        """The joint-space potentials as one: ``k_posture/2 |q_pose - q|^2`` (§2.7) plus, free
-        of a task, ``k_tension/2 |q_chord - q|^2`` (:func:`forces.chord_points`): their sum is
-        ``k/2 |q_des - q|^2`` with ``k`` the sum of the gains and ``q_des`` the gain-weighted
-        mean. Returns (q_des (n, nq), k). A task keeps its frame on the plan and its posture
-        in the null space, where a tension would fight the task, so it has none."""
-        Q_pose = self.servo.desired_posture(posture)
-        k_t = 0.0 if self.servo.keeps_task or len(Q) < 3 else p.k_tension
-        k = p.k_posture + k_t
-        if k_t == 0.0:
-            return Q_pose, p.k_posture
-        return (p.k_posture * Q_pose + k_t * forces.chord_points(Q)) / k, k
+    def _tension(self, n: int, p: StripParams) -> float:
+        """The gain of the joint-space tension (:func:`forces.chord_points`) for a strip of n
+        configurations: ``k_tension`` free of a task; none with one, whose servo holds the frame
+        on the plan and the posture in the null space, where a tension fights the task."""
+        return 0.0 if self.servo.keeps_task or n < 3 else p.k_tension
 
     def _displacement(self, ev: _Evaluation, r: np.ndarray, p: StripParams) -> np.ndarray:
         """Joint displacement of every configuration under all forces (§2.5-2.6), (n, nq).
@@ -1060,9 +1053,9 @@ class ElasticStrip:
             forces.add_self_repulsion(torque, K, J, support, ev.self_pa, ev.self_pb, ev.self_d, a, b, p.k_r, d0)
         # The joint-limit potential, the posture potential of §2.7 and the tension (one
         # V = k/2 |q_des - q|^2), then the step through the dynamic model, in one compiled call.
-        Q_des, k_des = self._desired(Q, ref.posture, p)
         dQ = forces.potentials_and_step(
-            Q, self._lower, self._upper, p.k_limit, p.limit_margin, Q_des, k_des, kin.M, K, torque, p.step, p.max_step,
+            Q, self._lower, self._upper, p.k_limit, p.limit_margin, self.servo.desired_posture(ref.posture),
+            p.k_posture, kin.M, K, torque, p.step, p.max_step, self._tension(n, p),
         )  # fmt: skip
         dQ = self.servo.task_consistent(kin, Q, ref.u, ref.task, dQ, ev.world, ev.nearest, p)
         dQ[0] = dQ[-1] = 0.0  # start and goal are held

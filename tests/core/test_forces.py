@@ -252,3 +252,12 @@ def test_the_fused_update_equals_its_reference_parts(mobile_ur5):
         want = F.joint_displacement(M, K, tau, 10.0, 0.02)
         got = F.potentials_and_step(Q, lo, hi, 1.3, 0.1, Q_des, 0.05, M, want_K.copy(), want_t.copy(), 10.0, 0.02)
         np.testing.assert_allclose(got, want, atol=1e-12)
+        # With the tension: the potential toward chord_points on the inner configurations.
+        inner = np.zeros((n, 1, 1))
+        inner[1:-1] = 1.0
+        tau_t = tau + 2.5 * (F.chord_points(Q) - Q)
+        want = F.joint_displacement(M, K + 2.5 * inner * np.eye(nv)[None], tau_t, 10.0, 0.02)
+        got = F.potentials_and_step(
+            Q, lo, hi, 1.3, 0.1, Q_des, 0.05, M, want_K.copy(), want_t.copy(), 10.0, 0.02, k_tension=2.5
+        )
+        np.testing.assert_allclose(got, want, atol=1e-12)
