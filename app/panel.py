@@ -56,6 +56,7 @@ GAIN_SLIDERS: dict[str, tuple[str, float, float, float]] = {
     "k_r": ("k_r repulsion", 0.0, 10.0, 0.05),
     "d0": ("d0 influence [m]", 0.05, 1.0, 0.01),
     "k_posture": ("posture gain", 0.0, 1.0, 0.01),
+    "k_tension": ("tension gain", 0.0, 10.0, 0.1),
     "step": ("step size h", 0.5, 50.0, 0.5),
 }
 

@@ -347,6 +347,12 @@ def test_task_mode_from_the_dropdown(app, client):
     wait_until(lambda: app.loop.latest.params.k_posture == 0.2)
 
 
+def test_the_tension_gain_slider_sets_k_tension(app, client):
+    assert app.loop.latest.params.k_tension == 2.0  # the default
+    client.set_gui("tension gain", 0.5)
+    wait_until(lambda: app.loop.latest.params.k_tension == 0.5)
+
+
 def test_play_moves_the_robot_along_the_strip_and_pause_stops_it(app, client):
     start = app.loop.latest.state.configurations[0].copy()
     client.set_gui("play execution", True)
