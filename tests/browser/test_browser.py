@@ -241,6 +241,30 @@ def test_the_live_app_opens_a_shipped_replay_and_goes_back(browser, app, page):
     _wait(lambda: page.get_by_text("k_c contraction").is_visible(), 10)
 
 
+def _settled_box(locator, timeout: float = 10.0) -> dict:
+    """The locator's bounding box once two reads 0.1 s apart agree (a scroll has ended)."""
+    deadline = time.monotonic() + timeout
+    box = locator.bounding_box()
+    while time.monotonic() < deadline:
+        time.sleep(0.1)
+        again = locator.bounding_box()
+        if again == box and box is not None:
+            return box
+        box = again
+    raise AssertionError(f"the box of {locator} did not settle within {timeout} s: {box}")
+
+
+def _inside_convex(corners: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Pixels (rows, columns of ``shape``) inside the convex polygon of image points ``corners``
+    (k, 2) as (x, y), in either winding: a boolean mask."""
+    ys, xs = np.mgrid[0 : shape[0], 0 : shape[1]]
+    signs = []
+    for a, b in zip(corners, np.roll(corners, -1, axis=0), strict=True):
+        signs.append((b[0] - a[0]) * (ys - a[1]) - (b[1] - a[1]) * (xs - a[0]))
+    S = np.stack(signs)
+    return np.all(S >= 0, axis=0) | np.all(S <= 0, axis=0)
+
+
 def _orange(img: np.ndarray) -> np.ndarray:
     """Pixels of the obstacles' orange (230, 150, 40), lit or in shade."""
     r, g, b = img[:, :, 0], img[:, :, 1], img[:, :, 2]
@@ -255,11 +279,15 @@ def _green(img: np.ndarray) -> np.ndarray:
 def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_strip(app, page):
     # Pick the preset as a person does: open the dropdown, click the option (with the mouse at
     # their boxes: a locator's click waits for a quiet page, which software WebGL never is).
-    box = page.locator(f'[id="{app.panel.preset._impl.uuid}"]').bounding_box()
+    # The panel scrolls: the dropdown sits below the fold of a 640-pixel page, as a person finds it.
+    dropdown = page.locator(f'[id="{app.panel.preset._impl.uuid}"]')
+    dropdown.evaluate("el => el.scrollIntoView({block: 'nearest'})")  # no actionability wait (see above)
+    box = _settled_box(dropdown)
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     option = page.get_by_role("option", name="workshop", exact=True)
     option.wait_for(timeout=30_000)
-    box = option.bounding_box()
+    option.evaluate("el => el.scrollIntoView({block: 'nearest'})")  # the list scrolls too
+    box = _settled_box(option)
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     _wait(lambda: app.loop.latest.scene.name == "workshop" and app.loop.latest.state is not None, 60)
     _wait(lambda: app.publisher.last_published.scene.name == "workshop", 10)
@@ -275,10 +303,20 @@ def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_stri
     )
 
     def furniture(full: np.ndarray) -> list[str]:
-        """What is wrong with a shot: the table's top corner or the shelf's back panel (it faces
-        the camera; both clear of the gizmos) not drawn orange where they project."""
+        """What is wrong with a shot without the strip: the table's top (most of its projected
+        quadrilateral; the ball's gizmo covers some) or the shelf's back panel (it faces the
+        camera, clear of the gizmos) not drawn orange where they project."""
         wrong = []
-        for name, point in (("table", (1.0, 0.6, 0.74)), ("shelf", (2.3, -0.95, 1.25))):
+        # The table (static/environments/table.stl at (1.4, 0.8)): its top, 1.2 x 0.7 m at 0.74 m.
+        top = [(0.8, 0.45, 0.74), (2.0, 0.45, 0.74), (2.0, 1.15, 0.74), (0.8, 1.15, 0.74)]
+        quad = np.array([_project(camera, np.array(c)) for c in top])
+        inside = _inside_convex(quad, full.shape[:2])
+        inside[:, 600:] = False  # the panel
+        if inside.sum() < 500:
+            wrong.append(f"the table's top is out of view: {quad.round().tolist()}")
+        elif (share := _orange(full)[inside].mean()) <= 0.5:
+            wrong.append(f"the table is not drawn in its top's outline {quad.round().tolist()}: {share:.2f} orange")
+        for name, point in (("shelf", (2.3, -0.95, 1.25)),):
             x, y = (int(round(v)) for v in _project(camera, np.array(point)))
             if not (0 <= x < 600 and 0 <= y < VIEWPORT["height"]):
                 wrong.append(f"the {name} is out of view at ({x}, {y})")
@@ -288,18 +326,20 @@ def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_stri
                 wrong.append(f"the {name} is not drawn at ({x}, {y}): {window.mean():.2f} orange")
         return wrong
 
-    # Software WebGL draws the new scene's meshes over several settled-looking frames: the
-    # furniture has 30 s to appear where it projects.
+    # The furniture is judged with the strip hidden (it is drawn in front of the table's top),
+    # then the strip is shown again and must add its green. Software WebGL draws the new
+    # scene's meshes over several settled-looking frames: the furniture has 30 s to appear
+    # where it projects.
+    for field in ("lines", "bubbles", "ghosts"):
+        _redraw(app, page, field, False)
     deadline = time.monotonic() + 30.0
-    while (wrong := furniture(full := _shot(page, "workshop"))) and time.monotonic() < deadline:
+    while (wrong := furniture(no_strip := _shot(page, "workshop_no_strip"))) and time.monotonic() < deadline:
         time.sleep(0.5)
     assert not wrong, "; ".join(wrong)
-    view = full[:, :600]
-    assert _orange(view).sum() > 8000  # table and shelf are large; the ball alone is not
-    assert _green(view).sum() > 1000  # the strip: lines and bubbles
-    _redraw(app, page, "lines", False)
-    _redraw(app, page, "bubbles", False)
-    _redraw(app, page, "ghosts", False)
-    no_strip = _shot(page, "workshop_no_strip")
-    assert int(_changed(full, no_strip).sum()) > 3000, "hiding the strip changed little: it was not drawn"
+    assert _orange(no_strip[:, :600]).sum() > 8000  # table and shelf are large; the ball alone is not
+    for field in ("lines", "bubbles", "ghosts"):
+        _redraw(app, page, field, True)
+    full = _shot(page, "workshop")
+    assert _green(full[:, :600]).sum() > 1000  # the strip: lines and bubbles
+    assert int(_changed(full, no_strip).sum()) > 3000, "showing the strip changed little: it was not drawn"
     assert page.locator('[data-status="valid"]').count() == 1
