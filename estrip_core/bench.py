@@ -14,6 +14,9 @@ coal's octree of voxels of the points' diameter: coal has no faster point-cloud 
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import gc
 import math
 import resource
 import time
@@ -217,7 +220,9 @@ def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) ->
         ms[k] = 1e3 * (time.perf_counter() - t0)
         valid += state.valid
         sizes[k] = state.n_configs
-    floor = _floor_ms(robot, strip.configurations, obstacles)
+    Q = strip.configurations.copy()
+    del strip  # the floor's own Data and GeometryData (~0.9 MB per configuration) are not the strip's
+    floor = _floor_ms(robot, Q, obstacles)
     median = float(np.median(ms))
     return {
         "name": case.name,
@@ -237,6 +242,29 @@ def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) ->
     }
 
 
+def release_freed_memory() -> None:
+    """Hand the heap that earlier cases freed back to the operating system.
+
+    A case's strip, worlds and Pinocchio ``Data`` are freed when it ends (measured: the live heap
+    after every case of the standard table is the same 214 MB), but glibc keeps freed pages
+    mapped where small live blocks sit above them, so without this the process's RSS rose case
+    after case (233 -> 316 MB over the nine free cases) and the bench's peak RSS measured the
+    fragmentation of earlier cases rather than the largest case's working set. ``malloc_trim``
+    returns those pages; elsewhere than glibc this only collects garbage.
+    """
+    gc.collect()
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return
+    try:
+        libc = ctypes.CDLL(name)
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):  # not glibc (musl, macOS): nothing to trim
+        return
+    trim.argtypes = [ctypes.c_size_t]
+    trim(0)
+
+
 def run_bench(
     cases: list[Case] | None = None, updates: int = 300, progress: Callable[[str], None] | None = None
 ) -> dict:
@@ -245,6 +273,7 @@ def run_bench(
     for case in cases or standard_cases():
         if progress is not None:
             progress(case.name)
+        release_freed_memory()  # the peak RSS is then the largest case's, not the sum of earlier ones'
         rows.append(run_case(case, updates=updates))
     return {"cases": rows, "paper_rate_hz": list(PAPER_RATE_HZ)}
 

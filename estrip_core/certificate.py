@@ -28,8 +28,11 @@ from .robot import Robot
 from .selfcollision import Anchors, SelfCollision, SelfDistances
 from .spines import world_ends
 
-#: Configurations the certifier's kinematics hold without growing.
-PREPARED = 128
+#: Configurations the certifier's kinematics compute in one chunk at least (a larger batch, a
+#: long candidate or planner path, is computed in chunks: the ``Data`` never grow). Each
+#: ``Data`` is ~140 kB for a 9-DOF arm on a base; at 128 the two pools of one strip's certifier
+#: held 35 MB, most of an idle strip's memory, for chunks a planner's batch of 24 never filled.
+PREPARED = 32
 
 #: Moves inserted midpoints (k, nq) at parameters (k,) onto the task before they are certified.
 OntoTask = Callable[[np.ndarray, np.ndarray], np.ndarray]

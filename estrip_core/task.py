@@ -23,6 +23,7 @@ import pinocchio as pin
 from .distance import spine_distances
 from .errors import SceneError, shown
 from .kinematics import BatchKinematics, KinematicsBatch, support_matrix
+from .nullspace import frame_terms, null_space_step
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .plan import PlannedPath, monotone, nearest_parameters
@@ -238,6 +239,22 @@ def null_space_projector(J: np.ndarray, Jbar: np.ndarray) -> np.ndarray:
     """N = I - Jbar J, shape (n, nv, nv): displacements N dq leave the task frame still (J N = 0)."""
     nv = J.shape[2]
     return np.eye(nv)[None] - Jbar @ J
+
+
+def null_space_displacement(
+    J: np.ndarray, M: np.ndarray, held: np.ndarray, dq0: np.ndarray, e: np.ndarray
+) -> np.ndarray:
+    """``N dq0 + Jbar e`` (Eqs. (6)-(7)), shape (n, nv), with the joints ``held`` (n, nv) taken
+    out of the mechanism: their Jacobian columns are zero and their inertia decoupled, so
+    neither term moves them. Args as :func:`dynamically_consistent_inverse`; dq0 (n, nv),
+    e (n, m)."""
+    if held.any():
+        J = np.where(held[:, None, :], 0.0, J)
+        both = held[:, :, None] | held[:, None, :]
+        M = np.where(both, 0.0, M) + np.einsum("nk,kl->nkl", held.astype(float), np.eye(M.shape[1]))
+    Jbar, _ = dynamically_consistent_inverse(J, M)
+    N = null_space_projector(J, Jbar)
+    return np.einsum("nkl,nl->nk", N, dq0) + np.einsum("nkm,nm->nk", Jbar, e)
 
 
 # -- the task servo: task-consistent modification of the strip (§3) -------------------------------
@@ -581,16 +598,10 @@ class _NullSpaceServo(TaskServo):
 
     @staticmethod
     def _null_space_step(J: np.ndarray, M: np.ndarray, held: np.ndarray, dq0: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """``N dq0 + Jbar e`` (Eqs. (6)-(7)) with the joints ``held`` (n, nv) taken out of the
-        mechanism: their Jacobian columns are zero and their inertia decoupled, so neither term
-        moves them."""
-        if held.any():
-            J = np.where(held[:, None, :], 0.0, J)
-            both = held[:, :, None] | held[:, None, :]
-            M = np.where(both, 0.0, M) + np.einsum("nk,kl->nkl", held.astype(float), np.eye(M.shape[1]))
-        Jbar, _ = dynamically_consistent_inverse(J, M)
-        N = null_space_projector(J, Jbar)
-        return np.einsum("nkl,nl->nk", N, dq0) + np.einsum("nkm,nm->nk", Jbar, e)
+        """:func:`null_space_displacement`, compiled (:mod:`estrip_core.nullspace`); numpy
+        decides where an inertia is not positive definite."""
+        fast = null_space_step(J, M, held, dq0, e, DAMPING)
+        return fast if fast is not None else null_space_displacement(J, M, held, dq0, e)
 
     def onto_task(self, Q, u):
         """One servo step for midpoints inserted between task-consistent neighbours: only their
@@ -627,9 +638,18 @@ class FrameServo(_NullSpaceServo):
         return frame_poses(kin.joint_pos, kin.joint_rot, self.task)[0]
 
     def jacobian_error(self, kin, Q, ref):
-        pos, rot = frame_poses(kin.joint_pos, kin.joint_rot, self.task)
-        Jt = frame_jacobian(kin.J, self.support, self.task.joint, pos)
-        return Jt, pose_error(pos, rot, ref.frame_pos, ref.frame_rot)
+        """:func:`frame_poses`, :func:`frame_jacobian` and :func:`pose_error`, compiled into one
+        pass (:func:`estrip_core.nullspace.frame_terms`); an orientation error near pi is taken
+        from :func:`log3`, which asks Pinocchio there."""
+        t = self.task
+        Jt, e, near_pi = frame_terms(
+            kin.joint_pos, kin.joint_rot, kin.J, self.support[t.joint], t.joint, t.local_pos, t.local_rot,
+            ref.frame_pos, ref.frame_rot,
+        )  # fmt: skip
+        if near_pi.any():
+            pos, rot = frame_poses(kin.joint_pos[near_pi], kin.joint_rot[near_pi], t)
+            e[near_pi] = pose_error(pos, rot, ref.frame_pos[near_pi], ref.frame_rot[near_pi])
+        return Jt, e
 
 
 class BaseServo(_NullSpaceServo):

@@ -1,0 +1,352 @@
+"""The task servo's arithmetic, compiled: ``N dq0 + Jbar e`` per configuration (Eqs. (6)-(7)),
+and the end-effector task's Jacobian and pose error (:func:`frame_terms`).
+
+:func:`estrip_core.task.dynamically_consistent_inverse` and
+:func:`~estrip_core.task.null_space_projector` state the mathematics in numpy; an update in
+``end_effector`` mode calls them on (n, 6, nv) Jacobians and (n, nv, nv) inertias, and numpy's
+batched ``solve`` and ``eigh`` plus the einsums around them cost ~40 small array calls per
+update whose fixed cost dominated the arithmetic of a 6 x 6 problem. This kernel does the same
+arithmetic per configuration in one compiled loop:
+
+1. the held joints are taken out of the mechanism (their Jacobian columns zero, their inertia
+   rows and columns replaced by the identity's), as the numpy path does;
+2. ``X = A^-1 J^T`` by Cholesky (A is symmetric positive definite: a ``crba`` inertia);
+3. ``G = J X`` (the inverse task-space inertia, m x m), symmetrised, and ``Lambda`` applied to
+   the task-space residual: by Cholesky where G is provably well conditioned (the damping then
+   changes nothing above rounding, :func:`_well_conditioned_solve`), otherwise diagonalised by
+   cyclic Jacobi rotations (exact to rounding for m <= 6; numba's ``eigh`` needs SciPy's
+   LAPACK, which is not a dependency), each eigenvalue ``s`` replaced by ``s / (s^2 +
+   lambda^2)`` with ``lambda = damping * s_max``: ``Lambda`` as in the numpy path;
+4. ``dq = dq0 + Jbar (e - J dq0)`` with ``Jbar = X Lambda``, which is ``N dq0 + Jbar e``
+   without forming N.
+
+Where an inertia is not positive definite (a NaN in, a singular matrix), the kernel says so and
+the caller takes the numpy path, which decides with LU as before.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import jit
+
+#: Jacobi sweeps at most (a 6 x 6 symmetric matrix converges in 5-8).
+JACOBI_SWEEPS = 30
+
+#: Largest relative difference from the damped ``Lambda`` that the plain Cholesky solve of a
+#: well-conditioned ``G`` may make (see :func:`_well_conditioned_solve`).
+DAMPING_TOLERANCE = 1e-8
+
+
+@jit
+def _jacobi_eigen(G, V):
+    """Diagonalise the symmetric G (m, m) in place by cyclic Jacobi rotations: on return its
+    diagonal holds the eigenvalues and V (m, m) the eigenvectors (columns)."""
+    m = G.shape[0]
+    for i in range(m):
+        for j in range(m):
+            V[i, j] = 1.0 if i == j else 0.0
+    for _ in range(JACOBI_SWEEPS):
+        off = 0.0
+        diag = 0.0
+        for i in range(m):
+            diag += G[i, i] * G[i, i]
+            for j in range(i + 1, m):
+                off += G[i, j] * G[i, j]
+        if not off > 1e-32 * diag:  # converged (and stops on NaN)
+            return
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                apq = G[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (G[q, q] - G[p, p]) / (2.0 * apq)
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                    if theta < 0.0:
+                        t = -t
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(m):  # G <- G R (columns p, q)
+                    gkp = G[k, p]
+                    gkq = G[k, q]
+                    G[k, p] = c * gkp - s * gkq
+                    G[k, q] = s * gkp + c * gkq
+                for k in range(m):  # G <- R^T G (rows p, q)
+                    gpk = G[p, k]
+                    gqk = G[q, k]
+                    G[p, k] = c * gpk - s * gqk
+                    G[q, k] = s * gpk + c * gqk
+                for k in range(m):  # V <- V R
+                    vkp = V[k, p]
+                    vkq = V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+
+
+@jit
+def _well_conditioned_solve(G, r, L, work, damping):
+    """``r <- G^-1 r`` by Cholesky where that is ``Lambda r`` to a relative ``DAMPING_TOLERANCE``.
+
+    With ``G = L L^T``, ``s_max <= trace G`` and ``1 / s_min <= trace G^-1 = ||L^-1||_F^2``, so
+    ``kappa = trace G * trace G^-1`` bounds G's condition number. The damped inverse scales
+    each eigen-direction by ``s^2 / (s^2 + lambda^2)`` relative to the exact one, with
+    ``lambda = damping * s_max``: off by at most ``(damping * kappa)^2``, which is below the
+    tolerance when ``kappa <= sqrt(DAMPING_TOLERANCE) / damping``. Returns False (r untouched)
+    where G is not positive definite or not that well conditioned: Jacobi decides there.
+    L (m, m) and work (m,) are scratch."""
+    m = G.shape[0]
+    trace = 0.0
+    for i in range(m):
+        trace += G[i, i]
+        for j in range(i + 1):
+            s = G[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    trace_inv = 0.0  # ||L^-1||_F^2, column by column of L^-1 (work holds one column)
+    for col in range(m):
+        for i in range(m):
+            s = 1.0 if i == col else 0.0
+            for k in range(col, i):
+                s -= L[i, k] * work[k]
+            work[i] = s / L[i, i] if i >= col else 0.0
+            trace_inv += work[i] * work[i]
+    if not trace * trace_inv * damping <= math.sqrt(DAMPING_TOLERANCE):
+        return False
+    for i in range(m):  # L y = r, then L^T x = y, in place
+        s = r[i]
+        for k in range(i):
+            s -= L[i, k] * r[k]
+        r[i] = s / L[i, i]
+    for i in range(m - 1, -1, -1):
+        s = r[i]
+        for k in range(i + 1, m):
+            s -= L[k, i] * r[k]
+        r[i] = s / L[i, i]
+    return True
+
+
+@jit
+def _null_space_step_kernel(J, A, held, dq0, e, damping, out):
+    """See the module docstring; ``out`` (n, nv). Returns False at the first configuration whose
+    inertia is not positive definite (``out`` then incomplete)."""
+    n, m, nv = J.shape
+    Jh = np.empty((m, nv))
+    L = np.empty((nv, nv))
+    X = np.empty((nv, m))
+    G = np.empty((m, m))
+    V = np.empty((m, m))
+    Lg = np.empty((m, m))
+    inv = np.empty(m)
+    r = np.empty(m)
+    y = np.empty(m)
+    for c in range(n):
+        for i in range(m):
+            for k in range(nv):
+                Jh[i, k] = 0.0 if held[c, k] else J[c, i, k]
+        for i in range(nv):  # the decoupled inertia's Cholesky factor, lower triangle of L
+            for j in range(i + 1):
+                if held[c, i] or held[c, j]:
+                    s = 1.0 if i == j else 0.0
+                else:
+                    s = A[c, i, j]
+                for k in range(j):
+                    s -= L[i, k] * L[j, k]
+                if i == j:
+                    if not s > 0.0:
+                        return False
+                    L[i, i] = math.sqrt(s)
+                else:
+                    L[i, j] = s / L[j, j]
+        for col in range(m):  # X[:, col] = A^-1 Jh[col, :]^T
+            for i in range(nv):
+                s = Jh[col, i]
+                for k in range(i):
+                    s -= L[i, k] * X[k, col]
+                X[i, col] = s / L[i, i]
+            for i in range(nv - 1, -1, -1):
+                s = X[i, col]
+                for k in range(i + 1, nv):
+                    s -= L[k, i] * X[k, col]
+                X[i, col] = s / L[i, i]
+        for i in range(m):  # G = Jh X, then symmetrised as the numpy path does
+            for j in range(m):
+                s = 0.0
+                for k in range(nv):
+                    s += Jh[i, k] * X[k, j]
+                G[i, j] = s
+        for i in range(m):
+            for j in range(i + 1, m):
+                g = 0.5 * (G[i, j] + G[j, i])
+                G[i, j] = g
+                G[j, i] = g
+        for i in range(m):  # r = e - Jh dq0
+            s = e[c, i]
+            for k in range(nv):
+                s -= Jh[i, k] * dq0[c, k]
+            r[i] = s
+        if _well_conditioned_solve(G, r, Lg, y, damping):
+            pass  # r = G^-1 r, within DAMPING_TOLERANCE of Lambda r
+        else:
+            _jacobi_eigen(G, V)
+            s_max = 0.0
+            for i in range(m):
+                inv[i] = max(G[i, i], 0.0)
+                s_max = max(s_max, inv[i])
+            lam2 = max((damping * s_max) ** 2, 1e-30)
+            for i in range(m):
+                inv[i] = inv[i] / (inv[i] * inv[i] + lam2)
+            for j in range(m):  # y = Lambda r = V diag(inv) V^T r
+                s = 0.0
+                for i in range(m):
+                    s += V[i, j] * r[i]
+                y[j] = inv[j] * s
+            for i in range(m):
+                s = 0.0
+                for j in range(m):
+                    s += V[i, j] * y[j]
+                r[i] = s
+        for k in range(nv):  # dq = dq0 + X (Lambda r)
+            s = dq0[c, k]
+            for i in range(m):
+                s += X[k, i] * r[i]
+            out[c, k] = s
+    return True
+
+
+def null_space_step(
+    J: np.ndarray, A: np.ndarray, held: np.ndarray, dq0: np.ndarray, e: np.ndarray, damping: float
+) -> np.ndarray | None:
+    """``N dq0 + Jbar e`` (Eqs. (6)-(7)) per configuration, the joints ``held`` taken out.
+
+    Args:
+        J: task Jacobians, (n, m, nv); A: joint-space inertia, (n, nv, nv); held: (n, nv) bool;
+        dq0: null-space displacements, (n, nv); e: task-space displacements, (n, m);
+        damping: relative damping of ``Lambda``'s inverse (see the module docstring).
+
+    Returns:
+        The displacements (n, nv), or None where an inertia is not positive definite (the
+        caller decides with LU).
+    """
+    n, m, nv = J.shape
+    out = np.empty((n, nv))
+    ok = _null_space_step_kernel(
+        np.ascontiguousarray(J, dtype=np.float64),
+        np.ascontiguousarray(A, dtype=np.float64),
+        np.ascontiguousarray(held, dtype=np.bool_),
+        np.ascontiguousarray(dq0, dtype=np.float64),
+        np.ascontiguousarray(e, dtype=np.float64),
+        float(damping),
+        out,
+    )
+    return out if ok else None
+
+
+# -- the end-effector task's Jacobian and error, fused ----------------------------------------------
+
+#: Below this sin(theta) the rotation vector's scale uses its series (as ``task.log3``).
+_SMALL_SIN = 1e-6
+
+
+@jit
+def _frame_terms_kernel(joint_pos, joint_rot, J, support, joint, local_pos, local_rot, p_ref, R_ref, Jt, e):
+    """``task.frame_poses``, ``frame_jacobian`` and ``pose_error`` in one pass per configuration.
+    Writes Jt (n, 6, nv) and e (n, 6); returns the configurations whose orientation error is
+    within 1e-3 rad of pi (n,) bool, where the antisymmetric part vanishes and ``pin.log3`` decides."""
+    n = J.shape[0]
+    nv = J.shape[2]
+    near_pi = np.zeros(n, dtype=np.bool_)
+    R = np.empty((3, 3))
+    E = np.empty((3, 3))
+    for c in range(n):
+        for i in range(3):  # the frame: R = R_j local_rot, p = R_j local_pos + p_j
+            s = joint_pos[c, joint, i]
+            for k in range(3):
+                s += joint_rot[c, joint, i, k] * local_pos[k]
+            e[c, i] = p_ref[c, i] - s
+            for j in range(3):
+                r = 0.0
+                for k in range(3):
+                    r += joint_rot[c, joint, i, k] * local_rot[k, j]
+                R[i, j] = r
+        p0 = p_ref[c, 0] - e[c, 0]
+        p1 = p_ref[c, 1] - e[c, 1]
+        p2 = p_ref[c, 2] - e[c, 2]
+        for k in range(nv):  # LOCAL_WORLD_ALIGNED: v = J_v + J_w x p, w = J_w, supporting joints only
+            m = support[k]
+            w0 = J[c, 3, k] * m
+            w1 = J[c, 4, k] * m
+            w2 = J[c, 5, k] * m
+            Jt[c, 0, k] = J[c, 0, k] * m + (w1 * p2 - w2 * p1)
+            Jt[c, 1, k] = J[c, 1, k] * m + (w2 * p0 - w0 * p2)
+            Jt[c, 2, k] = J[c, 2, k] * m + (w0 * p1 - w1 * p0)
+            Jt[c, 3, k] = w0
+            Jt[c, 4, k] = w1
+            Jt[c, 5, k] = w2
+        for i in range(3):  # E = R_ref R^T
+            for j in range(3):
+                s = 0.0
+                for k in range(3):
+                    s += R_ref[c, i, k] * R[j, k]
+                E[i, j] = s
+        cos = (E[0, 0] + E[1, 1] + E[2, 2] - 1.0) / 2.0
+        if cos > 1.0:  # clipped as np.clip does (a NaN passes through both tests, stays NaN)
+            cos = 1.0
+        elif cos < -1.0:
+            cos = -1.0
+        theta = math.acos(cos)
+        sin = math.sin(theta)
+        if sin < _SMALL_SIN:
+            scale = 0.5 + theta * theta / 12.0
+            near_pi[c] = theta > math.pi - 1e-3
+        else:
+            scale = theta / (2.0 * sin)
+        e[c, 3] = (E[2, 1] - E[1, 2]) * scale
+        e[c, 4] = (E[0, 2] - E[2, 0]) * scale
+        e[c, 5] = (E[1, 0] - E[0, 1]) * scale
+    return near_pi
+
+
+def frame_terms(
+    joint_pos: np.ndarray,
+    joint_rot: np.ndarray,
+    J: np.ndarray,
+    support: np.ndarray,
+    joint: int,
+    local_pos: np.ndarray,
+    local_rot: np.ndarray,
+    p_ref: np.ndarray,
+    R_ref: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The end-effector task's LOCAL_WORLD_ALIGNED Jacobian (n, 6, nv), pose error (n, 6) and
+    the configurations (n,) bool whose orientation error is near pi (see the kernel), for
+    joint frames (n, nj, 3) / (n, nj, 3, 3), WORLD joint Jacobians (n, 6, nv), the frame's
+    ``support`` row (nv,) and placement on ``joint``, and the reference pose (n, 3) / (n, 3, 3)."""
+    n, _, nv = J.shape
+    Jt = np.empty((n, 6, nv))
+    e = np.empty((n, 6))
+    f64 = np.float64
+    near_pi = _frame_terms_kernel(
+        np.ascontiguousarray(joint_pos, dtype=f64),
+        np.ascontiguousarray(joint_rot, dtype=f64),
+        np.ascontiguousarray(J, dtype=f64),
+        np.ascontiguousarray(support, dtype=f64),
+        int(joint),
+        np.ascontiguousarray(local_pos, dtype=f64),
+        np.ascontiguousarray(local_rot, dtype=f64),
+        np.ascontiguousarray(p_ref, dtype=f64),
+        np.ascontiguousarray(R_ref, dtype=f64),
+        Jt,
+        e,
+    )
+    return Jt, e, near_pi
