@@ -123,9 +123,25 @@ def jump(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(resample(a) - resample(b), axis=1).max())
 
 
+def _until_certified(strip: ElasticStrip, world: ObstacleSet, max_updates: int):
+    """Step ``strip`` in ``world`` until it is certified or ``max_updates`` were made;
+    returns (last state, updates made)."""
+    k = 0
+    while True:
+        state = strip.step(world)
+        k += 1
+        if state.valid or k >= max_updates:
+            return state, k
+
+
 def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every: int) -> dict:
     params = StripParams(min_configs=24)
-    strip = ElasticStrip(robot, np.stack([layout.start, layout.goal]), 24, params)
+    path = np.stack([layout.start, layout.goal])
+    # Warm-up, as `estrip bench` does: a throwaway strip recovers once in its own copy of the
+    # first world, so that the compiled kernels are loaded (tens of milliseconds each on first
+    # call) before the timed recovery, which otherwise measured the loading too.
+    _until_certified(ElasticStrip(robot, path, 24, params), ObstacleSet.from_obstacles(layout.world(0)), max_updates)
+    strip = ElasticStrip(robot, path, 24, params)
     reaction, updates, sizes, jumps, ins = [], [], [], [], 0
     recovery = None
     colliding = checked = uncertified = 0
@@ -156,7 +172,7 @@ def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every
             jumps.append(jump(previous, Q))
         if state.valid:
             previous = Q
-            if frame % check_every == 0:
+            if check_every and frame % check_every == 0:
                 checked += 1
                 colliding += Judge(robot, obstacles).strip_collides(Q, samples=8)
     r = np.asarray(reaction)

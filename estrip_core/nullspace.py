@@ -81,6 +81,8 @@ def _jacobi_eigen(G, V):
                     gqk = G[q, k]
                     G[p, k] = c * gpk - s * gqk
                     G[q, k] = s * gpk + c * gqk
+                G[p, q] = 0.0  # zero in exact arithmetic: the rotation was chosen for it
+                G[q, p] = 0.0
                 for k in range(m):  # V <- V R
                     vkp = V[k, p]
                     vkq = V[k, q]

@@ -43,3 +43,22 @@ def test_bench_quick_json(capsys):
 def test_bench_unknown_case_is_a_clear_error(capsys):
     assert main(["bench", "--case", "nosuch"]) == 2
     assert "unknown case" in capsys.readouterr().err
+
+
+def test_reaction_benchmark_runs_and_every_checked_frame_is_certified_and_free(tmp_path):
+    """``bench/reaction.py`` as the README runs it, on one layout and a few frames (no OMPL): the
+    recovery and every frame are certified, the judge finds no collision, the JSON has its rows."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "reaction.json"
+    script = Path(__file__).resolve().parents[2] / "bench" / "reaction.py"
+    args = ["--layouts", "1", "--frames", "4", "--ompl-every", "0", "--check-every", "1", "--json", str(out)]
+    run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    (row,) = json.loads(out.read_text())
+    est = row["estrip"]
+    assert est["recovery"]["certified"] and est["recovery"]["updates"] >= 1
+    assert est["frames_uncertified"] == 0 and est["checked"] == 4 and est["colliding"] == 0
+    assert est["reaction_ms_median"] > 0 and est["configs_max"] >= 24
