@@ -140,8 +140,12 @@ def test_page_shows_robot_and_strip(app, page):
 def test_slider_moved_in_the_page_reaches_the_server(app, page):
     uuid = app.panel.sliders["k_r"]._impl.uuid
     track = page.locator(f'[id="{uuid}"]')
-    box = track.bounding_box()
-    assert box is not None
+    # As a person does: the slider in view, clicked once the panel has stopped moving (the
+    # status lines above it fill in as the first strips arrive; a box read during that reflow
+    # put the click beside the track when CI's cores were busy).
+    page.locator('[data-status="valid"]').wait_for(timeout=30_000)  # the first strips are in
+    track.evaluate("el => el.scrollIntoView({block: 'center'})")
+    box = _settled_box(track)
     page.mouse.click(box["x"] + 0.5 * box["width"], box["y"] + box["height"] / 2)  # k_r range 0..10
     _wait(lambda: abs(app.loop.latest.params.k_r - 5.0) < 0.6, 10)
     assert app.loop.latest.params.k_r != 1.0
