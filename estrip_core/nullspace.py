@@ -12,11 +12,12 @@ arithmetic per configuration in one compiled loop:
    rows and columns replaced by the identity's), as the numpy path does;
 2. ``X = A^-1 J^T`` by Cholesky (A is symmetric positive definite: a ``crba`` inertia);
 3. ``G = J X`` (the inverse task-space inertia, m x m), symmetrised, and ``Lambda`` applied to
-   the task-space residual: by Cholesky where G is provably well conditioned (the damping then
-   changes nothing above rounding, :func:`_well_conditioned_solve`), otherwise diagonalised by
-   cyclic Jacobi rotations (exact to rounding for m <= 6; numba's ``eigh`` needs SciPy's
-   LAPACK, which is not a dependency), each eigenvalue ``s`` replaced by ``s / (s^2 +
-   lambda^2)`` with ``lambda = damping * s_max``: ``Lambda`` as in the numpy path;
+   the task-space residual: by Cholesky where G is provably well conditioned (the damping
+   would change the result by less than ``DAMPING_TOLERANCE``, relative; see
+   :func:`_well_conditioned_solve`), otherwise diagonalised by cyclic Jacobi rotations (exact
+   to rounding for m <= 6; numba's ``eigh`` needs SciPy's LAPACK, which is not a dependency),
+   each eigenvalue ``s`` replaced by ``s / (s^2 + lambda^2)`` with ``lambda = damping *
+   s_max``: ``Lambda`` as in the numpy path;
 4. ``dq = dq0 + Jbar (e - J dq0)`` with ``Jbar = X Lambda``, which is ``N dq0 + Jbar e``
    without forming N.
 
