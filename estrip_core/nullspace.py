@@ -92,6 +92,41 @@ def _jacobi_eigen(G, V):
 
 
 @jit
+def _cholesky(M, L):
+    """``M = L L^T`` for the symmetric M (k, k), read from its lower triangle, into the lower
+    triangle of L (k, k). Returns False where M is not positive definite (a NaN included)."""
+    k = M.shape[0]
+    for i in range(k):
+        for j in range(i + 1):
+            s = M[i, j]
+            for m in range(j):
+                s -= L[i, m] * L[j, m]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    return True
+
+
+@jit
+def _cholesky_substitute(L, b):
+    """``b <- (L L^T)^-1 b`` in place for a factor L (k, k) of :func:`_cholesky` and b (k,)."""
+    k = L.shape[0]
+    for i in range(k):  # L y = b
+        s = b[i]
+        for m in range(i):
+            s -= L[i, m] * b[m]
+        b[i] = s / L[i, i]
+    for i in range(k - 1, -1, -1):  # L^T x = y
+        s = b[i]
+        for m in range(i + 1, k):
+            s -= L[m, i] * b[m]
+        b[i] = s / L[i, i]
+
+
+@jit
 def _well_conditioned_solve(G, r, L, work, damping):
     """``r <- G^-1 r`` by Cholesky where that is ``Lambda r`` to a relative ``DAMPING_TOLERANCE``.
 
@@ -103,21 +138,12 @@ def _well_conditioned_solve(G, r, L, work, damping):
     where G is not positive definite or not that well conditioned: Jacobi decides there.
     L (m, m) and work (m,) are scratch."""
     m = G.shape[0]
+    if not _cholesky(G, L):
+        return False
     trace = 0.0
-    for i in range(m):
-        trace += G[i, i]
-        for j in range(i + 1):
-            s = G[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if not s > 0.0:
-                    return False
-                L[i, i] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
     trace_inv = 0.0  # ||L^-1||_F^2, column by column of L^-1 (work holds one column)
     for col in range(m):
+        trace += G[col, col]
         for i in range(m):
             s = 1.0 if i == col else 0.0
             for k in range(col, i):
@@ -126,16 +152,7 @@ def _well_conditioned_solve(G, r, L, work, damping):
             trace_inv += work[i] * work[i]
     if not trace * trace_inv * damping <= math.sqrt(DAMPING_TOLERANCE):
         return False
-    for i in range(m):  # L y = r, then L^T x = y, in place
-        s = r[i]
-        for k in range(i):
-            s -= L[i, k] * r[k]
-        r[i] = s / L[i, i]
-    for i in range(m - 1, -1, -1):
-        s = r[i]
-        for k in range(i + 1, m):
-            s -= L[k, i] * r[k]
-        r[i] = s / L[i, i]
+    _cholesky_substitute(L, r)
     return True
 
 
@@ -145,8 +162,9 @@ def _null_space_step_kernel(J, A, held, dq0, e, damping, out):
     inertia is not positive definite (``out`` then incomplete)."""
     n, m, nv = J.shape
     Jh = np.empty((m, nv))
+    Ah = np.empty((nv, nv))
     L = np.empty((nv, nv))
-    X = np.empty((nv, m))
+    Xt = np.empty((m, nv))  # X^T = (A^-1 Jh^T)^T, one row per task direction
     G = np.empty((m, m))
     V = np.empty((m, m))
     Lg = np.empty((m, m))
@@ -157,36 +175,23 @@ def _null_space_step_kernel(J, A, held, dq0, e, damping, out):
         for i in range(m):
             for k in range(nv):
                 Jh[i, k] = 0.0 if held[c, k] else J[c, i, k]
-        for i in range(nv):  # the decoupled inertia's Cholesky factor, lower triangle of L
+        for i in range(nv):  # the decoupled inertia (lower triangle: all _cholesky reads)
             for j in range(i + 1):
                 if held[c, i] or held[c, j]:
-                    s = 1.0 if i == j else 0.0
+                    Ah[i, j] = 1.0 if i == j else 0.0
                 else:
-                    s = A[c, i, j]
-                for k in range(j):
-                    s -= L[i, k] * L[j, k]
-                if i == j:
-                    if not s > 0.0:
-                        return False
-                    L[i, i] = math.sqrt(s)
-                else:
-                    L[i, j] = s / L[j, j]
-        for col in range(m):  # X[:, col] = A^-1 Jh[col, :]^T
-            for i in range(nv):
-                s = Jh[col, i]
-                for k in range(i):
-                    s -= L[i, k] * X[k, col]
-                X[i, col] = s / L[i, i]
-            for i in range(nv - 1, -1, -1):
-                s = X[i, col]
-                for k in range(i + 1, nv):
-                    s -= L[k, i] * X[k, col]
-                X[i, col] = s / L[i, i]
+                    Ah[i, j] = A[c, i, j]
+        if not _cholesky(Ah, L):
+            return False
+        for i in range(m):  # X[:, i] = A^-1 Jh[i, :]^T
+            for k in range(nv):
+                Xt[i, k] = Jh[i, k]
+            _cholesky_substitute(L, Xt[i])
         for i in range(m):  # G = Jh X, then symmetrised as the numpy path does
             for j in range(m):
                 s = 0.0
                 for k in range(nv):
-                    s += Jh[i, k] * X[k, j]
+                    s += Jh[i, k] * Xt[j, k]
                 G[i, j] = s
         for i in range(m):
             for j in range(i + 1, m):
@@ -198,9 +203,7 @@ def _null_space_step_kernel(J, A, held, dq0, e, damping, out):
             for k in range(nv):
                 s -= Jh[i, k] * dq0[c, k]
             r[i] = s
-        if _well_conditioned_solve(G, r, Lg, y, damping):
-            pass  # r = G^-1 r, within DAMPING_TOLERANCE of Lambda r
-        else:
+        if not _well_conditioned_solve(G, r, Lg, y, damping):  # else r = G^-1 r already
             _jacobi_eigen(G, V)
             s_max = 0.0
             for i in range(m):
@@ -222,7 +225,7 @@ def _null_space_step_kernel(J, A, held, dq0, e, damping, out):
         for k in range(nv):  # dq = dq0 + X (Lambda r)
             s = dq0[c, k]
             for i in range(m):
-                s += X[k, i] * r[i]
+                s += Xt[i, k] * r[i]
             out[c, k] = s
     return True
 
