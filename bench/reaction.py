@@ -125,13 +125,14 @@ def jump(a: np.ndarray, b: np.ndarray) -> float:
 
 def _until_certified(strip: ElasticStrip, world: ObstacleSet, max_updates: int):
     """Step ``strip`` in ``world`` until it is certified or ``max_updates`` were made;
-    returns (last state, updates made)."""
-    k = 0
+    returns (last state, updates made, midpoints inserted)."""
+    k = inserted = 0
     while True:
         state = strip.step(world)
         k += 1
+        inserted += state.insertions
         if state.valid or k >= max_updates:
-            return state, k
+            return state, k, inserted
 
 
 def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every: int) -> dict:
@@ -151,14 +152,9 @@ def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every
         obstacles = layout.world(frame)
         world = ObstacleSet.from_obstacles(obstacles)
         t0 = time.perf_counter()
-        k = 0
-        while True:
-            state = strip.step(world)
-            k += 1
-            ins += state.insertions
-            if state.valid or k >= max_updates:
-                break
+        state, k, inserted = _until_certified(strip, world, max_updates)
         dt = time.perf_counter() - t0
+        ins += inserted
         strip_time += dt
         if frame == 0:
             recovery = {"updates": k, "ms": round(1e3 * dt, 2), "certified": bool(state.valid)}

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .distance import spine_distances
 from .exact import ExactClearance
 from .hulls import MAX_LEVEL, ProtectiveHulls, grown
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, joint_kinds, support_matrix
@@ -122,6 +123,15 @@ class Certifier:
     def spine_ends(self, kin: KinematicsBatch) -> tuple[np.ndarray, np.ndarray]:
         """Spine ends in the world, shape (n, S, 3) each [m]."""
         return world_ends(self.robot.spines, kin.joint_pos, kin.joint_rot)
+
+    def clearance(self, Q: np.ndarray, world: ObstacleSet, margin: float) -> np.ndarray:
+        """Each configuration's smallest spine-capsule clearance in ``world`` [m], shape (n,),
+        for ``Q`` (n, nq): exact up to ``margin``, a value above it where it is larger; +inf
+        without obstacles. The cheap test before a certificate (no hulls, no insertion)."""
+        if world.count == 0:
+            return np.full(len(Q), np.inf)
+        A, B = self.spine_ends(self.kin.compute(Q, jacobians=False))
+        return spine_distances(A, B, self.radius, world, margin).nearest()
 
     def _pairs(
         self,

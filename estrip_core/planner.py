@@ -26,7 +26,6 @@ import time
 import numpy as np
 
 from .certificate import Certifier
-from .distance import spine_distances
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import BASE_JOINT_NAMES
@@ -216,10 +215,7 @@ class RRTConnect:
 
     # -- certificates of many motions at once ------------------------------------------------
     def _clearance(self, Q: np.ndarray) -> np.ndarray:
-        if self.world.count == 0:
-            return np.full(len(Q), np.inf)
-        A, B = self.certifier.spine_ends(self.certifier.kin.compute(Q, jacobians=False))
-        return spine_distances(A, B, self.certifier.radius, self.world, self.params.replan_margin).nearest()
+        return self.certifier.clearance(Q, self.world, self.params.replan_margin)
 
     def _certify_chains(self, chains: list[np.ndarray], anchors: Anchors, depth: int = EDGE_DEPTH):
         """Certify many chains of motions in one call. ``chains[k]`` (m_k + 1, nq) starts at a

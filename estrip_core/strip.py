@@ -433,13 +433,13 @@ class ElasticStrip:
         configurations off the task say ``task_suspended``)."""
         route = self._planner_route(path)
         taken = self._projected_route(route, world, p) if self.servo.keeps_task else None
-        if taken is not None:
-            route, cert = taken
+        if taken is None:
             self._paths.append(route.path.waypoints)
-            self._follow(route, cert.Q, cert.u, cert)
-            return
-        self._paths.append(route.path.waypoints)
-        self._follow(route, route.path.waypoints.copy(), route.path.knots.copy())
+            self._follow(route, route.path.waypoints.copy(), route.path.knots.copy())
+        else:
+            projected, cert = taken
+            self._paths.append(projected.path.waypoints)
+            self._follow(projected, cert.Q, cert.u, cert)
 
     def _projected_route(self, route: Route, world: ObstacleSet, p: StripParams) -> tuple[Route, Certificate] | None:
         """``route`` with its inner waypoints projected onto the task (those the projection brings
@@ -450,9 +450,8 @@ class ElasticStrip:
             return None
         P, e_pos = self.servo.project(W[1:-1], route.u[1:-1])
         on = e_pos <= p.task_tolerance
-        if on.any() and world.count:
-            A, B = self.certifier.spine_ends(self.certifier.kin.compute(P[on], jacobians=False))
-            on[on] = spine_distances(A, B, self._radius, world, p.replan_margin).nearest() >= p.replan_margin
+        if on.any():
+            on[on] = self.certifier.clearance(P[on], world, p.replan_margin) >= p.replan_margin
         if not on.any():
             return None
         Q = W.copy()
@@ -584,11 +583,9 @@ class ElasticStrip:
         if kind == "plan":
             route = self._plan_route(cert)
             r = np.linspace(0.0, 1.0, max(2, int(round(self.n_initial * (1.0 - float(route.u[0]))))))
-            if cert.valid and world.count:  # a certified strip returns to the plan only once it is clear (cheap first)
-                kin = self.certifier.kin.compute(route.path.at(r), jacobians=False)
-                A, B = self.certifier.spine_ends(kin)
-                if spine_distances(A, B, self._radius, world, p.d0).nearest().min() < p.d0:
-                    return None
+            # A certified strip returns to the plan only once it is clear (the cheap test first).
+            if cert.valid and self.certifier.clearance(route.path.at(r), world, p.d0).min() < p.d0:
+                return None
             return self._certified_candidate(route, r, world, p)
         if kind == "explore":
             return self._explore(cert, world, p)
@@ -1051,8 +1048,9 @@ class ElasticStrip:
             d0 = np.where(self._repel, np.minimum(p.d0_self, self._self_d0_cap), -np.inf)
             a, b = self._spine_joint[self._self.pairs[:, 0]], self._spine_joint[self._self.pairs[:, 1]]
             forces.add_self_repulsion(torque, K, J, support, ev.self_pa, ev.self_pb, ev.self_d, a, b, p.k_r, d0)
-        # The joint-limit potential, the posture potential of §2.7 and the tension (one
-        # V = k/2 |q_des - q|^2), then the step through the dynamic model, in one compiled call.
+        # The joint-limit potential, the posture potential of §2.7 (V = k/2 |q_des - q|^2) and
+        # the joint-space tension toward the chord points, then the step through the dynamic
+        # model, in one compiled call.
         dQ = forces.potentials_and_step(
             Q, self._lower, self._upper, p.k_limit, p.limit_margin, self.servo.desired_posture(ref.posture),
             p.k_posture, kin.M, K, torque, p.step, p.max_step, self._tension(n, p),
