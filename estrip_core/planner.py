@@ -314,15 +314,32 @@ class RRTConnect:
             s = np.linspace(0.0, 1.0, m + 1)[: CONNECT_STEPS + 1]
             chains.append(y + s[:, None] * (x - y))
             counts.append(m)
-        results, anchors = self._certify_chains(chains, other.anchors(near_o))
-        for node, n, m, (_, motions) in zip(new_nodes, near_o, counts, results, strict=True):
+        walks = self._walk(chains, other.anchors(near_o))
+        for node, n, m, motions in zip(new_nodes, near_o, counts, walks, strict=True):
             parent = int(n)
-            for k, (segment, row) in enumerate(motions):
+            for k, (segment, aq, ad) in enumerate(motions):
                 if k == m - 1:  # the last motion reaches the new node itself: connected
                     self._connect(t, node, 1 - t, parent, segment)
                     self.time_to_path = self.elapsed + time.perf_counter() - t0
                     return
-                parent = other.add(segment[-1], parent, segment, anchors.q[row], anchors.d[row])
+                parent = other.add(segment[-1], parent, segment, aq, ad)
+
+    def _walk(
+        self, chains: list[np.ndarray], anchors: Anchors
+    ) -> list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+        """The certified motions of each chain from its start, as (configurations, anchor q,
+        anchor d) of each motion's end: the first motion of every chain is certified first, the
+        rest only of the chains whose first motion is (a connection that is blocked at once, the
+        usual case in clutter, then costs one motion, not CONNECT_STEPS)."""
+        head, a1 = self._certify_chains([c[:2] for c in chains], anchors)
+        out = [[(mo[0][0], a1.q[mo[0][1]], a1.d[mo[0][1]])] if reached else [] for reached, mo in head]
+        more = [k for k, (reached, _) in enumerate(head) if reached and len(chains[k]) > 2]
+        if more:
+            rows = np.array([head[k][1][0][1] for k in more])
+            tail, a2 = self._certify_chains([chains[k][1:] for k in more], a1.take(rows))
+            for k, (_, motions) in zip(more, tail, strict=True):
+                out[k].extend((seg, a2.q[row], a2.d[row]) for seg, row in motions)
+        return out
 
     def _connect(self, t: int, node: int, o: int, parent: int, last: np.ndarray) -> None:
         """The path through node ``node`` of tree t and node ``parent`` of tree o, which the

@@ -400,7 +400,9 @@ class ElasticStrip:
             locked=self.locked,
             seed=seed,
             anchors=anchors,
-            shortcuts=3 if self.servo.keeps_task else 1,  # free of a task, the strip's own shortcuts go on
+            # Free of a task, the path is handed over as found: the strip's own shortcuts and
+            # forces shorten it (one planner round cost a fifth of a recovery in clutter).
+            shortcuts=3 if self.servo.keeps_task else 0,
         )
 
     def replan(self, world: ObstacleSet, params: StripParams | None = None) -> bool:

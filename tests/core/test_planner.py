@@ -6,7 +6,8 @@ import pytest
 
 from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_scene, run_scene, shipped_scenes
 from estrip_core.certificate import Certifier
-from estrip_core.planner import FAILED, FOUND, PLANNING, RRTConnect
+from estrip_core.planner import EDGE_DEPTH, FAILED, FOUND, PLANNING, RRTConnect
+from estrip_core.selfcollision import Anchors
 
 from .judge import Judge
 from .test_execution import assert_executed_motion_is_free
@@ -142,3 +143,42 @@ def test_a_requested_replan_runs_on_a_valid_strip_and_reinitialises_it(mobile_ur
     assert strip.replans == 1 and states[-1].valid
     np.testing.assert_allclose(states[-1].configurations[0], q0)
     np.testing.assert_allclose(states[-1].configurations[-1], q1)
+
+
+def test_connection_walk_certifies_past_the_first_motion_only_where_it_is_free(mobile_ur5):
+    """The greedy connection certifies each chain's first motion, then the rest only of the
+    chains whose first motion is certified (a connection blocked at once costs one motion). What
+    it returns is each chain's certified prefix, motion by motion, judged free with coal."""
+    q0 = mobile_ur5.q_nominal
+    world = ObstacleSet.from_obstacles([WALL])  # the arm reaches the wall from base x = 0.8 to 1.9 m
+    goal = q0 + np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    # 1 cm of margin: the nominal arm has self-collision pairs within the default 4 cm.
+    planner = RRTConnect(Certifier(mobile_ur5), world, q0, goal, StripParams(replan_margin=0.01))
+
+    def chain(*x):
+        Q = np.tile(q0, (len(x), 1))
+        Q[:, 0] = x
+        return Q
+
+    chains = [chain(-0.6, -0.4, -0.2, 0.0), chain(0.6, 1.0, 1.2, 1.4), chain(0.0, 0.2, 0.4, 1.0)]
+    calls = []
+    certify = planner._certify_chains
+
+    def counted(chains, anchors, depth=EDGE_DEPTH):
+        calls.append([len(c) for c in chains])
+        return certify(chains, anchors, depth)
+
+    planner._certify_chains = counted
+    sc = planner.certifier.self_collision
+    walks = planner._walk(chains, Anchors.none(3, sc.count, sc._rel_joint.shape[1]))
+    assert calls == [[2, 2, 2], [3, 3]], "first motions of all three, then the rest of the two free ones"
+    assert [len(w) for w in walks] == [3, 0, 2]
+    judge = Judge(mobile_ur5, [WALL])
+    for Q, motions in zip(chains, walks, strict=True):
+        at = Q[0]
+        for k, (segment, _, anchor_d) in enumerate(motions):
+            np.testing.assert_array_equal(segment[-1], Q[k + 1])  # each motion ends at the chain's next node
+            assert anchor_d.shape == (sc.count,)
+            for a, b in zip(np.vstack([at, segment])[:-1], segment, strict=True):
+                assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.01)) + 1)
+            at = segment[-1]
