@@ -161,7 +161,12 @@ class Certifier:
             passed = d_i + d_j - 2.0 * margin > L
             level[p[passed], s[passed]] = hulls.max_level + 1  # certified by the exact distances
             ok = np.all(level >= 0, axis=1)
-        return ok & self_d.connected(i, j, margin, kin.J, np.concatenate([A, B], axis=1))
+        # Self-collision only where the obstacles let the motion pass: its bounds may need coal
+        # (the costliest test), and a motion already disconnected gains nothing from it.
+        k = np.flatnonzero(ok)
+        if len(k):
+            ok[k] = self_d.connected(i[k], j[k], margin, kin.J, np.concatenate([A, B], axis=1))
+        return ok
 
     def _exact(self, kin: KinematicsBatch, hulls: ProtectiveHulls, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
         """The bodies' exact clearances (:mod:`estrip_core.exact`), computed once per entry."""
@@ -183,7 +188,10 @@ class Certifier:
             p, s = np.nonzero(level < 0)
             level[p, s] = np.where(self._exact(kin, hulls, rows[p], s) > 0.0, hulls.max_level + 1, -1)
             free = np.all(level >= 0, axis=1)
-        return free & self_d.free(rows)
+        k = np.flatnonzero(free)  # self-collision only where the obstacles leave the configuration free
+        if len(k):
+            free[k] = self_d.free(rows[k])
+        return free
 
     def certify(
         self,
