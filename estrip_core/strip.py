@@ -400,9 +400,10 @@ class ElasticStrip:
             locked=self.locked,
             seed=seed,
             anchors=anchors,
-            # Free of a task, the path is handed over as found: the strip's own shortcuts and
-            # forces shorten it (one planner round cost a fifth of a recovery in clutter).
-            shortcuts=3 if self.servo.keeps_task else 0,
+            # Free of a task, one round: the strip's own shortcuts go on. Handing the path over
+            # unshortened recovered 25 ms sooner in clutter but left the strip larger (its
+            # reaction 5-15 % slower on later frames), so the round stays.
+            shortcuts=3 if self.servo.keeps_task else 1,
         )
 
     def replan(self, world: ObstacleSet, params: StripParams | None = None) -> bool:
