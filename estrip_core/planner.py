@@ -119,6 +119,8 @@ class RRTConnect:
         shortcuts: shortcut rounds once a path is found.
         seed: of the sampler (runs are reproducible).
         batch: samples per iteration (a background search takes fewer, for short slices).
+        handover: offer the first path found (:attr:`first_path`) before shortening it, and
+            return from :meth:`advance` as soon as it is found.
     """
 
     def __init__(
@@ -139,6 +141,7 @@ class RRTConnect:
         seed: int = 0,
         anchors: tuple[Anchors, Anchors] | None = None,
         batch: int = BATCH,
+        handover: bool = False,
     ):
         self.certifier, self.world = certifier, world
         robot = certifier.robot
@@ -175,6 +178,8 @@ class RRTConnect:
         self.iterations = 0
         self.edges_checked = 0
         self._raw: np.ndarray | None = None
+        self.handover = bool(handover)
+        self._first: np.ndarray | None = None
         self._shortcuts_left = self.shortcuts
         self._grow_tree = 0
         self._check_ends()  # a search from or to a configuration in collision fails at once
@@ -198,12 +203,22 @@ class RRTConnect:
             "waypoints": None if self.path is None else len(self.path),
         }
 
+    @property
+    def first_path(self) -> np.ndarray | None:
+        """The first path found, before any shortcut, when the search hands it over
+        (``handover``); certified like :attr:`path`, shape (K, nq)."""
+        return self._first if self.handover else None
+
     def advance(self, budget: float) -> SearchStatus:
-        """Plan for about ``budget`` seconds; returns ``"planning"``, ``"found"`` or ``"failed"``."""
+        """Plan for about ``budget`` seconds; returns ``"planning"``, ``"found"`` or ``"failed"``.
+        With ``handover``, it returns as soon as the first path is found (still ``"planning"``
+        while shortcuts are due): that path is wanted now, the shortcuts can wait a slice."""
         t0 = time.perf_counter()
         while self.status == PLANNING and time.perf_counter() - t0 < budget:
             if self._raw is None:
                 self._iterate(t0)
+                if self._raw is not None and self.handover and self._shortcuts_left > 0:
+                    break
             elif self._shortcuts_left > 0:
                 self._shortcut()
             else:
@@ -347,7 +362,7 @@ class RRTConnect:
         a = self.trees[t].branch(node)  # root_t .. node
         b = np.concatenate([self.trees[o].branch(parent), last[:-1]])  # root_o .. (just before node)
         path = np.concatenate([a, b[::-1]]) if t == 0 else np.concatenate([b, a[::-1]])
-        self._raw = path
+        self._raw = self._first = path
 
     # -- smoothing ---------------------------------------------------------------------------
     def _shortcut(self) -> None:

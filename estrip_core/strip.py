@@ -400,10 +400,11 @@ class ElasticStrip:
             locked=self.locked,
             seed=seed,
             anchors=anchors,
-            # Free of a task, one round: the strip's own shortcuts go on. Handing the path over
-            # unshortened recovered 25 ms sooner in clutter but left the strip larger (its
-            # reaction 5-15 % slower on later frames), so the round stays.
+            # Free of a task, the first path is followed at once and its shortened version
+            # offered later as a route (the strip's own shortcuts go on too); with a task the
+            # path is shortened first, as its projection onto the task needs the final path.
             shortcuts=3 if self.servo.keeps_task else 1,
+            handover=not self.servo.keeps_task,
         )
 
     def replan(self, world: ObstacleSet, params: StripParams | None = None) -> bool:
@@ -734,6 +735,9 @@ class ElasticStrip:
         path = self.supervisor.advance(p)
         if path is not None:
             self._adopt_path(path, world, p)
+        offer = self.supervisor.take_offer()
+        if offer is not None:  # the path followed, shortened: a candidate route
+            self._paths.append(offer)
         ev = self._evaluation(world, p)
         dQ = self._displacement(ev, self._r, p)
         cert, held = self._certified_step(dQ, world, p)

@@ -6,6 +6,11 @@ thread-free: the planner is incremental), and hands the strip the path it finds.
 finds nothing within ``replan_budget`` is reported ``failed`` and the next one waits
 ``REPLAN_BACKOFF`` times longer; one that is no longer needed (the strip was certified again)
 is cancelled, unless the user asked for it.
+
+A search may hand its first path over before shortening it (:attr:`Search.first_path`): the
+strip follows it at once (a recovery does not wait for the shortcuts), the search goes on
+shortening it in later slices, and the shortened path is then *offered* (:meth:`take_offer`), a
+route the strip switches to only when it is certified and cheaper, as any other.
 """
 
 from __future__ import annotations
@@ -31,6 +36,10 @@ class Search(Protocol):
 
     path: np.ndarray | None
     status: SearchStatus
+
+    @property
+    def first_path(self) -> np.ndarray | None:
+        """A certified path to hand over before the search ends (None: wait for :attr:`path`)."""
 
     def advance(self, budget: float) -> SearchStatus: ...
 
@@ -71,11 +80,15 @@ class ReplanSupervisor:
         """The running search, if any."""
         self.status = PlannerStatus.IDLE
         self.requested = False  # the running search was asked for (replan()), not started by the fallback
+        self.handed = False
+        """The running search's first path was handed over: it is only shortening it now."""
+        self._offer: np.ndarray | None = None
         self._uncertified = 0  # consecutive uncertified updates (negative: backing off after a failure)
 
     @property
     def running(self) -> bool:
-        return self.search is not None
+        """A search for a path runs (not one only shortening a path it handed over)."""
+        return self.search is not None and not self.handed
 
     def advance(self, params: StripParams) -> np.ndarray | None:
         """Give the running search its slice; returns the path it found (status ``replanned``), or None."""
@@ -85,14 +98,27 @@ class ReplanSupervisor:
             return None
         status = self.search.advance(params.replan_slice)
         if status == SearchStatus.PLANNING:
-            return None
+            first = self.search.first_path
+            if first is None or self.handed:
+                return None
+            self.handed = True  # followed now; the search goes on shortening it
+            self.replans += 1
+            self.status = PlannerStatus.REPLANNED
+            self.requested = False
+            return first
         self.log.append(self.search.summary())
         self.requested = False
+        handed, self.handed = self.handed, False
         search, self.search = self.search, None  # its trees go (only the summary and the path are kept)
+        if status == SearchStatus.FOUND and handed:
+            self._offer = search.path  # the shortened path: a candidate route, not a new strip
+            return None
         if status == SearchStatus.FOUND:
             self.replans += 1
             self.status = PlannerStatus.REPLANNED
             return search.path
+        if handed:  # shortening ran out of budget: the path handed over stands
+            return None
         self.failures += 1
         self.status = PlannerStatus.FAILED
         self._uncertified = -REPLAN_BACKOFF * max(params.replan_after, 1)  # retry later
@@ -104,18 +130,29 @@ class ReplanSupervisor:
         obstacle, if it can at all); cancel one on recovery (unless it was requested)."""
         if certified:
             self._uncertified = 0
+            if self.handed:  # the strip follows the search's path: let it finish shortening
+                return
             if not self.requested and (self.search is not None or self.status == PlannerStatus.FAILED):
                 self.search, self.status = None, PlannerStatus.IDLE
             return
         self._uncertified += 1
         due = self._uncertified >= params.replan_after or (colliding and self._uncertified > 0)
+        if due and self.handed:  # blocked again while shortening an earlier path: search afresh
+            self.search, self.handed = None, False
         if params.replan_after > 0 and self.search is None and due:
             self._start(world, params, requested=False)
 
+    def take_offer(self) -> np.ndarray | None:
+        """The shortened path of a search whose first path was handed over, once (else None)."""
+        offer, self._offer = self._offer, None
+        return offer
+
     def request(self, world: ObstacleSet, params: StripParams) -> bool:
-        """Start a search now, at the user's request; False (nothing changes) when one runs already."""
-        if self.search is not None:
+        """Start a search now, at the user's request; False (nothing changes) when one runs already
+        (other than one shortening a path it handed over: that one gives way)."""
+        if self.search is not None and not self.handed:
             return False
+        self.handed = False
         self._start(world, params, requested=True)
         return True
 

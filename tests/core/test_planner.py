@@ -182,3 +182,30 @@ def test_connection_walk_certifies_past_the_first_motion_only_where_it_is_free(m
             for a, b in zip(np.vstack([at, segment])[:-1], segment, strict=True):
                 assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.01)) + 1)
             at = segment[-1]
+
+
+def test_a_handover_search_offers_its_first_path_before_shortening_it(mobile_ur5):
+    """With ``handover`` the search stops its slice when the trees meet: the first path is there
+    (certified as the strip's own certificate has it, and free under coal) while the shortcut
+    round is still to come; the path it ends with is no longer than the first."""
+    q0 = mobile_ur5.q_nominal
+    goal = q0 + np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    world = ObstacleSet.from_obstacles([WALL])
+    planner = RRTConnect(Certifier(mobile_ur5), world, q0, goal, StripParams(), seed=1, shortcuts=1, handover=True)
+    while planner.first_path is None:
+        assert planner.advance(1.0) == PLANNING
+    first = planner.first_path
+    assert planner.status == PLANNING and planner.path is None, "the shortcut round is still due"
+    while planner.advance(1.0) == PLANNING:
+        pass
+    assert planner.status == FOUND
+    cert = Certifier(mobile_ur5).certify(first, np.linspace(0, 1, len(first)), world, StripParams(insert_rounds=0))
+    assert cert.valid
+    judge = Judge(mobile_ur5, [WALL])
+    for a, b in zip(first[:-1], first[1:], strict=True):
+        assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.01)) + 1)
+    def length(P):
+        return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
+
+    assert length(planner.path) <= length(first) + 1e-9
+    np.testing.assert_array_equal(planner.path[[0, -1]], first[[0, -1]])

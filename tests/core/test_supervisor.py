@@ -16,16 +16,22 @@ EMPTY = ObstacleSet.from_obstacles([])
 class FakeSearch:
     """A search that answers ``outcome`` after ``slices`` slices."""
 
-    def __init__(self, outcome: SearchStatus, slices: int = 2, start_failed: bool = False):
+    def __init__(
+        self, outcome: SearchStatus, slices: int = 2, start_failed: bool = False, first_after: int | None = None
+    ):
         self.outcome, self.left = outcome, slices
         self.status = SearchStatus.FAILED if start_failed else SearchStatus.PLANNING
         self.path = np.zeros((2, 3)) if outcome == SearchStatus.FOUND else None
+        self.first_path: np.ndarray | None = None
+        self.first_after = first_after  # slices until a first path to hand over (None: never)
         self.budgets: list[float] = []
 
     def advance(self, budget: float) -> SearchStatus:
         self.budgets.append(budget)
         if self.status == SearchStatus.PLANNING:
             self.left -= 1
+            if self.first_after is not None and len(self.budgets) >= self.first_after:
+                self.first_path = np.ones((3, 3))
             if self.left <= 0:
                 self.status = self.outcome
         return self.status
@@ -153,3 +159,28 @@ def test_a_configuration_held_off_by_the_hystereses_only_resumes_when_marked_res
     planned[2], own[1] = 0.1, 0.001
     w = s.update(u, planned, own, p, resumable=np.ones(4, dtype=bool))
     assert w[1] == 0.0 and w[2] == 0.0
+
+
+def test_a_first_path_is_handed_over_at_once_and_its_shortened_path_offered_later():
+    """A search that hands over its first path: the strip follows it at once (status replanned,
+    the fallback no longer "running"), recovery does not cancel the shortening, and the shortened
+    path comes as an offer, once; blocked again meanwhile, a fresh search starts."""
+    p = StripParams(replan_after=1)
+    sup, started = _supervisor(SearchStatus.FOUND, slices=4, first_after=2)
+    sup.watch(False, EMPTY, p)
+    assert sup.advance(p) is None  # slice 1: nothing yet
+    first = sup.advance(p)  # slice 2: the first path
+    np.testing.assert_array_equal(first, np.ones((3, 3)))
+    assert sup.status == PlannerStatus.REPLANNED and sup.replans == 1 and not sup.running and sup.handed
+    sup.watch(True, EMPTY, p)  # the strip follows it, certified: the shortening goes on
+    assert sup.search is started[0] and sup.take_offer() is None
+    assert sup.advance(p) is None  # slice 3: still shortening, the first path is not handed twice
+    assert sup.advance(p) is None and sup.search is None  # slice 4: found
+    np.testing.assert_array_equal(sup.take_offer(), np.zeros((2, 3)))
+    assert sup.take_offer() is None and sup.replans == 1 and len(sup.log) == 1
+    # Blocked again while a second search shortens its path: it gives way to a fresh search.
+    sup.watch(False, EMPTY, p)
+    sup.advance(p)
+    assert sup.advance(p) is not None and sup.handed and len(started) == 2
+    sup.watch(False, EMPTY, p)
+    assert len(started) == 3 and sup.running and not sup.handed
