@@ -204,6 +204,7 @@ def test_a_handover_search_offers_its_first_path_before_shortening_it(mobile_ur5
     judge = Judge(mobile_ur5, [WALL])
     for a, b in zip(first[:-1], first[1:], strict=True):
         assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.01)) + 1)
+
     def length(P):
         return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
 
