@@ -26,6 +26,7 @@ platform (issue 13 quotes its figures).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import sys
 import time
@@ -264,6 +265,11 @@ def main() -> None:
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args()
     robot = load_robot(ROBOT)
+    # As the app does (app/memory.py): what is alive once the robot is loaded is moved out of the
+    # collector's sight, so that a full collection walks only what came later (measured here: one
+    # 36 ms pause in 300 frames without it, none with it).
+    gc.collect()
+    gc.freeze()
     rng = np.random.default_rng(args.seed)
     rows = []
     for k in range(args.layouts):
