@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import clearance
+from .distance import CLEARANCE_TOLERANCE, clearance
 from .jit import jit
 from .obstacles import ObstacleSet
 from .vec3 import at, axpy, sub
@@ -92,6 +92,24 @@ def _radii_kernel(A, B, obs, ci, si, L, store, level):
 
 
 @jit
+def _hopeless(rho_i, rho_j, slack, h, need0, h_min):
+    """No finer level can certify a cell that failed at half-length ``h``: its sub-cells' test
+    ``rho'_i + rho'_j - D' > need0 + 2 h'`` cannot hold for any h' >= h_min.
+
+    A sub-cell centre is within ``h - h'`` of the cell's, in both configurations, so
+    ``rho' <= rho_true + (h - h')`` (rho is 1-Lipschitz), ``D' >= D - 2 (h - h')``, and a stored
+    radius is a lower bound within the tolerance: ``rho_true <= rho + tol max(rho, 0)``
+    (:data:`distance.CLEARANCE_TOLERANCE`). So the sub-cells' left side is at most
+    ``slack + tol (rho_i+ + rho_j+) + 4 (h - h')``, below ``need0 + 2 h'`` for every h' >= h_min
+    when it is below at h_min. Skipping such levels changes no answer, only the work (the exact
+    test follows, as it would have after the finest level); were the bound ever wrong, a
+    skipped level could only make the certificate more conservative, never less.
+    """
+    bound = slack + CLEARANCE_TOLERANCE * (max(rho_i, 0.0) + max(rho_j, 0.0)) + 4.0 * h
+    return bound <= need0 + 6.0 * h_min
+
+
+@jit
 def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, store, level, certified):
     """Condition (2) for every pair (i[p], j[p]) and spine, coarsest level first.
 
@@ -110,8 +128,10 @@ def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, stor
                         a, b = at(A, c, s), at(B, c, s)
                         for k in range(cells):
                             store[c, s, first + k] = clearance(obs, axpy((k + 0.5) / cells, sub(b, a), a))
-                need = 2.0 * (r[s] + delta[p, s] + length[s] / 2 ** (L + 1) + margin)
+                h = length[s] / 2 ** (L + 1)
+                need = 2.0 * (r[s] + delta[p, s] + h + margin)
                 ok = True
+                hopeless = False
                 for k in range(cells):
                     tau = (k + 0.5) / cells
                     D2 = 0.0
@@ -119,11 +139,16 @@ def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, stor
                         dA = A[cj, s, x] - A[ci, s, x]
                         dB = B[cj, s, x] - B[ci, s, x]
                         D2 += (dA + tau * (dB - dA)) ** 2
-                    if not (store[ci, s, first + k] + store[cj, s, first + k] - math.sqrt(D2) > need):
+                    slack = store[ci, s, first + k] + store[cj, s, first + k] - math.sqrt(D2)
+                    if not (slack > need):
                         ok = False
+                        hopeless = _hopeless(store[ci, s, first + k], store[cj, s, first + k], slack, h, need - 2.0 * h,
+                                             length[s] / 2 ** (max_level + 1))  # fmt: skip
                         break
                 if ok:
                     certified[p, s] = L
+                    break
+                if hopeless:
                     break
 
 

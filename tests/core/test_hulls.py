@@ -166,3 +166,64 @@ def test_soundness_on_seeded_cases_sees_both_answers(mobile_ur5):
         shapes = list(rng.choice(["sphere", "box", "capsule", "cylinder"], size=1 + k % 4))
         answers.append(_check(mobile_ur5, _case(mobile_ur5, rng, [0.01, 0.03, 0.1, 0.3][k % 4], shapes)))
     assert 20 < sum(answers) < 190
+
+
+def _levels_without_pruning(hulls: ProtectiveHulls, i, j, delta, margin) -> np.ndarray:
+    """Condition (2) level by level, every level tried (the statement the kernel shortens)."""
+    P, S = delta.shape
+    out = np.full((P, S), -1)
+    for p in range(P):
+        for s in range(S):
+            for L in range(hulls.max_level + 1):
+                ri, rj = hulls.rho(L, i[p : p + 1], np.array([s]))[0], hulls.rho(L, j[p : p + 1], np.array([s]))[0]
+                D = np.linalg.norm(
+                    hulls.centres(L, j[p : p + 1], np.array([s]))[0] - hulls.centres(L, i[p : p + 1], np.array([s]))[0],
+                    axis=1,
+                )
+                need = 2.0 * (hulls.r[s] + delta[p, s] + hulls.length[s] / 2 ** (L + 1) + margin)
+                if np.all(ri + rj - D > need):
+                    out[p, s] = L
+                    break
+    return out
+
+
+def test_skipping_the_levels_that_cannot_certify_changes_no_answer():
+    """The kernel stops refining a spine once a failed cell's Lipschitz bound shows that no finer
+    level can pass: on random spines beside a ball, a box, a mesh and a point cloud its answers are
+    those of trying every level, and it did skip levels."""
+    from estrip_core.meshes import mesh_geometry, points_geometry
+
+    rng = np.random.default_rng(7)
+    tri = mesh_geometry(
+        np.array([[0, 0, 0], [0.6, 0, 0], [0, 0.6, 0], [0, 0, 0.6]]),
+        np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]),
+    )
+    cloud = points_geometry(rng.uniform(-0.3, 0.3, (400, 3)))
+    skipped = compared = 0
+    for case in range(60):
+        world = ObstacleSet.from_obstacles(
+            [
+                Obstacle(name="ball", shape="sphere", radius=0.2, position=rng.uniform(-1, 1, 3)),
+                Obstacle(name="box", shape="box", size=np.array([0.3, 0.2, 0.4]), position=rng.uniform(-1, 1, 3)),
+                Obstacle(name="mesh", shape="mesh", position=rng.uniform(-1, 1, 3), geometry=tri),
+                Obstacle(name="cloud", shape="points", radius=0.01, position=rng.uniform(-1, 1, 3), geometry=cloud),
+            ]
+        )
+        n, S = 6, 4
+        A = rng.uniform(-1.2, 1.2, (1, S, 3)) + rng.normal(0, 0.05, (n, S, 3))
+        B = A + rng.normal(0, 0.3, (1, S, 3))
+        B = A + (B - A) / np.linalg.norm(B - A, axis=-1, keepdims=True)[:1] * rng.uniform(0.2, 0.8, S)[None, :, None]
+        B[1:] = A[1:] + (B[0] - A[0])  # rigid spines: the same length in every configuration
+        r = rng.uniform(0.0, 0.08, S)
+        i, j = np.arange(n - 1), np.arange(1, n)
+        delta = rng.uniform(0.0, 0.05, (n - 1, S))
+        margin = float(rng.choice([0.0, 0.02]))
+        hulls = ProtectiveHulls(A, B, r, world)
+        _, level = hulls.connected(i, j, delta, margin)
+        expected = _levels_without_pruning(ProtectiveHulls(A, B, r, world), i, j, delta, margin)
+        np.testing.assert_array_equal(level, expected, err_msg=f"case {case}")
+        compared += level.size
+        failed = expected < 0
+        # A spine that failed everywhere without having asked for its finest bubbles was skipped.
+        skipped += int(np.sum(failed & (hulls.level[i] < hulls.max_level) & (hulls.level[j] < hulls.max_level)))
+    assert skipped > 10 and compared == 60 * 5 * 4, (skipped, compared)
