@@ -128,7 +128,7 @@ def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, stor
                         a, b = at(A, c, s), at(B, c, s)
                         for k in range(cells):
                             store[c, s, first + k] = clearance(obs, axpy((k + 0.5) / cells, sub(b, a), a))
-                h = length[s] / 2 ** (L + 1)
+                h, h_min = length[s] / 2 ** (L + 1), length[s] / 2 ** (max_level + 1)
                 need = 2.0 * (r[s] + delta[p, s] + h + margin)
                 ok = True
                 hopeless = False
@@ -139,11 +139,11 @@ def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, stor
                         dA = A[cj, s, x] - A[ci, s, x]
                         dB = B[cj, s, x] - B[ci, s, x]
                         D2 += (dA + tau * (dB - dA)) ** 2
-                    slack = store[ci, s, first + k] + store[cj, s, first + k] - math.sqrt(D2)
+                    rho_i, rho_j = store[ci, s, first + k], store[cj, s, first + k]
+                    slack = rho_i + rho_j - math.sqrt(D2)
                     if not (slack > need):
                         ok = False
-                        hopeless = _hopeless(store[ci, s, first + k], store[cj, s, first + k], slack, h, need - 2.0 * h,
-                                             length[s] / 2 ** (max_level + 1))  # fmt: skip
+                        hopeless = _hopeless(rho_i, rho_j, slack, h, need - 2.0 * h, h_min)
                         break
                 if ok:
                     certified[p, s] = L
