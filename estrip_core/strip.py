@@ -793,6 +793,7 @@ class ElasticStrip:
         step = moved.copy()
         ok = cert.first if cert.first is not None else self._certify(step, r, world, once).connected
         reverted = np.zeros(len(Q), dtype=bool)
+        last: Certificate | None = None  # the certificate of ``step`` as it now stands, without insertions
         for _ in range(PARTIAL_ROUNDS):
             bad = np.flatnonzero(~ok)
             if len(bad) == 0:
@@ -802,9 +803,12 @@ class ElasticStrip:
                 break  # what fails does not move: reverting more would not help
             step[revert] = Q[revert]
             reverted[revert] = True
-            ok = self._certify(step, r, world, once).connected
+            last = self._certify(step, r, world, once)
+            ok = last.connected
         if not np.array_equal(step, Q):
-            partial = self._certify(step, r, world, p)
+            # Every pair connected without insertions: that certificate is the one insertions
+            # would give (none would be made); else certify again, inserting where needed.
+            partial = last if last is not None and last.valid else self._certify(step, r, world, p)
             if partial.valid:
                 self._trust = np.where(
                     reverted,
