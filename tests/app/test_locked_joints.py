@@ -22,6 +22,10 @@ def test_a_joint_locked_in_the_field_never_moves_while_the_ball_bends_the_strip(
     generation = app.loop.latest.generation
     client.set_gui(FIELD, "shoulder_lift_joint, elbow_joint")
     wait_until(lambda: app.loop.latest.generation > generation and app.loop.latest.state is not None, timeout=30)
+    # The new setup's gizmos are made when it is first published: a drag sent before that went to
+    # the old gizmo and was lost (1 run in 8 with both cores busy). A person drags what they see.
+    new = app.loop.latest.generation
+    wait_until(lambda: (s := app.publisher.last_published) is not None and s.generation == new, timeout=30)
     snap = app.loop.latest
     assert snap.scene.locked_joints == ("shoulder_lift_joint", "elbow_joint")
     assert app.panel.locked.value == "shoulder_lift_joint, elbow_joint"  # what every browser is shown
