@@ -80,10 +80,14 @@ class ReplanSupervisor:
         """The running search, if any."""
         self.status = PlannerStatus.IDLE
         self.requested = False  # the running search was asked for (replan()), not started by the fallback
-        self.handed = False
-        """The running search's first path was handed over: it is only shortening it now."""
         self._offer: np.ndarray | None = None
         self._uncertified = 0  # consecutive uncertified updates (negative: backing off after a failure)
+
+    @property
+    def handed(self) -> bool:
+        """The running search's first path was handed over (the supervisor hands it over as soon
+        as it appears): the search only shortens it now."""
+        return self.search is not None and self.search.first_path is not None
 
     @property
     def running(self) -> bool:
@@ -96,19 +100,19 @@ class ReplanSupervisor:
             if self.status == PlannerStatus.REPLANNED:
                 self.status = PlannerStatus.IDLE
             return None
+        handed = self.handed  # before this slice
         status = self.search.advance(params.replan_slice)
         if status == SearchStatus.PLANNING:
             first = self.search.first_path
-            if first is None or self.handed:
+            if first is None or handed:
                 return None
-            self.handed = True  # followed now; the search goes on shortening it
+            # Followed now; the search goes on shortening it.
             self.replans += 1
             self.status = PlannerStatus.REPLANNED
             self.requested = False
             return first
         self.log.append(self.search.summary())
         self.requested = False
-        handed, self.handed = self.handed, False
         search, self.search = self.search, None  # its trees go (only the summary and the path are kept)
         if status == SearchStatus.FOUND and handed:
             self._offer = search.path  # the shortened path: a candidate route, not a new strip
@@ -138,7 +142,7 @@ class ReplanSupervisor:
         self._uncertified += 1
         due = self._uncertified >= params.replan_after or (colliding and self._uncertified > 0)
         if due and self.handed:  # blocked again while shortening an earlier path: search afresh
-            self.search, self.handed = None, False
+            self.search = None
         if params.replan_after > 0 and self.search is None and due:
             self._start(world, params, requested=False)
 
@@ -152,7 +156,6 @@ class ReplanSupervisor:
         (other than one shortening a path it handed over: that one gives way)."""
         if self.search is not None and not self.handed:
             return False
-        self.handed = False
         self._start(world, params, requested=True)
         return True
 
