@@ -56,6 +56,10 @@ class Display:
     ghosts: bool = True
     robot: bool = True
     light_geometry: bool = False
+    free_bubbles: bool = False
+    """Also draw the bubbles with nothing within d0 (capped there: free space is unbounded). They
+    say little (a faint haze around the whole strip) and cost the most to draw: hundreds of
+    overlapping translucent spheres took software WebGL from ~40 to ~1.5 frames per second."""
 
 
 def hull_pair_colors(connected: np.ndarray) -> np.ndarray:
@@ -83,20 +87,25 @@ def strip_segments(joint_positions: np.ndarray, connected: np.ndarray) -> tuple[
     return points, np.ascontiguousarray(colors)
 
 
-def bubble_instances(state: StripState, cap: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def bubble_instances(
+    state: StripState, cap: float, free: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The bubbles as sphere instances: centres (B, 3), radii (B,) capped at ``cap`` [m] for
     display (free space is unbounded without obstacles), colours (B, 3): red when a hull pair
     the bubble's configuration belongs to is not connected, and opacity multipliers (B,):
-    faint where the bubble is capped (nothing within ``cap``), strong where an obstacle is near."""
+    faint where the bubble is capped (nothing within ``cap``), strong where an obstacle is near.
+    Capped bubbles are left out unless ``free`` (see ``Display.free_bubbles``)."""
     b = state.bubbles
-    radius = np.minimum(np.asarray(b.radius, float), cap)
+    raw = np.asarray(b.radius, float)
     ok = np.ones(state.n_configs, bool)
     bad = ~np.asarray(state.connected, bool)
     ok[:-1] &= ~bad
     ok[1:] &= ~bad
-    colors = np.where(ok[np.asarray(b.config, int)][:, None], GREEN, RED).astype(np.uint8)
-    opacity = np.where(np.asarray(b.radius, float) < cap, 1.0, 0.2).astype(np.float32)
-    return np.asarray(b.centre, np.float32), radius.astype(np.float32), colors, opacity
+    keep = np.ones(len(raw), bool) if free else raw < cap
+    colors = np.where(ok[np.asarray(b.config, int)[keep]][:, None], GREEN, RED).astype(np.uint8)
+    opacity = np.where(raw[keep] < cap, 1.0, 0.2).astype(np.float32)
+    radius = np.minimum(raw[keep], cap).astype(np.float32)
+    return np.asarray(b.centre, np.float32)[keep], radius, colors, opacity
 
 
 def ghost_indices(n: int, k: int = GHOSTS) -> np.ndarray:
@@ -348,7 +357,7 @@ class SceneView:
         self.lines.visible = display.lines and len(points) > 0
         if display.lines and len(points) > 0:
             set_props(self.lines, points=points, colors=colors)
-        centres, radii, bubble_colors, bubble_opacity = bubble_instances(state, cap=d0)
+        centres, radii, bubble_colors, bubble_opacity = bubble_instances(state, cap=d0, free=display.free_bubbles)
         self.bubbles.visible = display.bubbles and len(centres) > 0
         if display.bubbles and len(centres) > 0:
             # A fixed instance capacity (the next power of two), unused instances scaled to zero:

@@ -4,10 +4,12 @@ and point clouds are drawn and dragged."""
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pinocchio as pin
 
+from estrip_app.drawing import GREEN, RED, bubble_instances
 from estrip_app.geometry import (
     MAX_DRAWN_POINTS,
     drawn_points,
@@ -112,3 +114,22 @@ def test_a_gizmo_pose_that_is_no_pose_is_passed_on_for_the_inbox_to_refuse():
     ]:
         p, q = obstacle_pose(pivot, position, wxyz)
         assert p is position and q is wxyz
+
+
+def test_bubbles_with_nothing_within_d0_are_drawn_only_when_asked():
+    # Three configurations, two bubbles each; the second pair of hulls is not connected.
+    bubbles = SimpleNamespace(
+        centre=np.arange(18, dtype=float).reshape(6, 3),
+        radius=np.array([0.1, np.inf, 0.5, 0.2, 0.3, 0.05]),
+        config=np.array([0, 0, 1, 1, 2, 2]),
+    )
+    state = SimpleNamespace(bubbles=bubbles, n_configs=3, connected=np.array([True, False]))
+    centres, radii, colors, opacity = bubble_instances(state, cap=0.3)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(centres, bubbles.centre[[0, 3, 5]])  # below d0 only (0.3 is not)
+    np.testing.assert_allclose(radii, [0.1, 0.2, 0.05])
+    np.testing.assert_array_equal(colors, [GREEN, RED, RED])  # configurations 1 and 2 touch the gap
+    np.testing.assert_array_equal(opacity, [1.0, 1.0, 1.0])
+    centres, radii, colors, opacity = bubble_instances(state, cap=0.3, free=True)  # type: ignore[arg-type]
+    assert len(centres) == 6
+    np.testing.assert_allclose(radii, [0.1, 0.3, 0.3, 0.2, 0.3, 0.05])  # capped for display
+    np.testing.assert_allclose(opacity, [1.0, 0.2, 0.2, 1.0, 0.2, 1.0])  # the free ones faint
