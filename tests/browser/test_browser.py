@@ -65,16 +65,56 @@ def app():
     a.stop()
 
 
+#: The camera pose the app gives a new client (app/server.py): position, look-at point [m].
+START_CAMERA = ((-1.4, -3.0, 2.6), (1.7, 0.5, 0.3))
+
+
 @pytest.fixture
-def page(browser, app):
+def camera_reports(app) -> list[tuple[np.ndarray, np.ndarray]]:
+    return _camera_reports(app)
+
+
+@pytest.fixture
+def page(browser, app, camera_reports):
     pg = browser.new_page(viewport=VIEWPORT)
     pg.goto(app.url)
     _wait(lambda: len(app.server.get_clients()) == 1, 30)
     client = next(iter(app.server.get_clients().values()))
     _wait(lambda: client.camera.image_width == VIEWPORT["width"], 30)
+    _reported(camera_reports, *START_CAMERA)
     time.sleep(3.0)  # let software WebGL draw a few frames
     yield pg
     pg.close()
+
+
+def _camera_reports(app) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A list that fills with each camera pose (position, look-at point) the browser reports.
+
+    A camera pose set from the server is written into viser's server-side camera state at once,
+    before the browser has it; only the browser's own reports say what it renders."""
+    reports: list[tuple[np.ndarray, np.ndarray]] = []
+
+    @app.server.on_client_connect
+    async def _(client) -> None:  # async: runs on viser's event loop before its next message
+        client.camera.on_update(lambda cam: reports.append((np.array(cam.position), np.array(cam.look_at))))
+
+    return reports
+
+
+def _reported(reports: list, position, look_at, timeout: float = 30.0) -> None:
+    """Wait until the browser's latest camera report is ``position``, ``look_at``."""
+
+    def there() -> bool:
+        return (
+            bool(reports)
+            and np.allclose(reports[-1][0], position, atol=1e-3)
+            and np.allclose(reports[-1][1], look_at, atol=1e-3)
+        )
+
+    try:
+        _wait(there, timeout)
+    except AssertionError:
+        raise AssertionError(f"the browser's camera is not at {position}, {look_at}: reports {reports[-3:]}") from None
 
 
 def _wait(predicate, timeout: float):
@@ -152,11 +192,14 @@ def test_slider_moved_in_the_page_reaches_the_server(app, page):
 
 
 def _project(camera, p: np.ndarray) -> tuple[float, float]:
-    """Pixel of world point ``p`` [m] in the browser's view (viser cameras: OpenCV, +z forward)."""
+    """Page pixel of world point ``p`` [m] (viser cameras: OpenCV, +z forward). The view fills the
+    page; the camera's own image size is not used: viser renders (and reports) at a lower
+    resolution when frames are slow, e.g. 720 x 480 for the 960 x 640 page."""
     R = wxyz_to_matrix(np.asarray(camera.wxyz, float))
     pc = R.T @ (np.asarray(p, float) - np.asarray(camera.position, float))
-    f = (camera.image_height / 2) / np.tan(camera.fov / 2)
-    return camera.image_width / 2 + f * pc[0] / pc[2], camera.image_height / 2 + f * pc[1] / pc[2]
+    width, height = VIEWPORT["width"], VIEWPORT["height"]
+    f = (height / 2) / np.tan(camera.fov / 2)
+    return width / 2 + f * pc[0] / pc[2], height / 2 + f * pc[1] / pc[2]
 
 
 def test_gizmo_dragged_with_the_mouse_deforms_the_strip(app, page):
@@ -280,7 +323,7 @@ def _green(img: np.ndarray) -> np.ndarray:
     return (img[:, :, 1] > img[:, :, 0] + 30) & (img[:, :, 1] > img[:, :, 2] + 20)
 
 
-def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_strip(app, page):
+def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_strip(app, page, camera_reports):
     # Pick the preset as a person does: open the dropdown, click the option (with the mouse at
     # their boxes: a locator's click waits for a quiet page, which software WebGL never is).
     # The panel scrolls: the dropdown sits below the fold of a 640-pixel page, as a person finds it.
@@ -298,13 +341,7 @@ def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_stri
     _wait(lambda: {"table", "shelf"} <= set(app.view.obstacles), 10)
     camera = next(iter(app.server.get_clients().values())).camera
     camera.position, camera.look_at = (-0.6, -3.8, 2.4), (2.2, 0.2, 0.5)  # the whole workshop left of the panel
-    _wait(  # as the browser reports it: where it is and where it looks
-        lambda: (
-            np.allclose(camera.position, (-0.6, -3.8, 2.4), atol=1e-3)
-            and np.allclose(camera.look_at, (2.2, 0.2, 0.5), atol=1e-3)
-        ),
-        10,
-    )
+    _reported(camera_reports, (-0.6, -3.8, 2.4), (2.2, 0.2, 0.5))  # as the browser reports it
 
     def furniture(full: np.ndarray) -> list[str]:
         """What is wrong with a shot without the strip: the table's top (most of its projected
@@ -339,7 +376,7 @@ def test_the_workshop_preset_picked_in_the_page_shows_its_furniture_and_the_stri
     deadline = time.monotonic() + 30.0
     while (wrong := furniture(no_strip := _shot(page, "workshop_no_strip"))) and time.monotonic() < deadline:
         time.sleep(0.5)
-    assert not wrong, "; ".join(wrong)
+    assert not wrong, "; ".join(wrong) + f" (camera {camera.position}, {camera.look_at}, fov {camera.fov})"
     assert _orange(no_strip[:, :600]).sum() > 8000  # table and shelf are large; the ball alone is not
     for field in ("lines", "bubbles", "ghosts"):
         _redraw(app, page, field, True)
