@@ -56,6 +56,8 @@ class Certificate:
         first: connectedness of the given pairs before any insertion, shape (n0 - 1,).
         colliding: a configuration of the motion was found in collision (by the insertion's
             check; False where it did not look), so no refinement can certify it.
+        given: rows of ``Q`` that hold the configurations given to certify, shape (n0,), when
+            midpoints were inserted among them (None: none were).
     """
 
     Q: np.ndarray
@@ -70,11 +72,22 @@ class Certificate:
     edges: np.ndarray | None = None
     first: np.ndarray | None = None  # (n0 - 1,) connectedness of the given pairs, before any insertion
     colliding: bool = False
+    given: np.ndarray | None = None
 
     @property
     def valid(self) -> bool:
         """Every consecutive pair connected: the whole motion is certified free."""
         return bool(self.connected.all())
+
+    def before_insertions(self) -> Certificate:
+        """The certificate of the given configurations alone, as if no midpoint had been inserted
+        (its pairs' answers are ``first``): this one when none was."""
+        if self.insertions == 0:
+            return self
+        assert self.given is not None and self.first is not None
+        alone = self.take(self.given, self.first.copy())
+        alone.insertions = 0
+        return alone
 
     def take(self, idx: np.ndarray, connected: np.ndarray) -> Certificate:
         """The certificate of the configurations ``idx`` (increasing) only.
@@ -284,8 +297,49 @@ class Certifier:
         hulls = hulls.take(seq)
         return Certificate(
             rows.Q[seq], rows.u[seq], rows.kin.take(seq), hulls.A, hulls.B, hulls, connected, inserted,
-            self_d.take(seq), is_edge, first, colliding,
+            self_d.take(seq), is_edge, first, colliding, np.flatnonzero(seq < len(Q)),
         )  # fmt: skip
+
+    def recertify(
+        self,
+        base: Certificate,
+        Q: np.ndarray,
+        changed: np.ndarray,
+        world: ObstacleSet,
+        prior: Certificate | None = None,
+    ) -> Certificate:
+        """The certificate, without insertions, of ``Q`` (n, nq), which differs from ``base.Q``
+        (a certificate without insertions, in ``world``) only in the rows ``changed`` (k,).
+
+        The same answers as ``certify(Q, base.u, world, params without insertion rounds,
+        prior=prior)``, for less: only the changed configurations' kinematics and bubbles are
+        computed, and only the pairs they belong to are tested; every other pair keeps its
+        answer (it depends on its two configurations alone). The self-collision bounds are
+        computed afresh from ``prior``'s anchors, as ``certify`` has them: ``base``'s may have been
+        refined by its own tests, and bounds tighter than a fresh certificate's would change
+        answers. (Only the display's bubble levels may differ: unchanged configurations keep the
+        levels their earlier pairs asked for.)"""
+        Q = np.asarray(Q, dtype=float)
+        changed = np.asarray(changed, dtype=np.int64)
+        n = len(Q)
+        assert base.insertions == 0 and len(base.Q) == n and base.hulls.obstacles is world
+        u = base.u
+        kin_k = self.kin.compute(Q[changed], jacobians=True)
+        assert base.kin.J is not None and kin_k.J is not None
+        joint_pos, joint_rot, J = base.kin.joint_pos.copy(), base.kin.joint_rot.copy(), base.kin.J.copy()
+        joint_pos[changed], joint_rot[changed], J[changed] = kin_k.joint_pos, kin_k.joint_rot, kin_k.J
+        kin = KinematicsBatch(joint_pos, joint_rot, J, None)
+        A_k, B_k = self.spine_ends(kin_k)
+        hulls = base.hulls.moved(changed, A_k, B_k)
+        A, B = hulls.A.copy(), hulls.B.copy()
+        self_d = self.self_collision.distances(Q, A, B, _inherit(prior, Q, u))
+        connected = base.connected.copy()
+        pairs = np.unique(np.concatenate([changed - 1, changed]))
+        pairs = pairs[(pairs >= 0) & (pairs < n - 1)]
+        if len(pairs):
+            connected[pairs] = self._pairs(Q, kin, hulls, self_d, pairs, pairs + 1)
+        edges = np.ones(n - 1, dtype=bool)
+        return Certificate(Q, u.copy(), kin, A, B, hulls, connected, 0, self_d, edges, connected.copy())
 
     def free(self, cert: Certificate, rows: np.ndarray) -> np.ndarray:
         """Is each configuration ``rows`` of ``cert`` free by itself? shape (len(rows),)."""

@@ -246,6 +246,17 @@ class ProtectiveHulls:
         out._exact = self.exact[idx]
         return out
 
+    def moved(self, rows: np.ndarray, A: np.ndarray, B: np.ndarray) -> ProtectiveHulls:
+        """A copy in which configurations ``rows`` (k,) have new spine ends ``A``, ``B`` (k, S, 3)
+        and no bubbles yet; the other configurations keep every bubble computed so far (a
+        bubble's radius depends on its own configuration only)."""
+        out = self.take(np.arange(self.n))
+        out._A[rows], out._B[rows] = A, B
+        out._store[rows] = np.nan
+        out._level[rows] = 0
+        out._exact[rows] = np.nan
+        return out
+
     @staticmethod
     def _tau(L: int) -> np.ndarray:
         return (np.arange(2**L) + 0.5) / 2**L

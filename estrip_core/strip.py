@@ -789,21 +789,24 @@ class ElasticStrip:
         if cert.valid:
             self._trust = np.minimum(self._trust * TRUST_GROWTH, 1.0)  # a still configuration stays still
             return cert, False
-        once = p.replace(insert_rounds=0)
         step = moved.copy()
-        ok = cert.first if cert.first is not None else self._certify(step, r, world, once).connected
+        base = cert.before_insertions()  # the certificate of ``step`` as it now stands, without insertions
+        ok = base.connected
         reverted = np.zeros(len(Q), dtype=bool)
-        last: Certificate | None = None  # the certificate of ``step`` as it now stands, without insertions
+        last: Certificate | None = None
         for _ in range(PARTIAL_ROUNDS):
             bad = np.flatnonzero(~ok)
             if len(bad) == 0:
                 break
             revert = np.unique(np.concatenate([bad, bad + 1]))
-            if np.array_equal(step[revert], Q[revert]):
+            changed = revert[np.any(step[revert] != Q[revert], axis=1)]
+            if len(changed) == 0:
                 break  # what fails does not move: reverting more would not help
             step[revert] = Q[revert]
             reverted[revert] = True
-            last = self._certify(step, r, world, once)
+            # Only the configurations put back and their pairs are certified again: the rest of
+            # the strip did not change (the same answers as certifying all of it afresh).
+            last = base = self.certifier.recertify(base, step, changed, world, prior=self._cert)
             ok = last.connected
         if not np.array_equal(step, Q):
             # Every pair connected without insertions: that certificate is the one insertions

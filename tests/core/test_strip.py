@@ -171,3 +171,56 @@ def test_incremental_insertion_certifies_what_a_fresh_certificate_does(mobile_ur
     np.testing.assert_array_equal(grown.connected, fresh.connected)
     np.testing.assert_allclose(grown.A, fresh.A, atol=1e-12)
     np.testing.assert_allclose(grown.kin.J, fresh.kin.J, atol=1e-12)
+
+
+def test_recertifying_the_configurations_put_back_answers_as_a_fresh_certificate(mobile_ur5):
+    """A partial deformation puts some configurations back and certifies only them and their
+    pairs (``Certifier.recertify``): every pair's answer, the kinematics and the spine ends are
+    those of a certificate of the whole new strip computed from scratch with the same prior,
+    whether the changed configurations connect or not; ``before_insertions`` of a certificate
+    that inserted is the certificate of the given strip alone."""
+    from estrip_core.certificate import Certifier
+
+    robot = mobile_ur5
+    q0 = robot.q_nominal.copy()
+    q1 = q0.copy()
+    q1[0] += 2.0
+    q1[3] += 1.2
+    world = ObstacleSet.from_obstacles(
+        [
+            Obstacle(name="ball", shape="sphere", radius=0.2, position=np.array([1.0, 0.6, 0.6])),
+            Obstacle(name="box", shape="box", size=np.array([0.3, 0.3, 0.8]), position=np.array([1.6, 1.4, 0.4])),
+        ]
+    )
+    u = np.linspace(0, 1, 12)
+    Q = q0 + u[:, None] * (q1 - q0)
+    rng = np.random.default_rng(3)
+    once = StripParams(min_configs=2, insert_rounds=0)
+    certifier, fresh = Certifier(robot), Certifier(robot)
+    prior = certifier.certify(Q, u, world, StripParams(min_configs=2, insert_rounds=3))
+    assert prior.insertions > 0, "the case must insert"
+    base = prior.before_insertions()
+    alone = fresh.certify(Q, u, world, once, prior=prior)
+    np.testing.assert_array_equal(base.connected, alone.connected)
+    np.testing.assert_allclose(base.A, alone.A, atol=1e-12)
+    outcomes = set()
+    # The changed configurations come from a detour clear of the ball or from the blocked strip
+    # again, so pairs connect and disconnect as they change.
+    detour = Q.copy()
+    detour[1:-1, 1] -= 0.4
+    for _ in range(16):
+        changed = np.sort(rng.choice(np.arange(1, len(Q) - 1), size=int(rng.integers(1, 4)), replace=False))
+        step = base.Q.copy()
+        step[changed] = np.where(rng.random(len(changed))[:, None] < 0.5, detour[changed], Q[changed])
+        step[changed] += rng.normal(0.0, 0.02, (len(changed), robot.model.nq))
+        got = certifier.recertify(base, step, changed, world, prior=prior)
+        want = fresh.certify(step, u, world, once, prior=prior)
+        np.testing.assert_array_equal(got.connected, want.connected)
+        np.testing.assert_allclose(got.A, want.A, atol=1e-12)
+        np.testing.assert_allclose(got.B, want.B, atol=1e-12)
+        np.testing.assert_allclose(got.kin.J, want.kin.J, atol=1e-12)
+        np.testing.assert_array_equal(got.Q, step)
+        touched = np.unique(np.concatenate([changed - 1, changed]))
+        outcomes.update(bool(c) for c in got.connected[touched])
+        base = got
+    assert outcomes == {True, False}, "the changes must both connect and disconnect pairs"
