@@ -56,10 +56,10 @@ class Display:
     ghosts: bool = True
     robot: bool = True
     light_geometry: bool = False
-    free_bubbles: bool = False
-    """Also draw the bubbles with nothing within d0 (capped there: free space is unbounded). They
-    say little (a faint haze around the whole strip) and cost the most to draw: hundreds of
-    overlapping translucent spheres took software WebGL from ~40 to ~1.5 frames per second."""
+    all_bubbles: bool = False
+    """Draw every configuration's free-space bubbles too (capped at d0), not only those near an
+    obstacle and those of the drawn robot and ghosts: hundreds of overlapping translucent spheres,
+    which took software WebGL from ~20 to ~2 frames per second."""
 
 
 def hull_pair_colors(connected: np.ndarray) -> np.ndarray:
@@ -88,21 +88,26 @@ def strip_segments(joint_positions: np.ndarray, connected: np.ndarray) -> tuple[
 
 
 def bubble_instances(
-    state: StripState, cap: float, free: bool = False
+    state: StripState, cap: float, free: bool = False, shown: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The bubbles as sphere instances: centres (B, 3), radii (B,) capped at ``cap`` [m] for
     display (free space is unbounded without obstacles), colours (B, 3): red when a hull pair
     the bubble's configuration belongs to is not connected, and opacity multipliers (B,):
     faint where the bubble is capped (nothing within ``cap``), strong where an obstacle is near.
-    Capped bubbles are left out unless ``free`` (see ``Display.free_bubbles``)."""
+
+    Drawn: every bubble with an obstacle within ``cap``, and every bubble of the configurations
+    ``shown`` (indices, those drawn as robot and ghosts); all bubbles when ``free``."""
     b = state.bubbles
     raw = np.asarray(b.radius, float)
+    config = np.asarray(b.config, int)
     ok = np.ones(state.n_configs, bool)
     bad = ~np.asarray(state.connected, bool)
     ok[:-1] &= ~bad
     ok[1:] &= ~bad
     keep = np.ones(len(raw), bool) if free else raw < cap
-    colors = np.where(ok[np.asarray(b.config, int)[keep]][:, None], GREEN, RED).astype(np.uint8)
+    if shown is not None and not free:
+        keep |= np.isin(config, shown)
+    colors = np.where(ok[config[keep]][:, None], GREEN, RED).astype(np.uint8)
     opacity = np.where(raw[keep] < cap, 1.0, 0.2).astype(np.float32)
     radius = np.minimum(raw[keep], cap).astype(np.float32)
     return np.asarray(b.centre, np.float32)[keep], radius, colors, opacity
@@ -352,12 +357,15 @@ class SceneView:
             return
         Q = np.asarray(state.configurations)
         self._place_robot(Q[0], display.robot)
-        self._place_ghosts(Q[ghost_indices(len(Q))], display.ghosts)
+        ghosts = ghost_indices(len(Q))
+        self._place_ghosts(Q[ghosts], display.ghosts)
         points, colors = strip_segments(state.joint_positions, state.connected)
         self.lines.visible = display.lines and len(points) > 0
         if display.lines and len(points) > 0:
             set_props(self.lines, points=points, colors=colors)
-        centres, radii, bubble_colors, bubble_opacity = bubble_instances(state, cap=d0, free=display.free_bubbles)
+        centres, radii, bubble_colors, bubble_opacity = bubble_instances(
+            state, cap=d0, free=display.all_bubbles, shown=np.concatenate([[0], ghosts])
+        )
         self.bubbles.visible = display.bubbles and len(centres) > 0
         if display.bubbles and len(centres) > 0:
             # A fixed instance capacity (the next power of two), unused instances scaled to zero:

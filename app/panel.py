@@ -309,12 +309,11 @@ class Panel:
         with self._folder("Display"):
             self.show: dict[str, viser.GuiCheckboxHandle] = {}
             labels = {
-                "bubbles": "bubbles near obstacles",
-                "free_bubbles": "free-space bubbles (slow without a GPU)",
+                "all_bubbles": "all bubbles (slow without a GPU)",
                 "lines": "strip lines",
                 "light_geometry": "light geometry (collision meshes)",
             }
-            for field in ("bubbles", "free_bubbles", "lines", "ghosts", "robot", "light_geometry"):
+            for field in ("bubbles", "all_bubbles", "lines", "ghosts", "robot", "light_geometry"):
                 label = labels.get(field, field)
                 box = gui.add_checkbox(label, initial_value=getattr(display, field))
                 box.on_update(self._display_callback(field))

@@ -116,7 +116,7 @@ def test_a_gizmo_pose_that_is_no_pose_is_passed_on_for_the_inbox_to_refuse():
         assert p is position and q is wxyz
 
 
-def test_bubbles_with_nothing_within_d0_are_drawn_only_when_asked():
+def test_bubbles_with_nothing_within_d0_are_drawn_on_the_shown_configurations_or_when_asked():
     # Three configurations, two bubbles each; the second pair of hulls is not connected.
     bubbles = SimpleNamespace(
         centre=np.arange(18, dtype=float).reshape(6, 3),
@@ -129,6 +129,9 @@ def test_bubbles_with_nothing_within_d0_are_drawn_only_when_asked():
     np.testing.assert_allclose(radii, [0.1, 0.2, 0.05])
     np.testing.assert_array_equal(colors, [GREEN, RED, RED])  # configurations 1 and 2 touch the gap
     np.testing.assert_array_equal(opacity, [1.0, 1.0, 1.0])
+    centres, _, _, opacity = bubble_instances(state, cap=0.3, shown=np.array([1]))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(centres, bubbles.centre[[0, 2, 3, 5]])  # and all of configuration 1
+    np.testing.assert_allclose(opacity, [1.0, 0.2, 1.0, 1.0])
     centres, radii, colors, opacity = bubble_instances(state, cap=0.3, free=True)  # type: ignore[arg-type]
     assert len(centres) == 6
     np.testing.assert_allclose(radii, [0.1, 0.3, 0.3, 0.2, 0.3, 0.05])  # capped for display

@@ -32,12 +32,15 @@ def test_initial_scene_holds_robot_strip_bubbles_obstacles(app, client):
     def n_bubbles(c):  # instances beyond the strip's bubbles are padding, scaled to zero
         return int(np.count_nonzero(np.asarray(c.node("/strip/bubbles")["props"]["batched_scales"])))
 
-    # By default only the bubbles with an obstacle within d0 are drawn (none here: the ball is
-    # beside the drive); the free-space ones come with their checkbox.
-    near = int(np.count_nonzero(np.asarray(state.bubbles.radius) < app.loop.latest.params.d0))
-    assert near < len(state.bubbles.radius)
-    client.wait_for(lambda c: n_bubbles(c) == near)
-    client.set_gui("free-space bubbles (slow without a GPU)", True)
+    # By default the bubbles with an obstacle within d0 (none here: the ball is beside the drive)
+    # and those of the robot's and the ghosts' configurations are drawn; the rest with "all bubbles".
+    from estrip_app.drawing import ghost_indices
+
+    shown = np.isin(state.bubbles.config, [0, *ghost_indices(state.n_configs)])
+    drawn = int(np.count_nonzero(shown | (np.asarray(state.bubbles.radius) < app.loop.latest.params.d0)))
+    assert 0 < drawn < len(state.bubbles.radius)
+    client.wait_for(lambda c: n_bubbles(c) == drawn)
+    client.set_gui("all bubbles (slow without a GPU)", True)
     client.wait_for(lambda c: n_bubbles(c) == len(state.bubbles.radius) > 10)
     assert client.node("/strip/bubbles")["type"] == "BatchedMeshesMessage"
     assert client.node("/obstacles/ball")["type"] == "TransformControlsMessage"
