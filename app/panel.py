@@ -33,7 +33,6 @@ from estrip_core import (
     ParameterError,
     PlannerStatus,
     RobotSpec,
-    RouteOrigin,
     Scene,
     SceneError,
     Status,
@@ -83,9 +82,6 @@ STATUS_COLORS: dict[Status | AppStatus, str] = {
     AppStatus.ERROR: "#c92a2a",
     AppStatus.LOOP_STOPPED: "#212529",
 }
-
-#: The planner states the metrics mention only through the badge (a replan or failure is spelled out).
-QUIET_PLANNER = (PlannerStatus.IDLE, PlannerStatus.PLANNING)
 
 _SHORT = reprlib.Repr()
 _SHORT.maxstring = _SHORT.maxother = 60
@@ -163,10 +159,13 @@ def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, rem
     else:
         c = state.min_clearance
         clearance = "∞ (no obstacle)" if not math.isfinite(c) else f"{c * 100:.1f} cm"
+        # Short lines, the replanning and route lines always there: the panel keeps its height
+        # (a line that wrapped or appeared moved the sliders below under the pointer).
         body = (
             f"**loop** {snap.loop_hz:,.0f} Hz · **display** {display_hz:.0f} Hz  \n"
-            f"**configurations** {state.n_configs} · **min clearance** {clearance}  \n"
-            f"**insertions / removals** {insertions} / {removals} · **update** {state.update_ms:.2f} ms"
+            f"**update** {state.update_ms:.2f} ms · **configurations** {state.n_configs}  \n"
+            f"**min clearance** {clearance}  \n"
+            f"**insertions / removals** {insertions} / {removals}"
         )
         if state.task_error is not None:
             mode = snap.scene.task.mode
@@ -175,11 +174,9 @@ def metrics_markdown(snap: LoopSnapshot, display_hz: float, insertions: int, rem
                 body += f", {state.task_error_rot * 1e3:.2f} mrad"
             if state.status == Status.TASK_SUSPENDED:
                 body += f" (suspended on {int(np.count_nonzero(state.task_suspended))} configurations)"
-        if state.replans or state.planner not in QUIET_PLANNER:
-            body += f"  \n**replans** {state.replans} · planner {state.planner.value}"
-        if state.switches or state.route != RouteOrigin.PLAN:
-            # Where the followed route came from, and the switches to cheaper ones (never a jump of the robot).
-            body += f"  \n**route** {state.route.value} · **switches** {state.switches}"
+        body += f"  \n**replans** {state.replans} · planner {state.planner.value}"
+        # Where the followed route came from, and the switches to cheaper ones (never a jump of the robot).
+        body += f"  \n**route** {state.route.value} · **switches** {state.switches}"
     if snap.error and _recent(snap):
         body += f"  \n⚠ {snap.error}"
     return f"**{snap.scene.robot}** · {snap.scene.name}  \n{body}"
