@@ -146,6 +146,38 @@ class Certifier:
         A, B = self.spine_ends(self.kin.compute(Q, jacobians=False))
         return spine_distances(A, B, self.radius, world, margin).nearest()
 
+    def configurations_free(self, Q: np.ndarray, world: ObstacleSet, margin: float = 0.0) -> tuple[np.ndarray, Anchors]:
+        """Is each configuration of Q (n, nq) free by itself, its bodies ``margin`` [m] or more
+        from every obstacle and clear of self-collision? Shape (n,); and the configurations'
+        self-collision anchors (exact distances where coal was asked).
+
+        The same answer as :meth:`free` on a certificate of Q, for less: a configuration whose
+        spine capsules clear every obstacle by the margin is settled by them (they cover the
+        bodies); only the others get the bubbles and the bodies' exact distances, so a
+        configuration is not refused for the capsules' conservatism."""
+        Q = np.asarray(Q, dtype=float)
+        n = len(Q)
+        kin = self.kin.compute(Q, jacobians=False)
+        A, B = self.spine_ends(kin)
+        self_d = self.self_collision.distances(Q, A, B)
+        free = np.ones(n, dtype=bool)
+        if world.count:
+            free = spine_distances(A, B, self.radius, world, margin).nearest() > margin
+            rest = np.flatnonzero(~free)
+            if len(rest):
+                hulls = ProtectiveHulls(A[rest], B[rest], self.radius, world, MAX_LEVEL)
+                k = np.arange(len(rest))
+                ok, level = hulls.connected(k, k, np.zeros((len(rest), A.shape[1])), margin)
+                p, s = np.nonzero(level < 0)
+                if len(p):
+                    sub = KinematicsBatch(kin.joint_pos[rest], kin.joint_rot[rest], None, None)
+                    level[p, s] = np.where(self._exact(sub, hulls, p, s) > margin, hulls.max_level + 1, -1)
+                free[rest] = np.all(level >= 0, axis=1)
+        k = np.flatnonzero(free)  # self-collision only where the obstacles leave the configuration free
+        if len(k):
+            free[k] = self_d.free(k)
+        return free, self_d.anchors
+
     def _pairs(
         self,
         Q: np.ndarray,
@@ -193,13 +225,19 @@ class Certifier:
         return hulls.exact[ci, si]
 
     def _free(
-        self, kin: KinematicsBatch, hulls: ProtectiveHulls, self_d: SelfDistances, rows: np.ndarray
+        self,
+        kin: KinematicsBatch,
+        hulls: ProtectiveHulls,
+        self_d: SelfDistances,
+        rows: np.ndarray,
+        margin: float = 0.0,
     ) -> np.ndarray:
-        """Is each configuration of ``rows`` free by itself (hulls and self-collision)? shape (len(rows),)."""
-        free, level = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])))
+        """Is each configuration of ``rows`` free by itself (hulls and self-collision), its
+        bodies ``margin`` [m] or more from every obstacle? shape (len(rows),)."""
+        free, level = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])), margin)
         if not free.all():
             p, s = np.nonzero(level < 0)
-            level[p, s] = np.where(self._exact(kin, hulls, rows[p], s) > 0.0, hulls.max_level + 1, -1)
+            level[p, s] = np.where(self._exact(kin, hulls, rows[p], s) > margin, hulls.max_level + 1, -1)
             free = np.all(level >= 0, axis=1)
         k = np.flatnonzero(free)  # self-collision only where the obstacles leave the configuration free
         if len(k):
@@ -341,9 +379,10 @@ class Certifier:
         edges = np.ones(n - 1, dtype=bool)
         return Certificate(Q, u.copy(), kin, A, B, hulls, connected, 0, self_d, edges, connected.copy())
 
-    def free(self, cert: Certificate, rows: np.ndarray) -> np.ndarray:
-        """Is each configuration ``rows`` of ``cert`` free by itself? shape (len(rows),)."""
-        return self._free(cert.kin, cert.hulls, cert.self_distance, rows)
+    def free(self, cert: Certificate, rows: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Is each configuration ``rows`` of ``cert`` free by itself, ``margin`` [m] or more
+        from every obstacle? shape (len(rows),)."""
+        return self._free(cert.kin, cert.hulls, cert.self_distance, rows, margin)
 
     def connected(self, cert: Certificate, i: np.ndarray, j: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Are configurations i[p] and j[p] of ``cert`` connected, with ``margin`` [m] to spare?

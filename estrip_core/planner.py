@@ -47,10 +47,23 @@ CONNECT_STEPS = 6
 #: Iterations without a path after which the search halves its margin.
 MARGIN_PATIENCE = 25
 
+#: A lazy search's configurations checked along each new motion (the last is its end): the
+#: check of configurations alone is cheap, and a motion whose checked points are free is much
+#: more likely to pass its certificate later.
+LAZY_CHECKS = 2
+
+#: The search is lazy by default (see :attr:`RRTConnect.lazy`).
+LAZY = True
+
 
 class _Tree:
-    """One tree of the search: nodes, each node's parent, the certified configurations from its
-    parent to it (midpoints, then the node), and its self-collision anchors (arrays that grow)."""
+    """One tree of the search: nodes, each node's parent, the configurations from its parent to
+    it (midpoints, then the node), and its self-collision anchors (arrays that grow).
+
+    An edge is *certified* when its configurations passed the certificate; a lazy search
+    (:attr:`RRTConnect.lazy`) adds edges whose node alone was checked, and certifies them only
+    on a path between the trees. A node whose edge failed is *dead*, with its subtree.
+    """
 
     def __init__(self, Q: np.ndarray, anchors: Anchors):
         """A tree that is the certified chain Q (k, nq) from its root Q[0]."""
@@ -61,9 +74,11 @@ class _Tree:
         self.aq = np.empty((cap, *anchors.q.shape[1:]))
         self.ad = np.empty((cap, anchors.d.shape[1]))
         self.aq[:k], self.ad[:k] = anchors.q, anchors.d
+        self.alive = np.ones(cap, dtype=bool)
         self.n = k
         self.parent = [-1, *range(k - 1)]
         self.segment = [Q[j : j + 1].copy() for j in range(k)]
+        self.certified = [True] * k
 
     @property
     def nodes(self) -> np.ndarray:
@@ -72,29 +87,48 @@ class _Tree:
     def anchors(self, idx: np.ndarray) -> Anchors:
         return Anchors(self.aq[idx], self.ad[idx])
 
-    def add(self, q: np.ndarray, parent: int, segment: np.ndarray, aq: np.ndarray, ad: np.ndarray) -> int:
+    def add(
+        self, q: np.ndarray, parent: int, segment: np.ndarray, aq: np.ndarray, ad: np.ndarray, certified: bool = True
+    ) -> int:
         if self.n == len(self.X):
             self.X = np.concatenate([self.X, np.empty_like(self.X)])
             self.aq = np.concatenate([self.aq, np.empty_like(self.aq)])
             self.ad = np.concatenate([self.ad, np.empty_like(self.ad)])
+            self.alive = np.concatenate([self.alive, np.ones_like(self.alive)])
         self.X[self.n], self.aq[self.n], self.ad[self.n] = q, aq, ad
         self.parent.append(parent)
         self.segment.append(segment)
+        self.certified.append(certified)
         self.n += 1
         return self.n - 1
 
+    def lineage(self, k: int) -> list[int]:
+        """The nodes from the root to node k."""
+        out = []
+        while k >= 0:
+            out.append(k)
+            k = self.parent[k]
+        return out[::-1]
+
     def branch(self, k: int) -> np.ndarray:
         """The certified configurations from the root to node k, shape (m, nq)."""
-        parts = []
-        while k >= 0:
-            parts.append(self.segment[k])
-            k = self.parent[k]
-        return np.concatenate(parts[::-1])
+        line = self.lineage(k)
+        assert all(self.certified[j] for j in line)  # a path is made of certified motions only
+        return np.concatenate([self.segment[j] for j in line])
+
+    def kill(self, k: int) -> None:
+        """Node k's edge failed its certificate: it and its subtree leave the search (a child
+        always comes after its parent, so one pass in order finds the subtree)."""
+        self.alive[k] = False
+        for j in range(k + 1, self.n):
+            if not self.alive[self.parent[j]]:
+                self.alive[j] = False
 
     def nearest(self, Q: np.ndarray) -> np.ndarray:
-        """Index of the nearest node (joint-space distance) to each of Q (k, nq), shape (k,)."""
+        """Index of the nearest live node (joint-space distance) to each of Q (k, nq), shape (k,)."""
         X = self.nodes
         d = (np.einsum("nk,nk->n", X, X)[None, :] - 2.0 * Q @ X.T) + np.einsum("mk,mk->m", Q, Q)[:, None]
+        d[:, ~self.alive[: self.n]] = np.inf
         return np.argmin(d, axis=1)
 
 
@@ -121,6 +155,12 @@ class RRTConnect:
         batch: samples per iteration (a background search takes fewer, for short slices).
         handover: offer the first path found (:attr:`first_path`) before shortening it, and
             return from :meth:`advance` as soon as it is found.
+        lazy: grow the trees with motions whose configurations alone are checked (the end and
+            ``LAZY_CHECKS - 1`` points before it), and certify the motions only on a path that
+            joins the trees, all of that path's at once; a motion that fails is dropped with
+            its subtree and the search goes on. In clutter most motions toward a sample are
+            blocked, and certifying each (midpoint rounds) was most of the planning time. The
+            path is certified exactly as without it. None: ``LAZY``.
     """
 
     def __init__(
@@ -142,6 +182,7 @@ class RRTConnect:
         anchors: tuple[Anchors, Anchors] | None = None,
         batch: int = BATCH,
         handover: bool = False,
+        lazy: bool | None = None,
     ):
         self.certifier, self.world = certifier, world
         robot = certifier.robot
@@ -182,6 +223,7 @@ class RRTConnect:
         self._first: np.ndarray | None = None
         self._shortcuts_left = self.shortcuts
         self._grow_tree = 0
+        self.lazy = LAZY if lazy is None else bool(lazy)
         self._check_ends()  # a search from or to a configuration in collision fails at once
 
     # -- public ------------------------------------------------------------------------------
@@ -216,7 +258,10 @@ class RRTConnect:
         t0 = time.perf_counter()
         while self.status == PLANNING and time.perf_counter() - t0 < budget:
             if self._raw is None:
-                self._iterate(t0)
+                if self.lazy:
+                    self._iterate_lazy(t0)
+                else:
+                    self._iterate(t0)
                 if self._raw is not None and self.handover and self._shortcuts_left > 0:
                     break
             elif self._shortcuts_left > 0:
@@ -363,6 +408,131 @@ class RRTConnect:
         b = np.concatenate([self.trees[o].branch(parent), last[:-1]])  # root_o .. (just before node)
         path = np.concatenate([a, b[::-1]]) if t == 0 else np.concatenate([b, a[::-1]])
         self._raw = self._first = path
+
+    # -- the lazy search ---------------------------------------------------------------------
+    def _motions_free(self, P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, Anchors]:
+        """Are the ``LAZY_CHECKS`` configurations along each motion P[k] -> Q[k] (the last is
+        Q[k]) free? shape (k,); and the anchors of each Q[k]. The lazy search's test of a motion."""
+        s = np.arange(1, LAZY_CHECKS + 1) / LAZY_CHECKS
+        X = (P[:, None, :] + s[None, :, None] * (Q - P)[:, None, :]).reshape(-1, P.shape[1])
+        free, anchors = self.certifier.configurations_free(X, self.world, self.margin)
+        ends = np.arange(len(P)) * LAZY_CHECKS + LAZY_CHECKS - 1
+        return np.asarray(free.reshape(len(P), LAZY_CHECKS).all(axis=1)), anchors.take(ends)
+
+    def _walks_free(self, walks: list[np.ndarray]) -> list[tuple[np.ndarray, Anchors]]:
+        """For each walk (m + 1, nq): whether each of its motions is free (:meth:`_motions_free`),
+        shape (m,), and the anchors of each motion's end. The first motion of every walk is
+        checked first, the rest only of the walks whose first motion is free (most walks in
+        clutter are blocked at once); a motion after a blocked one is reported blocked."""
+        head, head_anchors = self._motions_free(np.stack([w[0] for w in walks]), np.stack([w[1] for w in walks]))
+        more = [k for k, w in enumerate(walks) if head[k] and len(w) > 2]
+        out = []
+        for k, w in enumerate(walks):
+            ok = np.zeros(len(w) - 1, dtype=bool)
+            ok[0] = head[k]
+            a = head_anchors.take(np.full(len(w) - 1, k))
+            out.append((ok, a))
+        if more:
+            starts = np.concatenate([walks[k][1:-1] for k in more])
+            ends = np.concatenate([walks[k][2:] for k in more])
+            tail, tail_anchors = self._motions_free(starts, ends)
+            at = 0
+            for k in more:
+                m = len(walks[k]) - 2
+                ok, a = out[k]
+                ok[1:] = tail[at : at + m]
+                a.q[1:], a.d[1:] = tail_anchors.q[at : at + m], tail_anchors.d[at : at + m]
+                at += m
+        return out
+
+    def _iterate_lazy(self, t0: float) -> None:
+        """One iteration of the lazy search: extend one tree toward a batch of samples and walk
+        the other toward every new node (motions checked by their configurations only), then
+        certify the motions of every path that joined the trees, in one call."""
+        self.iterations += 1
+        if self.iterations % MARGIN_PATIENCE == 0 and self.margin > 1e-4:
+            self.margin *= 0.5  # a long search: the passage may be narrower than the margin
+        t = self._grow_tree
+        tree, other = self.trees[t], self.trees[1 - t]
+        self._grow_tree = 1 - t
+        S = self._samples(self.batch)
+        near = tree.nearest(S)
+        d = S - tree.X[near]
+        dist = np.linalg.norm(d, axis=1)
+        keep = dist > 1e-9
+        if not keep.any():
+            return
+        near, d, dist = near[keep], d[keep], dist[keep]
+        Q_new = tree.X[near] + np.minimum(1.0, self.step / dist)[:, None] * d
+        ok, anchors = self._motions_free(tree.X[near], Q_new)
+        new_nodes = [
+            tree.add(Q_new[k], int(near[k]), Q_new[k : k + 1].copy(), anchors.q[k], anchors.d[k], certified=False)
+            for k in np.flatnonzero(ok)
+        ]
+        if not new_nodes:
+            return
+        # The other tree walks toward each new node, CONNECT_STEPS motions at most, each checked
+        # by its configurations; a walk that reaches the node is a path to certify.
+        targets = tree.X[new_nodes]
+        near_o = other.nearest(targets)
+        walks = []
+        for x, n in zip(targets, near_o, strict=True):
+            y = other.X[n]
+            m = max(1, int(np.ceil(np.linalg.norm(x - y) / self.step)))
+            walks.append((y + np.linspace(0.0, 1.0, m + 1)[: CONNECT_STEPS + 1, None] * (x - y), m))
+        free = self._walks_free([w for w, _ in walks])
+        joins = []  # (new node, the other tree's node it joins from)
+        for node, n, (walk, m), (ok, anchors) in zip(new_nodes, near_o, walks, free, strict=True):
+            parent = int(n)
+            for k in range(len(ok)):
+                if not ok[k]:
+                    break
+                if k == m - 1:  # this motion reaches the new node
+                    joins.append((node, parent))
+                    break
+                q = walk[k + 1]
+                parent = other.add(q, parent, q[None].copy(), anchors.q[k], anchors.d[k], certified=False)
+        if joins:
+            self._certify_joins(t, joins, t0)
+
+    def _certify_joins(self, t: int, joins: list[tuple[int, int]], t0: float) -> None:
+        """Certify, in one call, every uncertified motion of the paths through the joins
+        (node of tree t, node of the other tree it was reached from) and the joining motions;
+        a tree motion that fails leaves the search with its subtree. The first join whose
+        motions are all certified is the path."""
+        o = 1 - t
+        trees = self.trees
+        todo: dict[tuple[int, int], int] = {}  # (tree, node) -> chain index of its motion
+        for node, parent in joins:
+            for tree_id, k in ((t, node), (o, parent)):
+                for j in trees[tree_id].lineage(k):
+                    if not trees[tree_id].certified[j] and (tree_id, j) not in todo:
+                        todo[(tree_id, j)] = len(todo)
+        chains, aq, ad = [], [], []
+        for tree_id, j in todo:
+            tr = trees[tree_id]
+            chains.append(np.stack([tr.X[tr.parent[j]], tr.X[j]]))
+            aq.append(tr.aq[tr.parent[j]])
+            ad.append(tr.ad[tr.parent[j]])
+        for node, parent in joins:  # the joining motion: from the other tree's node to the new node
+            chains.append(np.stack([trees[o].X[parent], trees[t].X[node]]))
+            aq.append(trees[o].aq[parent])
+            ad.append(trees[o].ad[parent])
+        results, anchors = self._certify_chains(chains, Anchors(np.stack(aq), np.stack(ad)))
+        for (tree_id, j), (reached, motions) in zip(todo, results[: len(todo)], strict=True):
+            tr = trees[tree_id]
+            if reached:
+                segment, row = motions[0]
+                tr.segment[j], tr.certified[j] = segment, True
+                tr.aq[j], tr.ad[j] = anchors.q[row], anchors.d[row]
+            elif tr.alive[j]:
+                tr.kill(j)
+        for (node, parent), (reached, motions) in zip(joins, results[len(todo) :], strict=True):
+            line_t, line_o = trees[t].lineage(node), trees[o].lineage(parent)
+            if reached and all(trees[t].certified[j] for j in line_t) and all(trees[o].certified[j] for j in line_o):
+                self._connect(t, node, o, parent, motions[0][0])
+                self.time_to_path = self.elapsed + time.perf_counter() - t0
+                return
 
     # -- smoothing ---------------------------------------------------------------------------
     def _shortcut(self) -> None:

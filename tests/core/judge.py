@@ -116,6 +116,16 @@ class Judge:
     def collides(self, q: np.ndarray) -> bool:
         return bool(pin.computeCollisions(self.model, self.data, self.gm, self.gd, np.asarray(q, float), True))
 
+    def obstacle_distance(self, q: np.ndarray) -> float:
+        """The smallest distance [m] between the robot's collision geometry and an obstacle at q."""
+        pin.computeDistances(self.model, self.data, self.gm, self.gd, np.asarray(q, float))
+        ids = {gid for _, gid in self._obstacles}
+        return min(
+            r.min_distance
+            for pair, r in zip(self.gm.collisionPairs, self.gd.distanceResults, strict=True)
+            if pair.second in ids
+        )
+
     def segment_collides(self, qa: np.ndarray, qb: np.ndarray, samples: int = 20) -> bool:
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
         return any(self.collides(qa + s * (qb - qa)) for s in np.linspace(0.0, 1.0, samples + 2))

@@ -6,7 +6,7 @@ import pytest
 
 from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_scene, run_scene, shipped_scenes
 from estrip_core.certificate import Certifier
-from estrip_core.planner import EDGE_DEPTH, FAILED, FOUND, PLANNING, RRTConnect
+from estrip_core.planner import EDGE_DEPTH, FAILED, FOUND, PLANNING, RRTConnect, _Tree
 from estrip_core.selfcollision import Anchors
 
 from .judge import Judge
@@ -82,7 +82,9 @@ def test_blocked_corridor_replans_and_reaches_the_goal_collision_free(mobile_ur5
     # After the strip is blocked, the planner runs (at once: the strip runs through the wall).
     assert "replanning" in statuses[first_bad : first_bad + 3], "after the strip is blocked, the planner runs"
     k = statuses.index("replanning")
-    assert all(s == "replanning" for s in statuses[k : k + 5]) and "valid" in statuses[k:]
+    assert "valid" in statuses[k:]
+    found = statuses.index("valid", k)  # the strip follows the path found: it says replanning until then
+    assert all(s == "replanning" for s in statuses[k:found])
     assert summary["reached_goal"] is True
     np.testing.assert_allclose(steps[-1]["robot_q"], scene.path[-1], atol=1e-9)
     assert_executed_motion_is_free(scene, mobile_ur5, result, samples=6)
@@ -210,3 +212,89 @@ def test_a_handover_search_offers_its_first_path_before_shortening_it(mobile_ur5
 
     assert length(planner.path) <= length(first) + 1e-9
     np.testing.assert_array_equal(planner.path[[0, -1]], first[[0, -1]])
+
+
+def test_a_lazy_search_certifies_the_motions_of_its_path_and_drops_those_that_fail(mobile_ur5):
+    """The lazy search grows its trees with motions checked by their configurations only and
+    certifies them on a path between the trees: some fail there (this seed meets the wall's
+    edge), and those leave the search with their subtrees. The path it returns is certified as
+    the strip's own certificate has it and free under coal; the eager search, on the same
+    problem, gives the same guarantees."""
+    q0 = mobile_ur5.q_nominal
+    goal = q0 + np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    world = ObstacleSet.from_obstacles([WALL])
+    judge = Judge(mobile_ur5, [WALL])
+    for lazy in (True, False):
+        planner, _ = _plan(mobile_ur5, world, q0, goal, seed=0, lazy=lazy)
+        assert planner.status == FOUND and planner.lazy is lazy
+        dead = sum(int((~tree.alive[: tree.n]).sum()) for tree in planner.trees)
+        assert (dead > 0) is lazy, "motions failed their certificate on a path (lazy), or none was unchecked (eager)"
+        path = planner.path
+        np.testing.assert_array_equal(path[[0, -1]], np.stack([q0, goal]))
+        cert = Certifier(mobile_ur5).certify(path, np.linspace(0, 1, len(path)), world, StripParams(insert_rounds=0))
+        assert cert.valid
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.01)) + 1)
+        if lazy:  # every live node's motion on the path was certified; dead nodes are never nearest
+            for tree in planner.trees:
+                assert all(tree.alive[tree.parent[j]] for j in range(tree.n) if tree.alive[j] and tree.parent[j] >= 0)
+                probe = tree.X[np.flatnonzero(~tree.alive[: tree.n])]
+                if len(probe):
+                    assert tree.alive[tree.nearest(probe)].all()
+
+
+def test_a_tree_drops_a_failed_motion_with_its_subtree():
+    """Killing node k removes k and every descendant (children come after their parents), no
+    other node."""
+    sc_anchors = Anchors.none(1, 2, 1)
+    tree = _Tree(np.zeros((1, 2)), sc_anchors)
+    # 0 - 1 - 2 - 4, 0 - 3 - 5
+    for q, parent in (((1, 0), 0), ((2, 0), 1), ((0, 1), 0), ((3, 0), 2), ((0, 2), 3)):
+        tree.add(np.array(q, float), parent, np.array([q], float), sc_anchors.q[0], sc_anchors.d[0], certified=False)
+    tree.kill(2)
+    np.testing.assert_array_equal(tree.alive[: tree.n], [True, True, False, True, False, True])
+    assert tree.nearest(np.array([[2.5, 0.0]]))[0] == 1, "the nearest live node, not the dead 2 or 4"
+    tree.kill(3)
+    np.testing.assert_array_equal(tree.alive[: tree.n], [True, True, False, False, False, False])
+
+
+def test_a_configuration_is_free_with_a_margin_only_when_its_bodies_keep_it(mobile_ur5):
+    """``Certifier.free`` with a margin: the nominal robot beside a ball is free with a margin
+    below its clearance (the judge's exact distance) and not with one above it."""
+    q0 = mobile_ur5.q_nominal
+    ball = Obstacle(name="b", shape="sphere", radius=0.1, position=np.array([0.0, 1.0, 0.5]))
+    world = ObstacleSet.from_obstacles([ball])
+    certifier = Certifier(mobile_ur5)
+    cert = certifier.certify(q0[None], np.zeros(1), world, StripParams(insert_rounds=0))
+    d = Judge(mobile_ur5, [ball]).obstacle_distance(q0)
+    assert 0.05 < d < 0.8, d
+    assert certifier.free(cert, np.array([0]), 0.0)[0]
+    assert certifier.free(cert, np.array([0]), 0.5 * d)[0], "the exact distances keep most of the clearance"
+    assert not certifier.free(cert, np.array([0]), d + 0.005)[0], "no lower bound exceeds the true clearance"
+
+
+def test_the_configuration_test_answers_as_a_certificate_of_each_configuration(mobile_ur5):
+    """``Certifier.configurations_free`` (capsules first, bubbles and exact distances for the
+    rest, self-collision for all) gives the answer of ``free`` on a certificate of the same
+    configurations, with and without a margin, on random configurations around a ball and a
+    box, some colliding, some within the margin, some clear."""
+    rng = np.random.default_rng(3)
+    q0 = mobile_ur5.q_nominal
+    Q = q0 + rng.normal(scale=[0.3, 0.3, 0.5, 1.0, 1.0, 1.0, 1.5, 1.5, 1.5], size=(60, 9))
+    Q = np.clip(Q, mobile_ur5.lower, mobile_ur5.upper)
+    world = ObstacleSet.from_obstacles(
+        [
+            Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([0.4, 0.3, 0.6])),
+            Obstacle(name="box", shape="box", size=np.array([0.3, 0.3, 0.3]), position=np.array([0.1, -0.6, 0.5])),
+        ]
+    )
+    certifier = Certifier(mobile_ur5)
+    rows = np.arange(len(Q))
+    seen = set()
+    for margin in (0.0, 0.04):
+        fast, anchors = certifier.configurations_free(Q, world, margin)
+        cert = certifier.certify(Q, rows.astype(float), world, StripParams(insert_rounds=0))
+        np.testing.assert_array_equal(fast, certifier.free(cert, rows, margin))
+        assert anchors.d.shape == (len(Q), certifier.self_collision.count)
+        seen |= set(fast.tolist())
+    assert seen == {True, False}, "the sample holds free and blocked configurations"
