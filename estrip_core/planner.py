@@ -55,6 +55,13 @@ LAZY_CHECKS = 2
 #: The search is lazy by default (see :attr:`RRTConnect.lazy`).
 LAZY = True
 
+#: A lazy search's step from a node halves (down to ``STEP_FLOOR`` of ``step``) each iteration
+#: a motion from it fails, and a node's first step is twice its parent's (up to the full step):
+#: a motion out of a tight spot certifies only in short pieces (from a hand 0.6 mm from a
+#: ball, none of 20 random motions of 0.1 rad certified within the midpoint rounds, 13 of 20
+#: of 0.02 rad), and with full steps from there the search never left its root.
+STEP_FLOOR = 0.04
+
 
 class _Tree:
     """One tree of the search: nodes, each node's parent, the configurations from its parent to
@@ -75,6 +82,7 @@ class _Tree:
         self.ad = np.empty((cap, anchors.d.shape[1]))
         self.aq[:k], self.ad[:k] = anchors.q, anchors.d
         self.alive = np.ones(cap, dtype=bool)
+        self.scale = np.ones(cap)  # each node's step, a fraction of the search's (lazy search)
         self.n = k
         self.parent = [-1, *range(k - 1)]
         self.segment = [Q[j : j + 1].copy() for j in range(k)]
@@ -95,7 +103,9 @@ class _Tree:
             self.aq = np.concatenate([self.aq, np.empty_like(self.aq)])
             self.ad = np.concatenate([self.ad, np.empty_like(self.ad)])
             self.alive = np.concatenate([self.alive, np.ones_like(self.alive)])
+            self.scale = np.concatenate([self.scale, np.ones_like(self.scale)])
         self.X[self.n], self.aq[self.n], self.ad[self.n] = q, aq, ad
+        self.scale[self.n] = min(1.0, 2.0 * self.scale[parent]) if parent >= 0 else 1.0
         self.parent.append(parent)
         self.segment.append(segment)
         self.certified.append(certified)
@@ -115,6 +125,11 @@ class _Tree:
         line = self.lineage(k)
         assert all(self.certified[j] for j in line)  # a path is made of certified motions only
         return np.concatenate([self.segment[j] for j in line])
+
+    def shorten(self, nodes) -> None:
+        """A motion from each of ``nodes`` failed: their next steps are half as long."""
+        idx = np.unique(np.asarray(nodes, dtype=np.int64))
+        self.scale[idx] = np.maximum(0.5 * self.scale[idx], STEP_FLOOR)
 
     def kill(self, k: int) -> None:
         """Node k's edge failed its certificate: it and its subtree leave the search (a child
@@ -218,6 +233,7 @@ class RRTConnect:
         self.time_to_path: float | None = None  # planning time until the trees connected [s]
         self.iterations = 0
         self.edges_checked = 0
+        self.motions_dropped = 0  # lazy: motions that failed their certificate on a path (with their subtrees)
         self._raw: np.ndarray | None = None
         self.handover = bool(handover)
         self._first: np.ndarray | None = None
@@ -242,6 +258,8 @@ class RRTConnect:
             "nodes": self.nodes,
             "iterations": self.iterations,
             "edges_checked": self.edges_checked,
+            "lazy": self.lazy,
+            "motions_dropped": self.motions_dropped,
             "waypoints": None if self.path is None else len(self.path),
         }
 
@@ -463,8 +481,9 @@ class RRTConnect:
         if not keep.any():
             return
         near, d, dist = near[keep], d[keep], dist[keep]
-        Q_new = tree.X[near] + np.minimum(1.0, self.step / dist)[:, None] * d
+        Q_new = tree.X[near] + np.minimum(1.0, self.step * tree.scale[near] / dist)[:, None] * d
         ok, anchors = self._motions_free(tree.X[near], Q_new)
+        tree.shorten(near[~ok])
         new_nodes = [
             tree.add(Q_new[k], int(near[k]), Q_new[k : k + 1].copy(), anchors.q[k], anchors.d[k], certified=False)
             for k in np.flatnonzero(ok)
@@ -478,7 +497,7 @@ class RRTConnect:
         walks = []
         for x, n in zip(targets, near_o, strict=True):
             y = other.X[n]
-            m = max(1, int(np.ceil(np.linalg.norm(x - y) / self.step)))
+            m = max(1, int(np.ceil(np.linalg.norm(x - y) / (self.step * other.scale[n]))))
             walks.append((y + np.linspace(0.0, 1.0, m + 1)[: CONNECT_STEPS + 1, None] * (x - y), m))
         free = self._walks_free([w for w, _ in walks])
         joins = []  # (new node, the other tree's node it joins from)
@@ -527,6 +546,8 @@ class RRTConnect:
                 tr.aq[j], tr.ad[j] = anchors.q[row], anchors.d[row]
             elif tr.alive[j]:
                 tr.kill(j)
+                self.motions_dropped += 1
+                tr.shorten(tr.parent[j])
         for (node, parent), (reached, motions) in zip(joins, results[len(todo) :], strict=True):
             line_t, line_o = trees[t].lineage(node), trees[o].lineage(parent)
             if reached and all(trees[t].certified[j] for j in line_t) and all(trees[o].certified[j] for j in line_o):

@@ -288,8 +288,12 @@ def test_the_live_app_opens_a_shipped_replay_and_goes_back(browser, app, page):
     _wait(lambda: page.get_by_text("k_c contraction").is_visible(), 10)
 
 
-def _settled_box(locator, timeout: float = 10.0) -> dict:
-    """The locator's bounding box once two reads 0.1 s apart agree (a scroll has ended)."""
+def _settled_box(locator, timeout: float = 30.0) -> dict:
+    """The locator's bounding box once two reads 0.1 s apart agree (a scroll has ended).
+
+    Software WebGL draws the page at 1-2 frames/s for its first ten seconds or so (measured with
+    requestAnimationFrame: 1.3-2.3 frames/s at 5 and 10 s, 7-22 from 15 s on), and a layout
+    read waits for a frame: 10 s once ran out on CI with the box already where it settled."""
     deadline = time.monotonic() + timeout
     box = locator.bounding_box()
     while time.monotonic() < deadline:

@@ -2,6 +2,7 @@
 blocked corridor, judged with coal."""
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_scene, run_scene, shipped_scenes
@@ -229,6 +230,8 @@ def test_a_lazy_search_certifies_the_motions_of_its_path_and_drops_those_that_fa
         assert planner.status == FOUND and planner.lazy is lazy
         dead = sum(int((~tree.alive[: tree.n]).sum()) for tree in planner.trees)
         assert (dead > 0) is lazy, "motions failed their certificate on a path (lazy), or none was unchecked (eager)"
+        summary = planner.summary()
+        assert summary["lazy"] is lazy and (summary["motions_dropped"] > 0) is lazy
         path = planner.path
         np.testing.assert_array_equal(path[[0, -1]], np.stack([q0, goal]))
         cert = Certifier(mobile_ur5).certify(path, np.linspace(0, 1, len(path)), world, StripParams(insert_rounds=0))
@@ -298,3 +301,35 @@ def test_the_configuration_test_answers_as_a_certificate_of_each_configuration(m
         assert anchors.d.shape == (len(Q), certifier.self_collision.count)
         seen |= set(fast.tolist())
     assert seen == {True, False}, "the sample holds free and blocked configurations"
+
+
+def test_a_lazy_search_leaves_a_tight_start_in_shorter_steps(panda):
+    """A start whose hand is about a millimetre from a ball: no full step out of it certifies
+    (the motion must keep the hand inside bubbles of about its clearance), so the steps from the
+    start halve where motions fail and the search gets out; the path is certified and free
+    under coal, its first motion shorter than a full step."""
+    q0 = panda.q_nominal.copy()
+    judge0 = Judge(panda, [])
+    hand = judge0.model.getFrameId("panda_hand")
+    pin.framesForwardKinematics(judge0.model, judge0.data, q0)
+    centre = judge0.data.oMf[hand].translation + np.array([0.0, 0.0, 0.25])  # above the hand
+    lo, hi = 0.05, 0.6  # the ball's radius: grown until the hand is about 1 mm from it
+    for _ in range(40):
+        r = 0.5 * (lo + hi)
+        ball = Obstacle(name="ball", shape="sphere", radius=r, position=centre)
+        d = Judge(panda, [ball]).obstacle_distance(q0)
+        lo, hi = (r, hi) if d > 0.001 else (lo, r)
+    ball = Obstacle(name="ball", shape="sphere", radius=lo, position=centre)
+    judge = Judge(panda, [ball])
+    assert 0.0005 < judge.obstacle_distance(q0) < 0.002
+    world = ObstacleSet.from_obstacles([ball])
+    goal = q0 + np.array([1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])[: panda.nq]
+    planner, _ = _plan(panda, world, q0, goal, budget=30.0, seed=0, lazy=True)
+    assert planner.status == FOUND, planner.summary()
+    assert planner.trees[0].scale[0] < 1.0, "the steps from the start were shortened"
+    path = planner.path
+    assert np.linalg.norm(path[1] - path[0]) < planner.step
+    cert = Certifier(panda).certify(path, np.linspace(0, 1, len(path)), world, StripParams(insert_rounds=0))
+    assert cert.valid
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.005)) + 1)
