@@ -156,23 +156,17 @@ class Certifier:
         bodies); only the others get the bubbles and the bodies' exact distances, so a
         configuration is not refused for the capsules' conservatism."""
         Q = np.asarray(Q, dtype=float)
-        n = len(Q)
         kin = self.kin.compute(Q, jacobians=False)
         A, B = self.spine_ends(kin)
         self_d = self.self_collision.distances(Q, A, B)
-        free = np.ones(n, dtype=bool)
+        free = np.ones(len(Q), dtype=bool)
         if world.count:
             free = spine_distances(A, B, self.radius, world, margin).nearest() > margin
             rest = np.flatnonzero(~free)
             if len(rest):
                 hulls = ProtectiveHulls(A[rest], B[rest], self.radius, world, MAX_LEVEL)
-                k = np.arange(len(rest))
-                ok, level = hulls.connected(k, k, np.zeros((len(rest), A.shape[1])), margin)
-                p, s = np.nonzero(level < 0)
-                if len(p):
-                    sub = KinematicsBatch(kin.joint_pos[rest], kin.joint_rot[rest], None, None)
-                    level[p, s] = np.where(self._exact(sub, hulls, p, s) > margin, hulls.max_level + 1, -1)
-                free[rest] = np.all(level >= 0, axis=1)
+                sub = KinematicsBatch(kin.joint_pos[rest], kin.joint_rot[rest], None, None)
+                free[rest] = self._obstacle_free(sub, hulls, np.arange(len(rest)), margin)
         k = np.flatnonzero(free)  # self-collision only where the obstacles leave the configuration free
         if len(k):
             free[k] = self_d.free(k)
@@ -224,6 +218,18 @@ class Certifier:
             )
         return hulls.exact[ci, si]
 
+    def _obstacle_free(
+        self, kin: KinematicsBatch, hulls: ProtectiveHulls, rows: np.ndarray, margin: float
+    ) -> np.ndarray:
+        """Are the bodies of each configuration of ``rows`` ``margin`` [m] or more from every
+        obstacle (bubbles, then the bodies' exact distances)? shape (len(rows),)."""
+        free, level = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])), margin)
+        if not free.all():
+            p, s = np.nonzero(level < 0)
+            level[p, s] = np.where(self._exact(kin, hulls, rows[p], s) > margin, hulls.max_level + 1, -1)
+            free = np.all(level >= 0, axis=1)
+        return free
+
     def _free(
         self,
         kin: KinematicsBatch,
@@ -234,11 +240,7 @@ class Certifier:
     ) -> np.ndarray:
         """Is each configuration of ``rows`` free by itself (hulls and self-collision), its
         bodies ``margin`` [m] or more from every obstacle? shape (len(rows),)."""
-        free, level = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])), margin)
-        if not free.all():
-            p, s = np.nonzero(level < 0)
-            level[p, s] = np.where(self._exact(kin, hulls, rows[p], s) > margin, hulls.max_level + 1, -1)
-            free = np.all(level >= 0, axis=1)
+        free = self._obstacle_free(kin, hulls, rows, margin)
         k = np.flatnonzero(free)  # self-collision only where the obstacles leave the configuration free
         if len(k):
             free[k] = self_d.free(rows[k])

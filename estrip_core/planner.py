@@ -105,7 +105,7 @@ class _Tree:
             self.alive = np.concatenate([self.alive, np.ones_like(self.alive)])
             self.scale = np.concatenate([self.scale, np.ones_like(self.scale)])
         self.X[self.n], self.aq[self.n], self.ad[self.n] = q, aq, ad
-        self.scale[self.n] = min(1.0, 2.0 * self.scale[parent]) if parent >= 0 else 1.0
+        self.scale[self.n] = min(1.0, 2.0 * self.scale[parent])
         self.parent.append(parent)
         self.segment.append(segment)
         self.certified.append(certified)
@@ -357,23 +357,41 @@ class RRTConnect:
         S[:, self.locked] = self.start[self.locked]
         return np.clip(S, self.lo, self.hi)
 
-    def _iterate(self, t0: float) -> None:
+    def _extensions(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """Start an iteration: the tree t it grows, and its nodes ``near`` (k,) nearest to a
+        batch of samples with the configurations ``Q_new`` (k, nq) one node's step toward them."""
         self.iterations += 1
         if self.iterations % MARGIN_PATIENCE == 0 and self.margin > 1e-4:
             self.margin *= 0.5  # a long search: the passage may be narrower than the margin
         t = self._grow_tree
-        tree, other = self.trees[t], self.trees[1 - t]
+        tree = self.trees[t]
         S = self._samples(self.batch)
         near = tree.nearest(S)
         d = S - tree.X[near]
         dist = np.linalg.norm(d, axis=1)
-        scale = np.minimum(1.0, self.step / np.maximum(dist, 1e-12))
-        Q_new = tree.X[near] + scale[:, None] * d
         keep = dist > 1e-9
-        near = near[keep]
+        near, d, dist = near[keep], d[keep], dist[keep]
+        Q_new = tree.X[near] + np.minimum(1.0, self.step * tree.scale[near] / dist)[:, None] * d
+        return t, near, Q_new
+
+    def _walks(self, other: _Tree, targets: np.ndarray) -> tuple[np.ndarray, list[tuple[np.ndarray, int]]]:
+        """The greedy connection's walks of tree ``other`` toward each of ``targets`` (k, nq):
+        the nodes they start from (k,), and each walk's configurations (at most CONNECT_STEPS
+        motions of one node's step) with the number of motions that would reach its target."""
+        near_o = other.nearest(targets)
+        walks = []
+        for x, n in zip(targets, near_o, strict=True):
+            y = other.X[n]
+            m = max(1, int(np.ceil(np.linalg.norm(x - y) / (self.step * other.scale[n]))))
+            walks.append((y + np.linspace(0.0, 1.0, m + 1)[: CONNECT_STEPS + 1, None] * (x - y), m))
+        return near_o, walks
+
+    def _iterate(self, t0: float) -> None:
+        t, near, Q_new = self._extensions()
+        tree, other = self.trees[t], self.trees[1 - t]
         new_nodes = []
         if len(near):
-            chains = [np.stack([tree.X[n], q]) for n, q in zip(near, Q_new[keep], strict=True)]
+            chains = [np.stack([tree.X[n], q]) for n, q in zip(near, Q_new, strict=True)]
             results, anchors = self._certify_chains(chains, tree.anchors(near))
             for n, (reached, motions) in zip(near, results, strict=True):
                 if reached:
@@ -383,15 +401,8 @@ class RRTConnect:
         if not new_nodes:
             return
         # Greedy connection: the other tree walks toward each new node, CONNECT_STEPS at most.
-        targets = tree.X[new_nodes]
-        near_o = other.nearest(targets)
-        chains, counts = [], []
-        for x, n in zip(targets, near_o, strict=True):
-            y = other.X[n]
-            m = max(1, int(np.ceil(np.linalg.norm(x - y) / self.step)))
-            s = np.linspace(0.0, 1.0, m + 1)[: CONNECT_STEPS + 1]
-            chains.append(y + s[:, None] * (x - y))
-            counts.append(m)
+        near_o, chain_counts = self._walks(other, tree.X[new_nodes])
+        chains, counts = [c for c, _ in chain_counts], [m for _, m in chain_counts]
         walks = self._walk(chains, other.anchors(near_o))
         for node, n, m, motions in zip(new_nodes, near_o, counts, walks, strict=True):
             parent = int(n)
@@ -467,21 +478,11 @@ class RRTConnect:
         """One iteration of the lazy search: extend one tree toward a batch of samples and walk
         the other toward every new node (motions checked by their configurations only), then
         certify the motions of every path that joined the trees, in one call."""
-        self.iterations += 1
-        if self.iterations % MARGIN_PATIENCE == 0 and self.margin > 1e-4:
-            self.margin *= 0.5  # a long search: the passage may be narrower than the margin
-        t = self._grow_tree
+        t, near, Q_new = self._extensions()
         tree, other = self.trees[t], self.trees[1 - t]
         self._grow_tree = 1 - t
-        S = self._samples(self.batch)
-        near = tree.nearest(S)
-        d = S - tree.X[near]
-        dist = np.linalg.norm(d, axis=1)
-        keep = dist > 1e-9
-        if not keep.any():
+        if not len(near):
             return
-        near, d, dist = near[keep], d[keep], dist[keep]
-        Q_new = tree.X[near] + np.minimum(1.0, self.step * tree.scale[near] / dist)[:, None] * d
         ok, anchors = self._motions_free(tree.X[near], Q_new)
         tree.shorten(near[~ok])
         new_nodes = [
@@ -492,13 +493,7 @@ class RRTConnect:
             return
         # The other tree walks toward each new node, CONNECT_STEPS motions at most, each checked
         # by its configurations; a walk that reaches the node is a path to certify.
-        targets = tree.X[new_nodes]
-        near_o = other.nearest(targets)
-        walks = []
-        for x, n in zip(targets, near_o, strict=True):
-            y = other.X[n]
-            m = max(1, int(np.ceil(np.linalg.norm(x - y) / (self.step * other.scale[n]))))
-            walks.append((y + np.linspace(0.0, 1.0, m + 1)[: CONNECT_STEPS + 1, None] * (x - y), m))
+        near_o, walks = self._walks(other, tree.X[new_nodes])
         free = self._walks_free([w for w, _ in walks])
         joins = []  # (new node, the other tree's node it joins from)
         for node, n, (walk, m), (ok, anchors) in zip(new_nodes, near_o, walks, free, strict=True):
