@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SceneError
+from .jit import jit
 from .robot import Robot
 from .status import RouteOrigin
 
@@ -108,13 +109,36 @@ def monotone(u: np.ndarray, start: float) -> np.ndarray:
 
 def nearest_parameters(points: np.ndarray, polyline: np.ndarray, knots: np.ndarray) -> np.ndarray:
     """For each point (k, f) the parameter of its nearest point on the polyline (K, f) whose
-    vertices sit at parameters ``knots`` (K,), shape (k,)."""
-    a, b = polyline[:-1], polyline[1:]
-    ab = b - a
-    L2 = np.maximum(np.einsum("sf,sf->s", ab, ab), 1e-18)
-    t = np.clip(np.einsum("ksf,sf->ks", points[:, None, :] - a[None], ab) / L2, 0.0, 1.0)  # (k, S)
-    closest = a[None] + t[..., None] * ab[None]
-    d = np.linalg.norm(points[:, None, :] - closest, axis=2)
-    s = np.argmin(d, axis=1)
-    rows = np.arange(len(points))
-    return knots[s] + t[rows, s] * (knots[s + 1] - knots[s])
+    vertices sit at parameters ``knots`` (K,), shape (k,); the first segment of several at the
+    same distance.
+
+    Compiled: a planner's path of ~50 configurations against the plan's 256 dense segments was
+    2.7 ms of array temporaries in numpy, in the update that adopts the path."""
+    P = np.ascontiguousarray(points, dtype=float)
+    V = np.ascontiguousarray(polyline, dtype=float)
+    return _nearest_parameters_kernel(P, V, np.ascontiguousarray(knots, dtype=float))
+
+
+@jit
+def _nearest_parameters_kernel(P: np.ndarray, V: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    k, f = P.shape
+    out = np.empty(k)
+    for p in range(k):
+        best, best_u = np.inf, knots[0]
+        for s in range(len(V) - 1):
+            L2 = 0.0
+            dot = 0.0
+            for c in range(f):
+                ab = V[s + 1, c] - V[s, c]
+                L2 += ab * ab
+                dot += (P[p, c] - V[s, c]) * ab
+            t = min(max(dot / max(L2, 1e-18), 0.0), 1.0)
+            d2 = 0.0
+            for c in range(f):
+                e = P[p, c] - (V[s, c] + t * (V[s + 1, c] - V[s, c]))
+                d2 += e * e
+            d = np.sqrt(d2)
+            if d < best:
+                best, best_u = d, knots[s] + t * (knots[s + 1] - knots[s])
+        out[p] = best_u
+    return out

@@ -1,8 +1,9 @@
 """When the strip falls back on the global planner (paper §1), and what comes of it.
 
 The supervisor watches the strip's certificate: after ``replan_after`` uncertified updates it
-starts a search, gives it ``replan_slice`` of time in each later update (the library stays
-thread-free: the planner is incremental), and hands the strip the path it finds. A search that
+starts a search, gives it ``replan_slice`` of time in each later update (at least
+``COLLIDING_SLICE`` while the strip runs through an obstacle; the library stays thread-free: the
+planner is incremental), and hands the strip the path it finds. A search that
 finds nothing within ``replan_budget`` is reported ``failed`` and the next one waits
 ``REPLAN_BACKOFF`` times longer; one that is no longer needed (the strip was certified again)
 is cancelled, unless the user asked for it.
@@ -29,6 +30,12 @@ from .status import PlannerStatus, SearchStatus
 
 #: After a failed replanning attempt, the next starts after this many times ``replan_after``.
 REPLAN_BACKOFF = 10
+
+#: The least slice [s] a search gets in an update whose strip collides (``replan_slice`` when
+#: that is longer). Such a strip holds the robot and has nothing certified to offer, and its own
+#: update (2-5 ms in clutter) only spaces the slices out: measured on 15 layouts of the
+#: reaction bench, the strip's own updates were a third of a recovery with 4 ms slices.
+COLLIDING_SLICE = 0.016
 
 
 class Search(Protocol):
@@ -82,6 +89,7 @@ class ReplanSupervisor:
         self.requested = False  # the running search was asked for (replan()), not started by the fallback
         self._offer: np.ndarray | None = None
         self._uncertified = 0  # consecutive uncertified updates (negative: backing off after a failure)
+        self._colliding = False  # a configuration of the strip collided in the last update
 
     @property
     def handed(self) -> bool:
@@ -101,7 +109,8 @@ class ReplanSupervisor:
                 self.status = PlannerStatus.IDLE
             return None
         handed = self.handed  # before this slice
-        status = self.search.advance(params.replan_slice)
+        budget = max(params.replan_slice, COLLIDING_SLICE) if self._colliding and not handed else params.replan_slice
+        status = self.search.advance(budget)
         if status == SearchStatus.PLANNING:
             first = self.search.first_path
             if first is None or handed:
@@ -131,7 +140,9 @@ class ReplanSupervisor:
     def watch(self, certified: bool, world: ObstacleSet, params: StripParams, colliding: bool = False) -> None:
         """After an update: start a search after ``replan_after`` uncertified updates, or at once
         when a configuration collides (the strip needs many updates to deform out of an
-        obstacle, if it can at all); cancel one on recovery (unless it was requested)."""
+        obstacle, if it can at all); cancel one on recovery (unless it was requested). While the
+        strip collides, the search gets at least ``COLLIDING_SLICE`` per update."""
+        self._colliding = colliding
         if certified:
             self._uncertified = 0
             if self.handed:  # the strip follows the search's path: let it finish shortening

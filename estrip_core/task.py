@@ -514,9 +514,11 @@ class _NullSpaceServo(TaskServo):
     def _terms_of(self, kin: KinematicsBatch, Q: np.ndarray, ref: TaskReference):
         """:meth:`jacobian_error`, computed once per (kinematics, reference): the report of one
         update computes it, the forces of the next one reuse it."""
-        if self._terms is None or self._terms[0] is not kin or self._terms[1] is not ref:
-            self._terms = (kin, ref, *self.jacobian_error(kin, Q, ref))
-        return self._terms[2], self._terms[3]
+        terms = self._terms
+        if terms is None or terms[0] is not kin or terms[1] is not ref:
+            Jt, e = self.jacobian_error(kin, Q, ref)
+            terms = self._terms = (kin, ref, Jt, e)
+        return terms[2], terms[3]
 
     def planned_clearance(self, ref: TaskReference, world: ObstacleSet, params: StripParams) -> np.ndarray:
         """Clearance of the task bodies at their planned pose, (n,) [m] (exact up to ``task_resume``)."""

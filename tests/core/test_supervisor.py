@@ -7,7 +7,7 @@ import numpy as np
 
 from estrip_core import ObstacleSet, PlannerStatus, StripParams
 from estrip_core.status import SearchStatus
-from estrip_core.supervisor import REPLAN_BACKOFF, ReplanSupervisor
+from estrip_core.supervisor import COLLIDING_SLICE, REPLAN_BACKOFF, ReplanSupervisor
 from estrip_core.task import Suspension
 
 EMPTY = ObstacleSet.from_obstacles([])
@@ -63,6 +63,25 @@ def test_a_search_starts_after_replan_after_uncertified_updates_and_hands_over_i
     assert path is not None and sup.status == PlannerStatus.REPLANNED and sup.replans == 1 and not sup.running
     assert started[0].budgets == [0.01, 0.01], "each update gives the search one slice"
     assert sup.advance(p) is None and sup.status == PlannerStatus.IDLE
+
+
+def test_a_search_gets_longer_slices_while_the_strip_collides():
+    """A colliding strip holds and has nothing certified: its search takes at least
+    COLLIDING_SLICE per update, a user's longer slice as it is, and the usual slice again once the
+    strip is clear of the obstacle (still uncertified) or its first path is handed over."""
+    sup, started = _supervisor(SearchStatus.FOUND, slices=10, first_after=4)
+    p = StripParams(replan_after=3, replan_slice=0.002)
+    sup.watch(False, EMPTY, p, colliding=True)  # a collision starts the search at once
+    assert len(started) == 1
+    sup.advance(p)
+    sup.watch(False, EMPTY, p, colliding=False)
+    sup.advance(p)
+    sup.watch(False, EMPTY, p, colliding=True)
+    sup.advance(p.replace(replan_slice=0.05))
+    sup.watch(False, EMPTY, p, colliding=True)
+    assert sup.advance(p) is not None  # the fourth slice hands the first path over
+    sup.advance(p)  # shortening it
+    assert started[0].budgets == [COLLIDING_SLICE, 0.002, 0.05, COLLIDING_SLICE, 0.002]
 
 
 def test_a_failed_search_backs_off_before_the_next():
