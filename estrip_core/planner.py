@@ -62,6 +62,14 @@ LAZY = True
 #: of 0.02 rad), and with full steps from there the search never left its root.
 STEP_FLOOR = 0.04
 
+#: Largest joint-space length of one tree extension (Euclidean over q, rad or m). With the lazy
+#: search and the halving above, a long step costs two configuration checks and shrinks where
+#: it fails, so fewer nodes span the clutter: over 32 reaction-bench layouts (two seeds) the
+#: recovery's median went 62 / 50 ms -> 41 / 51 ms with 0.8 (1.0: 41 / 43 ms) and the strips
+#: after it were smaller (56 / 41 -> 50 / 32 configurations); a mobile base's first search in
+#: ``blocked_corridor`` took 13-22 ms with 0.8 as with 0.5, but once 0.1 s with 1.0.
+STEP = 0.8
+
 
 class _Tree:
     """One tree of the search: nodes, each node's parent, the configurations from its parent to
@@ -189,7 +197,7 @@ class RRTConnect:
         goal_chain: np.ndarray | None = None,
         seeds: np.ndarray | None = None,
         locked: np.ndarray | None = None,
-        step: float = 0.5,
+        step: float = STEP,
         base_pad: float = 1.5,
         joint_pad: float = 0.6,
         shortcuts: int = 3,

@@ -789,6 +789,11 @@ class ElasticStrip:
         if cert.valid:
             self._trust = np.minimum(self._trust * TRUST_GROWTH, 1.0)  # a still configuration stays still
             return cert, False
+        if cert.colliding and self._cert is None and not self.certifier.configurations_free(Q, world)[0].all():
+            # A strip never certified (a fresh plan, a route taken as it is) that runs through an
+            # obstacle is a colliding strip, as above: every fallback below starts from it, none
+            # certifies it (4-5 ms of certificates on a 24-configuration strip in clutter).
+            return cert, False
         step = moved.copy()
         base = cert.before_insertions()  # the certificate of ``step`` as it now stands, without insertions
         ok = base.connected

@@ -89,15 +89,16 @@ def test_a_locked_joint_stays_through_a_replan(panda):
     assert strip.locked[[j4, *fingers]].all()
     planned = scene.path[0, [j4, *fingers]]
     world = ObstacleSet.from_obstacles(list(scene.obstacles))
-    for _ in range(20):
+    for _ in range(20):  # the plan runs through the clutter: the fallback may have replanned already
         strip.step(world)
+    before = strip.replans
     assert strip.replan(world)
     for _ in range(4000):
         s = strip.step(world)
         np.testing.assert_array_equal(s.configurations[:, [j4, *fingers]], np.broadcast_to(planned, (s.n_configs, 3)))
-        if strip.replans:
+        if strip.replans > before:
             break
-    assert strip.replans == 1, "the requested plan must be found and adopted"
+    assert strip.replans == before + 1, "the requested plan must be found and adopted"
     for _ in range(50):
         s = strip.step(world)
         np.testing.assert_array_equal(s.configurations[:, [j4, *fingers]], np.broadcast_to(planned, (s.n_configs, 3)))
