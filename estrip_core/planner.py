@@ -62,6 +62,12 @@ LAZY = True
 #: of 0.02 rad), and with full steps from there the search never left its root.
 STEP_FLOOR = 0.04
 
+#: The same floor for a tree's root (the robot's configuration, the goal): it is given, so it
+#: may be arbitrarily close to an obstacle, and every path leaves through it. From a goal whose
+#: hand's hull was 0.05 mm from a sphere (a reaction-bench layout) no motion of STEP_FLOOR
+#: certified: the search ran its whole budget with thousands of nodes, all dead but seven.
+ROOT_STEP_FLOOR = 0.001
+
 #: Largest joint-space length of one tree extension (Euclidean over q, rad or m). With the lazy
 #: search and the halving above, a long step costs two configuration checks and shrinks where
 #: it fails, so fewer nodes span the clutter: over 32 reaction-bench layouts (two seeds) the
@@ -135,9 +141,11 @@ class _Tree:
         return np.concatenate([self.segment[j] for j in line])
 
     def shorten(self, nodes) -> None:
-        """A motion from each of ``nodes`` failed: their next steps are half as long."""
+        """A motion from each of ``nodes`` failed: their next steps are half as long (down to
+        ``STEP_FLOOR``, ``ROOT_STEP_FLOOR`` for the root)."""
         idx = np.unique(np.asarray(nodes, dtype=np.int64))
-        self.scale[idx] = np.maximum(0.5 * self.scale[idx], STEP_FLOOR)
+        floor = np.where(idx == 0, ROOT_STEP_FLOOR, STEP_FLOOR)
+        self.scale[idx] = np.maximum(0.5 * self.scale[idx], floor)
 
     def kill(self, k: int) -> None:
         """Node k's edge failed its certificate: it and its subtree leave the search (a child

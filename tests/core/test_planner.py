@@ -303,6 +303,50 @@ def test_the_configuration_test_answers_as_a_certificate_of_each_configuration(m
     assert seen == {True, False}, "the sample holds free and blocked configurations"
 
 
+def _ball_near_hand(panda, q, clearance):
+    """A ball above the Panda's hand at ``q``, grown until the hand's convex hull (what the
+    certificate sees) is ``clearance`` [m] from it."""
+    judge0 = Judge(panda, [])
+    hand = judge0.model.getFrameId("panda_hand")
+    pin.framesForwardKinematics(judge0.model, judge0.data, q)
+    centre = judge0.data.oMf[hand].translation + np.array([0.0, 0.0, 0.25])
+    certifier = Certifier(panda)
+    lo, hi = 0.05, 0.6
+    for _ in range(50):
+        r = 0.5 * (lo + hi)
+        world = ObstacleSet.from_obstacles([Obstacle(name="ball", shape="sphere", radius=r, position=centre)])
+        lo, hi = (r, hi) if certifier.configurations_free(q[None], world, clearance)[0][0] else (lo, r)
+    return Obstacle(name="ball", shape="sphere", radius=lo, position=centre)
+
+
+@pytest.mark.parametrize("root_floor", ["default", "ordinary"])
+def test_a_lazy_search_reaches_a_goal_a_twentieth_of_a_millimetre_from_a_ball(panda, monkeypatch, root_floor):
+    """A goal whose hand's hull is 0.05 mm from a ball (a reaction-bench layout had one): the goal tree's root steps
+    shrink below the ordinary floor and the search gets out of it; with the ordinary floor for
+    the root too, it does not within the same budget."""
+    from estrip_core import planner as planning
+
+    if root_floor == "ordinary":
+        monkeypatch.setattr(planning, "ROOT_STEP_FLOOR", planning.STEP_FLOOR)
+    goal = panda.q_nominal.copy()
+    ball = _ball_near_hand(panda, goal, 5e-5)
+    judge = Judge(panda, [ball])
+    assert 0.0 < judge.obstacle_distance(goal) < 1e-3
+    world = ObstacleSet.from_obstacles([ball])
+    start = goal - np.array([1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])[: panda.nq]
+    planner, _ = _plan(panda, world, start, goal, budget=6.0, seed=0, lazy=True)
+    if root_floor == "ordinary":
+        assert planner.status == FAILED and planner.trees[1].scale[0] == pytest.approx(planning.STEP_FLOOR)
+        return
+    assert planner.status == FOUND, planner.summary()
+    assert planner.trees[1].scale[0] < planning.STEP_FLOOR, "the goal's steps went below the ordinary floor"
+    path = planner.path
+    cert = Certifier(panda).certify(path, np.linspace(0, 1, len(path)), world, StripParams(insert_rounds=0))
+    assert cert.valid
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.002)) + 1)
+
+
 def test_a_lazy_search_leaves_a_tight_start_in_shorter_steps(panda):
     """A start whose hand is about a millimetre from a ball: no full step out of it certifies
     (the motion must keep the hand inside bubbles of about its clearance), so the steps from the
