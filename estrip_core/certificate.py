@@ -193,8 +193,7 @@ class Certifier:
         ok, level = hulls.connected(i, j, np.maximum(dev[:, :S], dev[:, S:]), margin)
         if not ok.all():
             p, s = np.nonzero(level < 0)
-            d_i = self._exact(kin, hulls, i[p], s)
-            d_j = self._exact(kin, hulls, j[p], s)
+            d_i, d_j = np.split(self._exact(kin, hulls, np.concatenate([i[p], j[p]]), np.concatenate([s, s])), 2)
             turn = np.einsum("ks,ks->k", np.abs(Q[j[p]] - Q[i[p]]), self._turns[s].astype(float))
             L = np.maximum(arc[p, s], arc[p, S + s]) + self.radius[s] * turn
             passed = d_i + d_j - 2.0 * margin > L
