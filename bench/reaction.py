@@ -15,7 +15,11 @@ to frame and stepped until it is certified (at most ``--max-updates`` updates); 
 - the frame-to-frame jump: the largest joint-space distance [rad] between the strips of two
   consecutive frames at the same path parameter (arc length);
 - whether every certified frame is collision-free under an independent coal check of the robot's
-  real collision meshes (dense samples between configurations).
+  real collision meshes (dense samples between configurations);
+- the frames in which the descending sphere hits the robot at its start or its goal (coal, the
+  real meshes): no collision-free path exists there, so they count neither in the reaction nor
+  among the uncertified frames (reported as ``frames_ends_colliding``; the strip is stepped
+  through them all the same, and reported invalid).
 
 OMPL's RRT-Connect (a coal checker on the same meshes, from Python, planning from scratch every
 ``--ompl-every``-th frame) runs beside it on the same frames: its planning time per frame, its
@@ -149,6 +153,7 @@ def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every
     colliding = checked = uncertified = 0
     previous = None
     strip_time = 0.0
+    blocked = 0  # frames whose start or goal collides: no certified strip exists
     for frame in range(frames):
         obstacles = layout.world(frame)
         world = ObstacleSet.from_obstacles(obstacles)
@@ -157,13 +162,18 @@ def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every
         dt = time.perf_counter() - t0
         ins += inserted
         strip_time += dt
+        judge = Judge(robot, obstacles)
+        ends_free = not (judge.collides(layout.start) or judge.collides(layout.goal))
+        sizes.append(state.n_configs)
         if frame == 0:
             recovery = {"updates": k, "ms": round(1e3 * dt, 2), "certified": bool(state.valid)}
-        else:
+        elif ends_free:
             reaction.append(1e3 * dt)
             updates.append(k)
-        sizes.append(state.n_configs)
-        uncertified += not state.valid
+        if ends_free:
+            uncertified += not state.valid
+        else:
+            blocked += 1  # a strip certified here would collide: the check below counts it
         Q = np.asarray(state.configurations)
         if previous is not None and state.valid:
             jumps.append(jump(previous, Q))
@@ -171,12 +181,12 @@ def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every
             previous = Q
             if check_every and frame % check_every == 0:
                 checked += 1
-                colliding += Judge(robot, obstacles).strip_collides(Q, samples=8)
+                colliding += judge.strip_collides(Q, samples=8) or not ends_free
     r = np.asarray(reaction)
     return {
-        "reaction_ms_median": round(float(np.median(r)), 3),
-        "reaction_ms_p90": round(float(np.percentile(r, 90)), 3),
-        "updates_per_frame_mean": round(float(np.mean(updates)), 2),
+        "reaction_ms_median": round(float(np.median(r)), 3) if len(r) else None,
+        "reaction_ms_p90": round(float(np.percentile(r, 90)), 3) if len(r) else None,
+        "updates_per_frame_mean": round(float(np.mean(updates)), 2) if updates else None,
         "configs_mean": round(float(np.mean(sizes)), 1),
         "configs_max": int(np.max(sizes)),
         "insertions_per_s": round(ins / max(strip_time, 1e-9), 1),
@@ -184,6 +194,7 @@ def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every
         "jump_rad_median": round(float(np.median(jumps)), 4) if jumps else None,
         "jump_rad_max": round(float(np.max(jumps)), 4) if jumps else None,
         "frames_uncertified": uncertified,
+        "frames_ends_colliding": blocked,
         "checked": checked,
         "colliding": colliding,
     }
@@ -209,11 +220,14 @@ def run_ompl(robot, layout: Layout, frames: int, every: int, timeout: float = 2.
         bounds.setLow(k, float(robot.lower[d]))
         bounds.setHigh(k, float(robot.upper[d]))
     space.setBounds(bounds)
-    times, jumps, colliding, failed = [], [], 0, 0
+    times, jumps, colliding, failed, blocked = [], [], 0, 0, 0
     previous = None
     for frame in range(1, frames, every):
         obstacles = layout.world(frame)
         judge = Judge(robot, obstacles)
+        if judge.collides(layout.start) or judge.collides(layout.goal):
+            blocked += 1  # no path exists (OMPL would say so at once): not timed, as for the strip
+            continue
         ss = og.SimpleSetup(space)
 
         def full(state) -> np.ndarray:
@@ -245,12 +259,13 @@ def run_ompl(robot, layout: Layout, frames: int, every: int, timeout: float = 2.
         previous = Q
     t = np.asarray(times)
     return {
-        "planning_ms_median": round(float(np.median(t)), 1),
-        "planning_ms_p90": round(float(np.percentile(t, 90)), 1),
+        "planning_ms_median": round(float(np.median(t)), 1) if len(t) else None,
+        "planning_ms_p90": round(float(np.percentile(t, 90)), 1) if len(t) else None,
         "jump_rad_median": round(float(np.median(jumps)), 3) if jumps else None,
         "frames": len(times),
         "failed": failed,
         "colliding": colliding,
+        "frames_ends_colliding": blocked,
     }
 
 

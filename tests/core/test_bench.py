@@ -61,4 +61,30 @@ def test_reaction_benchmark_runs_and_every_checked_frame_is_certified_and_free(t
     est = row["estrip"]
     assert est["recovery"]["certified"] and est["recovery"]["updates"] >= 1
     assert est["frames_uncertified"] == 0 and est["checked"] == 4 and est["colliding"] == 0
+    assert est["frames_ends_colliding"] == 0
     assert est["reaction_ms_median"] > 0 and est["configs_max"] >= 24
+
+
+def test_reaction_benchmark_sets_apart_the_frames_whose_start_collides(panda):
+    """A descending sphere that sits on the robot's hand at its start: no certified strip exists
+    in those frames, so they count neither in the reaction nor among the uncertified frames
+    (the strip is reported invalid there, never certified)."""
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+    import pinocchio as pin
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from bench.reaction import Layout, make_layout, run_estrip
+    from estrip_core import Obstacle
+
+    layout = make_layout(panda, np.random.default_rng(0))
+    data = panda.model.createData()
+    pin.framesForwardKinematics(panda.model, data, layout.start)
+    hand = data.oMf[panda.model.getFrameId("panda_hand")].translation
+    ball = Obstacle(name="falling", shape="sphere", radius=0.2, position=hand)  # 3 frames of 1 cm: still on it
+    est = run_estrip(panda, Layout(layout.start, layout.goal, layout.spheres, ball), 3, 5, 1)
+    assert est["frames_ends_colliding"] == 3
+    assert est["frames_uncertified"] == 0 and est["colliding"] == 0 and est["checked"] == 0
+    assert est["reaction_ms_median"] is None and est["recovery"]["certified"] is False
