@@ -227,7 +227,14 @@ def test_a_file_robot_is_a_choice_in_the_robot_dropdown_by_its_label(app):
             n = len(c.notifications())
             for bad in ("so101 (2)", so101.spec.urdf, "../so101"):
                 c.set_gui("robot", bad)
-                c.wait_for(lambda c, n=n: len(c.notifications()) > n, 5)
+                try:
+                    c.wait_for(lambda c, n=n: len(c.notifications()) > n, 5)
+                except TimeoutError as exc:  # say what the app had, to find out why (seen once on CI)
+                    raise AssertionError(
+                        f"no refusal of {bad!r} within 5 s: file robots {sorted(app.panel._file_robots)}, "
+                        f"dropdown {app.panel.robot.value!r}, build {app.inbox.snapshot().build!r}, "
+                        f"running {app.loop.latest.scene.robot!r}, notifications {c.notifications()[-3:]}"
+                    ) from exc
                 n += 1
                 assert c.notifications()[-1]["title"] == "unknown robot"
                 wait_until(lambda: app.panel.robot.value == "so101", 5)
