@@ -303,33 +303,42 @@ def test_the_configuration_test_answers_as_a_certificate_of_each_configuration(m
     assert seen == {True, False}, "the sample holds free and blocked configurations"
 
 
-def _ball_near_hand(panda, q, clearance):
-    """A ball above the Panda's hand at ``q``, grown until the hand's convex hull (what the
-    certificate sees) is ``clearance`` [m] from it."""
+def _ball_above_hand(panda, q, clear) -> Obstacle:
+    """A ball 25 cm above the Panda's hand at ``q``, its radius grown (bisection) while
+    ``clear(ball)`` holds: as close to the hand as that test allows."""
     judge0 = Judge(panda, [])
-    hand = judge0.model.getFrameId("panda_hand")
     pin.framesForwardKinematics(judge0.model, judge0.data, q)
-    centre = judge0.data.oMf[hand].translation + np.array([0.0, 0.0, 0.25])
-    certifier = Certifier(panda)
+    centre = judge0.data.oMf[judge0.model.getFrameId("panda_hand")].translation + np.array([0.0, 0.0, 0.25])
     lo, hi = 0.05, 0.6
     for _ in range(50):
         r = 0.5 * (lo + hi)
-        world = ObstacleSet.from_obstacles([Obstacle(name="ball", shape="sphere", radius=r, position=centre)])
-        lo, hi = (r, hi) if certifier.configurations_free(q[None], world, clearance)[0][0] else (lo, r)
+        lo, hi = (r, hi) if clear(Obstacle(name="ball", shape="sphere", radius=r, position=centre)) else (lo, r)
     return Obstacle(name="ball", shape="sphere", radius=lo, position=centre)
+
+
+def _assert_certified_and_free(panda, path, world, judge, resolution) -> None:
+    """The path is certified with no insertions, and coal finds no collision every
+    ``resolution`` [rad] along it."""
+    cert = Certifier(panda).certify(path, np.linspace(0, 1, len(path)), world, StripParams(insert_rounds=0))
+    assert cert.valid
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / resolution)) + 1)
 
 
 @pytest.mark.parametrize("root_floor", ["default", "ordinary"])
 def test_a_lazy_search_reaches_a_goal_a_twentieth_of_a_millimetre_from_a_ball(panda, monkeypatch, root_floor):
-    """A goal whose hand's hull is 0.05 mm from a ball (a reaction-bench layout had one): the goal tree's root steps
-    shrink below the ordinary floor and the search gets out of it; with the ordinary floor for
-    the root too, it does not within the same budget."""
+    """A goal whose hand's hull is 0.05 mm from a ball (a reaction-bench layout had one): the
+    goal tree's root steps shrink below the ordinary floor and the search gets out of it; with
+    the ordinary floor for the root too, it does not within the same budget."""
     from estrip_core import planner as planning
 
     if root_floor == "ordinary":
         monkeypatch.setattr(planning, "ROOT_STEP_FLOOR", planning.STEP_FLOOR)
     goal = panda.q_nominal.copy()
-    ball = _ball_near_hand(panda, goal, 5e-5)
+    certifier = Certifier(panda)  # the hull's clearance, what the certificate sees
+    ball = _ball_above_hand(
+        panda, goal, lambda b: certifier.configurations_free(goal[None], ObstacleSet.from_obstacles([b]), 5e-5)[0][0]
+    )
     judge = Judge(panda, [ball])
     assert 0.0 < judge.obstacle_distance(goal) < 1e-3
     world = ObstacleSet.from_obstacles([ball])
@@ -340,11 +349,7 @@ def test_a_lazy_search_reaches_a_goal_a_twentieth_of_a_millimetre_from_a_ball(pa
         return
     assert planner.status == FOUND, planner.summary()
     assert planner.trees[1].scale[0] < planning.STEP_FLOOR, "the goal's steps went below the ordinary floor"
-    path = planner.path
-    cert = Certifier(panda).certify(path, np.linspace(0, 1, len(path)), world, StripParams(insert_rounds=0))
-    assert cert.valid
-    for a, b in zip(path[:-1], path[1:], strict=True):
-        assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.002)) + 1)
+    _assert_certified_and_free(panda, planner.path, world, judge, 0.002)
 
 
 def test_a_lazy_search_leaves_a_tight_start_in_shorter_steps(panda):
@@ -353,17 +358,7 @@ def test_a_lazy_search_leaves_a_tight_start_in_shorter_steps(panda):
     start halve where motions fail and the search gets out; the path is certified and free
     under coal, its first motion shorter than a full step."""
     q0 = panda.q_nominal.copy()
-    judge0 = Judge(panda, [])
-    hand = judge0.model.getFrameId("panda_hand")
-    pin.framesForwardKinematics(judge0.model, judge0.data, q0)
-    centre = judge0.data.oMf[hand].translation + np.array([0.0, 0.0, 0.25])  # above the hand
-    lo, hi = 0.05, 0.6  # the ball's radius: grown until the hand is about 1 mm from it
-    for _ in range(40):
-        r = 0.5 * (lo + hi)
-        ball = Obstacle(name="ball", shape="sphere", radius=r, position=centre)
-        d = Judge(panda, [ball]).obstacle_distance(q0)
-        lo, hi = (r, hi) if d > 0.001 else (lo, r)
-    ball = Obstacle(name="ball", shape="sphere", radius=lo, position=centre)
+    ball = _ball_above_hand(panda, q0, lambda b: Judge(panda, [b]).obstacle_distance(q0) > 0.001)
     judge = Judge(panda, [ball])
     assert 0.0005 < judge.obstacle_distance(q0) < 0.002
     world = ObstacleSet.from_obstacles([ball])
@@ -373,7 +368,4 @@ def test_a_lazy_search_leaves_a_tight_start_in_shorter_steps(panda):
     assert planner.trees[0].scale[0] < 1.0, "the steps from the start were shortened"
     path = planner.path
     assert np.linalg.norm(path[1] - path[0]) < planner.step
-    cert = Certifier(panda).certify(path, np.linspace(0, 1, len(path)), world, StripParams(insert_rounds=0))
-    assert cert.valid
-    for a, b in zip(path[:-1], path[1:], strict=True):
-        assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.005)) + 1)
+    _assert_certified_and_free(panda, path, world, judge, 0.005)
