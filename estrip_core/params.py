@@ -34,8 +34,14 @@ class StripParams:
     """Repulsion gain of the external force [N/m] (§2.5)."""
     d0: float = 0.3
     """Region of influence of obstacles [m] (§2.5)."""
-    d0_self: float = 0.05
-    """Region of influence of the link-link repulsion between the robot's own bodies [m]."""
+    d0_self: float = 0.15
+    """Region of influence of the link-link repulsion between the robot's own bodies [m]
+    (only once a pair comes closer than it is anywhere on the plan). Its force at contact,
+    ``k_r d0_self``, is what holds a body off the robot's own links against an obstacle's
+    repulsion (up to ``k_r d0``): at 0.05 m the obstacles folded a Panda's hand onto its base
+    link, a millimetre away, and the certificate of such a strip needs a configuration every
+    few millimetres (issue 13's clutter family: 84 and 91 configurations on two layouts,
+    38 and 26 at 0.15 m; 0.25 m no better)."""
     k_limit: float = 1.0
     """Gain of the joint-limit potential [N m/rad or N/m]."""
     limit_margin: float = 0.1
