@@ -157,6 +157,9 @@ def _redraw(app, page, field: str, value: bool) -> None:
 
 
 def test_page_shows_robot_and_strip(app, page):
+    # Looked at once the status says the strip is certified, as a person would: on one CI run
+    # under load the shot was taken before the first certified strip was drawn (290 green pixels).
+    page.locator('[data-status="valid"]').wait_for(timeout=30_000)
     full = _shot(page, "full")
     _redraw(app, page, "robot", False)
     no_robot = _shot(page, "no_robot")
