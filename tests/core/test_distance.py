@@ -122,6 +122,55 @@ def test_segments_against_coal():
     assert separated > 3000 and penetrating > 50
 
 
+def _box_signed(o, P):
+    """Signed distance of points P (k, 3) to box ``o``, in closed form here (not the library's)."""
+    q = np.abs((P - o.position) @ wxyz_to_matrix(o.wxyz)) - o.size / 2
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    return np.where(q.max(axis=1) > 0.0, outside, q.max(axis=1))
+
+
+def test_box_segments_are_exact_where_they_miss_and_where_they_pierce():
+    """Segment-box distances (a closed form outside the box, the candidates of the signed minimum
+    where a segment reaches it) against coal where they are apart and against the minimum over
+    dense samples of the segment where they meet, for random, axis-parallel and point segments."""
+    rng = np.random.default_rng(11)
+    boxes = [
+        Obstacle(
+            name=f"b{i}",
+            shape="box",
+            position=rng.uniform(-0.5, 0.5, 3),
+            wxyz=(1.0, 0.0, 0.0, 0.0) if i % 2 else rng.normal(size=4),
+            size=rng.uniform(0.05, 0.8, 3),
+        )
+        for i in range(12)
+    ]
+    world = ObstacleSet.from_obstacles(boxes)
+    A = rng.uniform(-1.2, 1.2, (300, 3))
+    B = A + rng.normal(size=(300, 3)) * 0.5
+    axis = np.arange(100, 200)
+    B[axis] = A[axis] + np.eye(3)[axis % 3] * rng.uniform(-1.0, 1.0, (100, 1))  # along an axis
+    B[200:220] = A[200:220]  # points
+    centre = np.array([o.position for o in boxes])[rng.integers(0, len(boxes), 80)]
+    A[220:], B[220:] = centre + rng.normal(size=(80, 3)) * 0.4, centre - rng.normal(size=(80, 3)) * 0.4  # through one
+    D = segment_distances(A, B, world)
+    s = np.linspace(0.0, 1.0, 4001)
+    apart = met = 0
+    for n in range(len(A)):
+        P = A[n] + s[:, None] * (B[n] - A[n])
+        for m, o in enumerate(boxes):
+            d = D.distance[n, m]
+            sampled = _box_signed(o, P).min()
+            assert d <= sampled + 1e-9  # a minimum over the segment is at most any sample's
+            if d > 1e-6 and np.linalg.norm(B[n] - A[n]) > 1e-9:
+                T, length = _capsule_transform(A[n], B[n])
+                assert _coal_distance(coal.Capsule(1e-9, length), T, o) + 1e-9 == pytest.approx(d, abs=1e-6)
+                apart += 1
+            else:
+                assert sampled - d <= 2e-3 * np.linalg.norm(B[n] - A[n]) + 1e-9
+                met += d <= 0.0
+    assert apart > 2000 and met > 50
+
+
 def test_touching_cases_are_zero():
     rng = np.random.default_rng(4)
     obs = _random_obstacles(rng, 16)
