@@ -10,8 +10,11 @@ the query, and ``closest`` the nearest obstacle surface point.
 
 Segments against spheres and capsules use closed forms; against boxes and cylinders the
 distance along the segment is a convex function of the segment parameter (the signed distance
-to a convex set is convex): for boxes its minimum is found exactly among a few candidate
-parameters, for cylinders by golden-section search.
+to a convex set is convex). Where the segment stays outside, the minimum is the root of the
+slope of the squared distance, which is continuous and non-decreasing: for boxes in closed form
+(that slope is piecewise linear), for cylinders by regula falsi (~7x faster than the
+golden-section search it replaced). Where a segment reaches a box, its minimum is found exactly
+among a few candidate parameters; a cylinder's by golden-section search.
 
 Meshes and point clouds are queried through their bounding volume hierarchies
 (:mod:`estrip_core.bvh`): exact primitive distances, with a relative tolerance that makes every
@@ -52,6 +55,11 @@ from .vec3 import axpy, clip01, dot, row, sub, unit
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section iterations: the bracket shrinks to 0.618**40 ~ 4e-9 of the segment length.
 SEGMENT_ITERATIONS = 40
+#: Outside a cylinder: the bracket of the segment parameter [fraction of the segment] at which
+#: the root of the squared distance's slope is taken (the distance is then within this fraction
+#: of the segment's length of the minimum, as the golden-section bracket), and the most rounds.
+CYLINDER_BRACKET = 1e-9
+CYLINDER_ROUNDS = 60
 #: Relative tolerance of mesh and point-cloud distances (:mod:`estrip_core.bvh`): a bubble
 #: radius is at least 1 / (1 + tol) of the true clearance (6 mm lost at 10 cm), a segment
 #: distance (forces, reported clearance) likewise with its own tolerance.
@@ -309,6 +317,55 @@ def _box_exterior_t(ob, qa, ab):
 
 
 @jit
+def _cylinder_slope(qa, ab, r, hl, t):
+    """Half the derivative of D(t) = |q(t) - P(q(t))|^2, q(t) = qa + t ab, P the projection onto
+    the solid cylinder (radius r, half-length hl, axis z): the squared distance of the segment's
+    point to it (zero inside). D is convex and C^1 (the gradient of a convex set's squared
+    distance is 2 (q - P(q)), continuous), so this is continuous and non-decreasing in t."""
+    x, y, z = qa[0] + t * ab[0], qa[1] + t * ab[1], qa[2] + t * ab[2]
+    rho = math.sqrt(x * x + y * y)
+    s = 1.0 - r / rho if rho > r else 0.0
+    return ab[0] * x * s + ab[1] * y * s + ab[2] * (z - min(max(z, -hl), hl))
+
+
+@jit
+def _cylinder_exterior_t(ob, qa, ab):
+    """Segment parameter of the minimum of D (see :func:`_cylinder_slope`): the root of its
+    non-decreasing derivative by regula falsi with the Illinois rule (superlinear; the bracket
+    shrinks from both sides), to a bracket of ``CYLINDER_BRACKET`` of the segment or a zero
+    slope, -1.0 when ``CYLINDER_ROUNDS`` do not get there. The minimum of the signed distance
+    wherever the segment stays outside the cylinder; where it reaches the cylinder, D's minimum
+    is 0 and says nothing of how deep the segment goes."""
+    r, hl = ob[_RADIUS], ob[_HALF_LENGTH]
+    g_lo, g_hi = _cylinder_slope(qa, ab, r, hl, 0.0), _cylinder_slope(qa, ab, r, hl, 1.0)
+    if g_lo >= 0.0:
+        return 0.0
+    if g_hi <= 0.0:
+        return 1.0
+    lo, hi, side = 0.0, 1.0, 0
+    for _ in range(CYLINDER_ROUNDS):
+        t = lo - g_lo * (hi - lo) / (g_hi - g_lo)
+        if not lo < t < hi:  # rounding at a bracket of a few ulps: t is the root to that width
+            t = 0.5 * (lo + hi)
+        g = _cylinder_slope(qa, ab, r, hl, t)
+        if g == 0.0:
+            return t
+        if g < 0.0:
+            lo, g_lo = t, g
+            if side < 0:  # the same end moved twice: halve the other's slope (Illinois)
+                g_hi *= 0.5
+            side = -1
+        else:
+            hi, g_hi = t, g
+            if side > 0:
+                g_lo *= 0.5
+            side = 1
+        if hi - lo <= CYLINDER_BRACKET:
+            return 0.5 * (lo + hi)
+    return -1.0
+
+
+@jit
 def _golden_segment_t(ob, qa, ab, iterations):
     """Segment parameter of the minimum signed distance by golden-section search.
 
@@ -354,6 +411,11 @@ def _segment_t(ob, qa, ab, iterations):
         if _sdf(ob, axpy(t, ab, qa)) > 0.0:
             return t
         return _box_segment_t(ob, qa, ab)
+    # cylinder: outside it, the root of the slope; where the segment reaches it (or the root
+    # is not found), the golden-section search for the signed minimum
+    t = _cylinder_exterior_t(ob, qa, ab)
+    if t >= 0.0 and _sdf(ob, axpy(t, ab, qa)) > 0.0:
+        return t
     return _golden_segment_t(ob, qa, ab, iterations)
 
 

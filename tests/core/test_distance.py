@@ -129,41 +129,58 @@ def _box_signed(o, P):
     return np.where(q.max(axis=1) > 0.0, outside, q.max(axis=1))
 
 
-def test_box_segments_are_exact_where_they_miss_and_where_they_pierce():
-    """Segment-box distances (a closed form outside the box, the candidates of the signed minimum
-    where a segment reaches it) against coal where they are apart and against the minimum over
-    dense samples of the segment where they meet, for random, axis-parallel and point segments."""
+def _cylinder_signed(o, P):
+    """Signed distance of points P (k, 3) to cylinder ``o``, in closed form here (not the library's)."""
+    q = (P - o.position) @ wxyz_to_matrix(o.wxyz)
+    e = np.stack([np.hypot(q[:, 0], q[:, 1]) - o.radius, np.abs(q[:, 2]) - o.length / 2], axis=1)
+    outside = np.linalg.norm(np.maximum(e, 0.0), axis=1)
+    return np.where(e.max(axis=1) > 0.0, outside, e.max(axis=1))
+
+
+def _box_or_cylinder(shape, i, rng):
+    aligned = i % 2 == 1  # every other one axis-aligned, for segments along its axes
+    return Obstacle(
+        name=f"{shape}{i}",
+        shape=shape,
+        position=rng.uniform(-0.5, 0.5, 3),
+        wxyz=(1.0, 0.0, 0.0, 0.0) if aligned else rng.normal(size=4),
+        size=rng.uniform(0.05, 0.8, 3),
+        radius=float(rng.uniform(0.03, 0.4)),
+        length=float(rng.uniform(0.05, 0.8)),
+    )
+
+
+# coal's GJK stops within ~1e-6 m on a cylinder's curved support (the golden-section search
+# this replaced agreed with the root to 1e-15 and differed from coal as much).
+@pytest.mark.parametrize("shape, signed, coal_tol", [("box", _box_signed, 1e-6), ("cylinder", _cylinder_signed, 1e-5)])
+def test_segments_are_exact_where_they_miss_and_where_they_pierce(shape, signed, coal_tol):
+    """Segment-box and segment-cylinder distances (outside the obstacle the root of the squared
+    distance's slope, where a segment reaches it the signed minimum) against coal where they are
+    apart and against the minimum over dense samples of the segment where they meet, for random,
+    axis-parallel (for a cylinder: along its axis, where the distance is constant) and point
+    segments, and segments through the obstacle."""
     rng = np.random.default_rng(11)
-    boxes = [
-        Obstacle(
-            name=f"b{i}",
-            shape="box",
-            position=rng.uniform(-0.5, 0.5, 3),
-            wxyz=(1.0, 0.0, 0.0, 0.0) if i % 2 else rng.normal(size=4),
-            size=rng.uniform(0.05, 0.8, 3),
-        )
-        for i in range(12)
-    ]
-    world = ObstacleSet.from_obstacles(boxes)
+    obstacles = [_box_or_cylinder(shape, i, rng) for i in range(12)]
+    world = ObstacleSet.from_obstacles(obstacles)
     A = rng.uniform(-1.2, 1.2, (300, 3))
     B = A + rng.normal(size=(300, 3)) * 0.5
     axis = np.arange(100, 200)
     B[axis] = A[axis] + np.eye(3)[axis % 3] * rng.uniform(-1.0, 1.0, (100, 1))  # along an axis
     B[200:220] = A[200:220]  # points
-    centre = np.array([o.position for o in boxes])[rng.integers(0, len(boxes), 80)]
+    centre = np.array([o.position for o in obstacles])[rng.integers(0, len(obstacles), 80)]
     A[220:], B[220:] = centre + rng.normal(size=(80, 3)) * 0.4, centre - rng.normal(size=(80, 3)) * 0.4  # through one
     D = segment_distances(A, B, world)
     s = np.linspace(0.0, 1.0, 4001)
     apart = met = 0
     for n in range(len(A)):
         P = A[n] + s[:, None] * (B[n] - A[n])
-        for m, o in enumerate(boxes):
+        for m, o in enumerate(obstacles):
             d = D.distance[n, m]
-            sampled = _box_signed(o, P).min()
+            sampled = signed(o, P).min()
             assert d <= sampled + 1e-9  # a minimum over the segment is at most any sample's
             if d > 1e-6 and np.linalg.norm(B[n] - A[n]) > 1e-9:
                 T, length = _capsule_transform(A[n], B[n])
-                assert _coal_distance(coal.Capsule(1e-9, length), T, o) + 1e-9 == pytest.approx(d, abs=1e-6)
+                assert _coal_distance(coal.Capsule(1e-9, length), T, o) + 1e-9 == pytest.approx(d, abs=coal_tol)
                 apart += 1
             else:
                 assert sampled - d <= 2e-3 * np.linalg.norm(B[n] - A[n]) + 1e-9
