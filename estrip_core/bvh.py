@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .closest import closest_on_triangle, segment_triangle
+from .closest import closest_on_triangle, segment_box_distance, segment_triangle
 from .jit import jit
 from .vec3 import axpy, clip01, dot, sub
 
@@ -101,26 +101,21 @@ def _box_distance(nodes, n, q):
     return math.sqrt(s)
 
 
+#: Subtracted from a node box's distance to a segment [m]: the closest point is found in closed
+#: form, and its rounding may only make the bound lower, never higher.
+BOX_ROUNDING = 1e-12
+
+
 @jit
 def _box_segment_bound(nodes, n, qa, qb):
-    """A lower bound on the distance of the segment [qa, qb] to the box of node row n: the larger
-    of the distance between the segment's box and the node's, and the distance of the segment to
-    the node's centre less its half diagonal."""
-    s = 0.0
-    for x in range(3):
-        e = max(nodes[n, x] - max(qa[x], qb[x]), min(qa[x], qb[x]) - nodes[n, 3 + x], 0.0)
-        s += e * e
-    c = (
-        0.5 * (nodes[n, 0] + nodes[n, 3]),
-        0.5 * (nodes[n, 1] + nodes[n, 4]),
-        0.5 * (nodes[n, 2] + nodes[n, 5]),
-    )
-    h = (nodes[n, 3] - nodes[n, 0], nodes[n, 4] - nodes[n, 1], nodes[n, 5] - nodes[n, 2])
-    ab = sub(qb, qa)
-    L2 = dot(ab, ab)
-    t = clip01(dot(sub(c, qa), ab) / L2) if L2 > 1e-18 else 0.0
-    v = sub(axpy(t, ab, qa), c)
-    return max(math.sqrt(s), math.sqrt(dot(v, v)) - 0.5 * math.sqrt(dot(h, h)))
+    """A lower bound on the distance of the segment [qa, qb] to the box of node row n: the exact
+    segment-box distance (:func:`closest.segment_box_distance`, 0 where they meet) less
+    ``BOX_ROUNDING``. Exact rather than the bound of the two boxes': a segment passing a box
+    diagonally is often far nearer the segment's box than the box itself, and every node opened
+    in vain costs two more box tests, or a leaf's segment-triangle tests."""
+    lo = (nodes[n, 0], nodes[n, 1], nodes[n, 2])
+    hi = (nodes[n, 3], nodes[n, 4], nodes[n, 5])
+    return segment_box_distance(qa, qb, lo, hi) - BOX_ROUNDING
 
 
 @jit

@@ -1,7 +1,8 @@
 """Closest points of pairs of primitives, on 3-tuples, for the compiled kernels.
 
-Segment-segment (Ericson, Real-Time Collision Detection, 5.1.9), point-triangle (5.1.5) and
-segment-triangle. Degenerate inputs (a point for a segment, a zero-area triangle) are handled.
+Segment-segment (Ericson, Real-Time Collision Detection, 5.1.9), point-triangle (5.1.5),
+segment-triangle and segment-box (outside the box). Degenerate inputs (a point for a segment, a
+zero-area triangle) are handled.
 """
 
 from __future__ import annotations
@@ -136,3 +137,57 @@ def segment_triangle(p, q, a, b, c):
         if dist < best:
             best, best_t, best_x = dist, s, x
     return best, best_t, best_x
+
+
+@jit
+def box_slope(qa, ab, h, t):
+    """Half the derivative of D(t) = |q(t) - clamp(q(t), -h, h)|^2, q(t) = qa + t ab: the squared
+    distance of the segment's point to the box [-h, h] (zero inside). D is convex and C^1, and
+    its derivative is linear between the parameters where q(t) crosses a face plane."""
+    g = 0.0
+    for i in range(3):
+        q = qa[i] + t * ab[i]
+        g += ab[i] * (q - min(max(q, -h[i]), h[i]))
+    return g
+
+
+@jit
+def segment_box_t(qa, ab, h):
+    """Segment parameter of the minimum of D (see :func:`box_slope`), exactly, from at most
+    eight slopes: the root of the non-decreasing, piecewise linear D' lies between the last
+    face-plane crossing where D' <= 0 and the first where it is > 0, where D' is linear. The
+    closest point to the box wherever the segment stays outside it; where it reaches the box,
+    D's minimum is 0 and says nothing of how deep the segment goes."""
+    g_lo, g_hi = box_slope(qa, ab, h, 0.0), box_slope(qa, ab, h, 1.0)
+    if g_lo >= 0.0:
+        return 0.0
+    if g_hi <= 0.0:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for i in range(3):
+        if abs(ab[i]) <= 1e-15:
+            continue
+        for side in (-1.0, 1.0):
+            b = (side * h[i] - qa[i]) / ab[i]
+            if lo < b < hi:
+                g = box_slope(qa, ab, h, b)
+                if g <= 0.0:
+                    lo, g_lo = b, g
+                else:
+                    hi, g_hi = b, g
+    return lo - g_lo * (hi - lo) / (g_hi - g_lo)
+
+
+@jit
+def segment_box_distance(qa, qb, lo, hi):
+    """Distance of the segment [qa, qb] to the axis-aligned box [lo, hi] (0 where they meet)."""
+    h = (0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1]), 0.5 * (hi[2] - lo[2]))
+    pa = (qa[0] - 0.5 * (lo[0] + hi[0]), qa[1] - 0.5 * (lo[1] + hi[1]), qa[2] - 0.5 * (lo[2] + hi[2]))
+    ab = sub(qb, qa)
+    t = segment_box_t(pa, ab, h)
+    s = 0.0
+    for i in range(3):
+        q = pa[i] + t * ab[i]
+        e = q - min(max(q, -h[i]), h[i])
+        s += e * e
+    return math.sqrt(s)

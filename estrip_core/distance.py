@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bvh import point_bound, segment_bound
-from .closest import segment_segment
+from .closest import segment_box_t, segment_segment
 from .jit import jit
 from .obstacles import (
     _BOUND,
@@ -277,46 +277,6 @@ def _box_segment_t(ob, qa, ab):
 
 
 @jit
-def _box_slope(qa, ab, h, t):
-    """Half the derivative of D(t) = |q(t) - clamp(q(t), -h, h)|^2, q(t) = qa + t ab: the squared
-    distance of the segment's point to the box [-h, h] (zero inside). D is convex and C^1, and
-    its derivative is linear between the parameters where q(t) crosses a face plane."""
-    g = 0.0
-    for i in range(3):
-        q = qa[i] + t * ab[i]
-        g += ab[i] * (q - min(max(q, -h[i]), h[i]))
-    return g
-
-
-@jit
-def _box_exterior_t(ob, qa, ab):
-    """Segment parameter of the minimum of D (see :func:`_box_slope`), exactly, from at most
-    eight slopes: the root of the non-decreasing, piecewise linear D' lies between the last
-    face-plane crossing where D' <= 0 and the first where it is > 0, where D' is linear. The
-    minimum of the signed distance wherever the segment stays outside the box (D > 0 there);
-    where it reaches the box, D's minimum is 0 and says nothing of how deep the segment goes."""
-    h = (ob[_HALF], ob[_HALF + 1], ob[_HALF + 2])
-    g_lo, g_hi = _box_slope(qa, ab, h, 0.0), _box_slope(qa, ab, h, 1.0)
-    if g_lo >= 0.0:
-        return 0.0
-    if g_hi <= 0.0:
-        return 1.0
-    lo, hi = 0.0, 1.0
-    for i in range(3):
-        if abs(ab[i]) <= 1e-15:
-            continue
-        for side in (-1.0, 1.0):
-            b = (side * h[i] - qa[i]) / ab[i]
-            if lo < b < hi:
-                g = _box_slope(qa, ab, h, b)
-                if g <= 0.0:
-                    lo, g_lo = b, g
-                else:
-                    hi, g_hi = b, g
-    return lo - g_lo * (hi - lo) / (g_hi - g_lo)
-
-
-@jit
 def _cylinder_slope(qa, ab, r, hl, t):
     """Half the derivative of D(t) = |q(t) - P(q(t))|^2, q(t) = qa + t ab, P the projection onto
     the solid cylinder (radius r, half-length hl, axis z): the squared distance of the segment's
@@ -407,7 +367,7 @@ def _segment_t(ob, qa, ab, iterations):
     if kind == BOX:
         # Outside the box (nearly always), the closed form; where the segment reaches it, the
         # candidates of the exact signed minimum (about six times the work).
-        t = _box_exterior_t(ob, qa, ab)
+        t = segment_box_t(qa, ab, (ob[_HALF], ob[_HALF + 1], ob[_HALF + 2]))
         if _sdf(ob, axpy(t, ab, qa)) > 0.0:
             return t
         return _box_segment_t(ob, qa, ab)

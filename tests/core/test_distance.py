@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from estrip_core import Obstacle, ObstacleSet
+from estrip_core.closest import segment_box_distance
 from estrip_core.distance import point_clearance, point_distances, segment_distances, segment_segment_params
 from estrip_core.obstacles import SHAPES, wxyz_to_matrix
 
@@ -285,3 +286,28 @@ def test_nan_obstacles_give_nan_never_a_large_distance():
         assert np.isnan(point_clearance(P, bad)).all(), (shape, field)
         seg = segment_distances(P, P + 0.1, bad)  # (beyond a cutoff, the bounding sphere's bound
         assert np.isnan(seg.distance[:, 1]).all(), (shape, field)  # ignores a NaN rotation, soundly)
+
+
+def test_segment_box_distance_of_a_hierarchy_node_is_the_exact_distance():
+    """The bound a mesh hierarchy prunes segments with: the exact distance of a segment to an
+    axis-aligned box [lo, hi] (0 where they meet), against coal and dense samples."""
+    rng = np.random.default_rng(12)
+    met = 0
+    for _ in range(400):
+        lo = rng.uniform(-0.5, 0.5, 3)
+        hi = lo + rng.uniform(0.01, 0.6, 3)
+        a = rng.uniform(-1.0, 1.0, 3)
+        # most segments anywhere, some through the box's centre (they meet it)
+        b = a + rng.normal(size=3) * 0.5 if rng.random() < 0.8 else (lo + hi) - a
+        d = segment_box_distance(tuple(a), tuple(b), tuple(lo), tuple(hi))
+        P = a + np.linspace(0.0, 1.0, 4001)[:, None] * (b - a)
+        sampled = np.linalg.norm(P - np.clip(P, lo, hi), axis=1).min()
+        assert d <= sampled + 1e-12
+        assert sampled - d <= 2e-3 * np.linalg.norm(b - a) + 1e-12
+        if d > 1e-6:
+            box = Obstacle(name="node", shape="box", size=hi - lo, position=(lo + hi) / 2)
+            T, length = _capsule_transform(a, b)
+            assert _coal_distance(coal.Capsule(1e-9, length), T, box) + 1e-9 == pytest.approx(d, abs=1e-6)
+        else:
+            met += 1
+    assert met > 20
