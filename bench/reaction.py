@@ -1,6 +1,6 @@
 """Reaction in clutter: how fast the strip answers a moving obstacle when obstacles sit on the path.
 
-    python bench/reaction.py [--layouts 3] [--frames 200] [--ompl-every 10] [--json OUT]
+    python bench/reaction.py [--layouts 3] [--frames 200] [--ompl-every 10] [--swept-hulls] [--json OUT]
 
 The problem family (issue 13): a fixed Panda between a start and a goal 2 rad apart in joint
 space, eight spheres of 5-15 cm radius of which two sit on the straight joint-space path, and one
@@ -20,6 +20,9 @@ to frame and stepped until it is certified (at most ``--max-updates`` updates); 
   real meshes): no collision-free path exists there, so they count neither in the reaction nor
   among the uncertified frames (reported as ``frames_ends_colliding``; the strip is stepped
   through them all the same, and reported invalid).
+
+``--swept-hulls`` makes the strips certify with the swept hulls of ``estrip_core.swept`` (opt-in,
+see the README: far fewer configurations near obstacles).
 
 OMPL's RRT-Connect (a coal checker on the same meshes, from Python, planning from scratch every
 ``--ompl-every``-th frame) runs beside it on the same frames: its planning time per frame, its
@@ -140,14 +143,17 @@ def _until_certified(strip: ElasticStrip, world: ObstacleSet, max_updates: int):
             return state, k, inserted
 
 
-def run_estrip(robot, layout: Layout, frames: int, max_updates: int, check_every: int) -> dict:
+def run_estrip(
+    robot, layout: Layout, frames: int, max_updates: int, check_every: int, swept_hulls: bool = False
+) -> dict:
     params = StripParams(min_configs=24)
     path = np.stack([layout.start, layout.goal])
     # Warm-up, as `estrip bench` does: a throwaway strip recovers once in its own copy of the
     # first world, so that the compiled kernels are loaded (tens of milliseconds each on first
     # call) before the timed recovery, which otherwise measured the loading too.
-    _until_certified(ElasticStrip(robot, path, 24, params), ObstacleSet.from_obstacles(layout.world(0)), max_updates)
-    strip = ElasticStrip(robot, path, 24, params)
+    warm = ElasticStrip(robot, path, 24, params, swept_hulls=swept_hulls)
+    _until_certified(warm, ObstacleSet.from_obstacles(layout.world(0)), max_updates)
+    strip = ElasticStrip(robot, path, 24, params, swept_hulls=swept_hulls)
     reaction, updates, sizes, jumps, ins = [], [], [], [], 0
     recovery = None
     colliding = checked = uncertified = 0
@@ -277,6 +283,7 @@ def main() -> None:
     ap.add_argument("--check-every", type=int, default=10, help="judge every k-th certified frame")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ompl-every", type=int, default=10, help="OMPL plans every k-th frame (0: not at all)")
+    ap.add_argument("--swept-hulls", action="store_true", help="the strip certifies with swept hulls (opt-in)")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args()
     robot = load_robot(ROBOT)
@@ -289,7 +296,10 @@ def main() -> None:
     rows = []
     for k in range(args.layouts):
         layout = make_layout(robot, rng)
-        row = {"layout": k, "estrip": run_estrip(robot, layout, args.frames, args.max_updates, args.check_every)}
+        row = {
+            "layout": k,
+            "estrip": run_estrip(robot, layout, args.frames, args.max_updates, args.check_every, args.swept_hulls),
+        }
         if args.ompl_every:
             row["ompl"] = run_ompl(robot, layout, args.frames, args.ompl_every)
         print(json.dumps(row), flush=True)

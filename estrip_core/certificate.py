@@ -28,6 +28,7 @@ from .params import StripParams
 from .robot import Robot
 from .selfcollision import Anchors, SelfCollision, SelfDistances
 from .spines import world_ends
+from .swept import SweptClearance
 
 #: Configurations the certifier's kinematics compute in one chunk at least (a larger batch, a
 #: long candidate or planner path, is computed in chunks: the ``Data`` never grow). Each
@@ -116,9 +117,12 @@ class Certifier:
     Args:
         robot: the robot.
         capacity: configurations its kinematics hold without growing.
+        swept: whether the swept hulls (:mod:`estrip_core.swept`) certify motions the first-order
+            test refuses, unless a call says otherwise (:meth:`certify`).
     """
 
-    def __init__(self, robot: Robot, capacity: int = 64):
+    def __init__(self, robot: Robot, capacity: int = 64, swept: bool = False):
+        self.use_swept = bool(swept)
         sp = robot.spines
         self.robot = robot
         # Room for what a planner's batch or a candidate asks at once, made now rather than
@@ -129,6 +133,7 @@ class Certifier:
         self.motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.self_collision = SelfCollision(robot)
         self.exact = ExactClearance(robot, self.self_collision.hull_model)
+        self.swept = SweptClearance(robot, self.self_collision.hull_model)
         # Revolute joints (velocity index) moving each body: their rates bound its angular speed.
         revolute = np.array([kind == "revolute" for kind in joint_kinds(robot.model)])
         self._turns = (support_matrix(robot.model)[sp.joint] > 0) & revolute[None, :]  # (S, nv)
@@ -181,10 +186,12 @@ class Certifier:
         i: np.ndarray,
         j: np.ndarray,
         margin: float = 0.0,
+        swept: bool | None = None,
     ) -> np.ndarray:
         """Connectedness of the motions Q[i] -> Q[j] (hulls and self-collision), shape (P,).
 
-        A spine whose bubbles do not certify the motion gets the exact test of
+        A spine whose bubbles do not certify the motion gets the swept hull of
+        :mod:`estrip_core.swept` (where ``swept``, by default the certifier's), then the first-order test of
         :mod:`estrip_core.exact`, ``d_i + d_j - 2 margin > L``, with the body's exact clearances.
         """
         A, B = hulls.A, hulls.B
@@ -193,10 +200,24 @@ class Certifier:
         ok, level = hulls.connected(i, j, np.maximum(dev[:, :S], dev[:, S:]), margin)
         if not ok.all():
             p, s = np.nonzero(level < 0)
-            d_i, d_j = np.split(self._exact(kin, hulls, np.concatenate([i[p], j[p]]), np.concatenate([s, s])), 2)
             turn = np.einsum("ks,ks->k", np.abs(Q[j[p]] - Q[i[p]]), self._turns[s].astype(float))
             L = np.maximum(arc[p, s], arc[p, S + s]) + self.radius[s] * turn
-            passed = d_i + d_j - 2.0 * margin > L
+            # The swept hull first (second order: a body sliding past an obstacle, the usual
+            # case near one; :mod:`estrip_core.swept`), then the first-order test with the
+            # bodies' exact clearances (a turn the deviation bound overestimates).
+            passed = np.zeros(len(p), dtype=bool)
+            if self.use_swept if swept is None else swept:
+                clear = self.swept.motion_clearance(
+                    Q, kin.joint_pos, kin.joint_rot, A, B, i[p], j[p], s, L, hulls.obstacles, margin
+                )
+                passed = clear > margin
+            rest = np.flatnonzero(~passed)
+            if len(rest):
+                pr, sr = p[rest], s[rest]
+                d_i, d_j = np.split(
+                    self._exact(kin, hulls, np.concatenate([i[pr], j[pr]]), np.concatenate([sr, sr])), 2
+                )
+                passed[rest] = d_i + d_j - 2.0 * margin > L[rest]
             level[p[passed], s[passed]] = hulls.max_level + 1  # certified by the exact distances
             ok = np.all(level >= 0, axis=1)
         # Self-collision only where the obstacles let the motion pass: its bounds may need coal
@@ -256,6 +277,7 @@ class Certifier:
         anchors: Anchors | None = None,
         edges: np.ndarray | None = None,
         margin: float = 0.0,
+        swept: bool | None = None,
     ) -> Certificate:
         """Hulls and connectivity of ``Q`` in ``world``, inserting midpoints where hulls are
         disconnected (``params.insert_rounds`` rounds, up to ``params.max_configs``).
@@ -271,7 +293,10 @@ class Certifier:
                 The others (between independent motions laid end to end, as a planner checks
                 many edges at once) are reported connected and never split.
             margin: extra clearance [m] every certified motion keeps.
+            swept: whether the swept hulls may certify a motion (:meth:`_pairs`); None: as
+                the certifier was made.
         """
+        swept = self.use_swept if swept is None else swept
         Q = np.asarray(Q, dtype=float)
         kin = self.kin.compute(Q, jacobians=True)  # Jacobians too: the strip's evaluation reuses them
         A, B = self.spine_ends(kin)
@@ -281,7 +306,7 @@ class Certifier:
         i = np.flatnonzero(is_edge)
         connected = np.ones(len(Q) - 1, dtype=bool)
         rows = _Rows(Q, u, kin)
-        connected[i] = self._pairs(rows.Q, rows.kin, hulls, self_d, i, i + 1, margin)
+        connected[i] = self._pairs(rows.Q, rows.kin, hulls, self_d, i, i + 1, margin, swept)
         first = connected.copy()
         # Midpoints are appended (physical rows in the order they came); ``seq`` is the strip's
         # order of the rows, so a round copies nothing that is already there.
@@ -329,7 +354,7 @@ class Certifier:
             connected = np.insert(connected, bad + 1, False)
             is_edge = np.insert(is_edge, bad + 1, True)
             check = np.concatenate([split, split + 1])
-            connected[check] = self._pairs(rows.Q, rows.kin, hulls, self_d, seq[check], seq[check + 1], margin)
+            connected[check] = self._pairs(rows.Q, rows.kin, hulls, self_d, seq[check], seq[check + 1], margin, swept)
             inserted += len(bad)
         if inserted == 0:
             return Certificate(Q, u, kin, A, B, hulls, connected, 0, self_d, is_edge, first, colliding)

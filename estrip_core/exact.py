@@ -20,6 +20,9 @@ L comes from the spine ends' bounds (:class:`~estrip_core.kinematics.MotionBound
 the speed over the whole motion): a point of the body is within r of a point of its spine, whose
 speed is at most the larger of the ends' (speed is affine along a rigid segment), plus r times
 the body's angular speed, at most the sum of its revolute joints' rates.
+
+That motion test is first order (the clearance may fall by the whole path length); where it
+refuses, the swept hull of :mod:`estrip_core.swept` (second order in the step) is tried.
 """
 
 from __future__ import annotations

@@ -204,18 +204,27 @@ def _closest_tetrahedron(S, T):
 
 
 @jit
-def body_obstacle_lower_bound(V, first, last, R, t, ob, tol):
-    """A lower bound [m] on the distance between the convex hull of V[first:last] (body frame,
-    placed by R, t) and obstacle ``ob`` (a packed row tuple; sphere, box, capsule or cylinder):
-    the best separating-plane bound of GJK's iterations, within ``tol`` of the distance when
-    they converge; 0 when the two touch or overlap."""
+def _swept_support(V, first, last, R1, t1, R2, t2, two, d):
+    """The support point along d of the body placed by (R1, t1), or, when ``two``, of the
+    convex hull of the body at both placements (the farther of the two support points)."""
+    a = _body_support(V, first, last, R1, t1, d)
+    if not two:
+        return a
+    b = _body_support(V, first, last, R2, t2, d)
+    return b if dot(b, d) > dot(a, d) else a
+
+
+@jit
+def _lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol):
+    """GJK between the body (at one placement, or the hull of two: see :func:`_swept_support`)
+    and obstacle ``ob``: the best separating-plane lower bound of its iterations."""
     S = np.empty((4, 3))
     T = np.empty((6, 3))
     c = (ob[0], ob[1], ob[2])
-    d0 = sub(t, c)
+    d0 = sub(t1, c) if not two else sub(_scale(0.5, _add(t1, t2)), c)
     if dot(d0, d0) < 1e-24:
         d0 = (1.0, 0.0, 0.0)
-    w = sub(_body_support(V, first, last, R, t, _scale(-1.0, d0)), _obstacle_support(ob, d0))
+    w = sub(_swept_support(V, first, last, R1, t1, R2, t2, two, _scale(-1.0, d0)), _obstacle_support(ob, d0))
     for x in range(3):
         S[0, x] = w[x]
     n = 1
@@ -226,7 +235,7 @@ def body_obstacle_lower_bound(V, first, last, R, t, ob, tol):
         if vn < 1e-12:
             return 0.0
         minus = _scale(-1.0, v)
-        w = sub(_body_support(V, first, last, R, t, minus), _obstacle_support(ob, v))
+        w = sub(_swept_support(V, first, last, R1, t1, R2, t2, two, minus), _obstacle_support(ob, v))
         bound = dot(v, w) / vn
         if bound > lower:
             lower = bound
@@ -244,3 +253,20 @@ def body_obstacle_lower_bound(V, first, last, R, t, ob, tol):
             if n == 4:
                 return 0.0
     return lower
+
+
+@jit
+def body_obstacle_lower_bound(V, first, last, R, t, ob, tol):
+    """A lower bound [m] on the distance between the convex hull of V[first:last] (body frame,
+    placed by R, t) and obstacle ``ob`` (a packed row tuple; sphere, box, capsule or cylinder):
+    the best separating-plane bound of GJK's iterations, within ``tol`` of the distance when
+    they converge; 0 when the two touch or overlap."""
+    return _lower_bound(V, first, last, R, t, R, t, False, ob, tol)
+
+
+@jit
+def swept_obstacle_lower_bound(V, first, last, R1, t1, R2, t2, ob, tol):
+    """As :func:`body_obstacle_lower_bound`, for the convex hull of the body's hull vertices at
+    two placements (R1, t1) and (R2, t2): the hull every chord between a vertex's two positions
+    lies in (:mod:`estrip_core.swept`)."""
+    return _lower_bound(V, first, last, R1, t1, R2, t2, True, ob, tol)

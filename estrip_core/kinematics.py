@@ -113,6 +113,25 @@ def motion_bound_coefficients(robot: Robot, joint: np.ndarray, local: np.ndarray
     return C
 
 
+def body_reach(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """How far any point of each spine's body can be from each joint, and which joints move it.
+
+    Returns:
+        (reach (S, nv) [m], revolute (nv,) bool): ``reach[s, v]`` is 0 where joint v does not
+        move body s, 1 for a prismatic joint (unit speed), and for a revolute one a bound on
+        ``|p - o_v|`` for every point p of the body in every configuration: the larger of the
+        spine ends' chain lengths (:func:`motion_bound_coefficients`; the distance to o_v is
+        convex along the spine) plus the radius (every point is within r of the spine).
+    """
+    sp = robot.spines
+    C_a = motion_bound_coefficients(robot, sp.joint, sp.a)
+    C_b = motion_bound_coefficients(robot, sp.joint, sp.b)
+    revolute = np.array([kind == "revolute" for kind in joint_kinds(robot.model)], dtype=bool)
+    moved = support_matrix(robot.model)[sp.joint] > 0  # (S, nv): joint v moves body s
+    reach = np.where(moved, np.where(revolute[None, :], np.maximum(C_a, C_b) + sp.radius[:, None], 1.0), 0.0)
+    return reach, revolute
+
+
 def root_prismatic(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """Velocity indices and world axes (3, m) of the prismatic joints with no revolute ancestor.
 

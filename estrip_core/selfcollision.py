@@ -32,7 +32,7 @@ import pinocchio as pin
 from .distance import segment_segment
 from .hulls import grown
 from .jit import jit
-from .kinematics import MotionBound, joint_kinds, motion_bound_coefficients, support_matrix
+from .kinematics import MotionBound, body_reach
 from .robot import Robot
 from .vec3 import at
 
@@ -145,14 +145,7 @@ class SelfCollision:
         self._geom_data: pin.GeometryData | None = None  # placed for one configuration at a time
         # Relative-motion coefficients of each body of each pair, shape (P, nv) each: the
         # bound for any point of the capsule (ends' bound plus the radius for revolute joints).
-        C_a = motion_bound_coefficients(robot, sp.joint, sp.a)
-        C_b = motion_bound_coefficients(robot, sp.joint, sp.b)
-        # Any point of a body lies within r of its spine, so for a revolute joint moving the body
-        # it is at most max(|a|, |b|) + r farther from the joint than the chain to the ends.
-        prismatic = np.array([kind == "prismatic" for kind in joint_kinds(model)])  # by velocity index
-        moved = support_matrix(model)[sp.joint] > 0  # (S, nv): joint v moves body s
-        revolute_bound = np.maximum(C_a, C_b) + sp.radius[:, None]
-        C_body = np.where(moved, np.where(prismatic[None, :], 1.0, revolute_bound), 0.0)
+        C_body, revolute = body_reach(robot)  # by velocity index
         rel = np.zeros((self.count, model.nv))
         for k, (a, b) in enumerate(pairs):
             ja, jb = int(sp.joint[a]), int(sp.joint[b])
@@ -175,7 +168,7 @@ class SelfCollision:
                 for j in joints - {0}:
                     own[k, side, model.joints[j].idx_v] = True
         self._own = own
-        self._revolute = ~prismatic
+        self._revolute = revolute
         ends = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self._C_ends = ends.C  # (2S, nv) chain lengths of the spine ends (root prismatic joints are common)
         # Pairs that move relative to each other through one joint only and are certified free

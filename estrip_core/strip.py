@@ -249,6 +249,9 @@ class ElasticStrip:
         task: the task the strip keeps (a :class:`Task`, a mode name, or None for ``free``).
         locked_joints: names of joints held at their planned values, never moved in any mode or
             replan; None: the robot's gripper joints (fingers), an empty list: none.
+        swept_hulls: let the swept hulls of :mod:`estrip_core.swept` certify the strip's motions
+            where the first-order test refuses them (opt-in for now: far fewer configurations
+            near obstacles, see the README; the planner keeps the first-order test either way).
     """
 
     def __init__(
@@ -259,6 +262,7 @@ class ElasticStrip:
         params: StripParams | None = None,
         task: Task | str | None = None,
         locked_joints: list[str] | tuple[str, ...] | None = None,
+        swept_hulls: bool = False,
     ):
         self.plan = PlannedPath(robot, path)
         if n_configs < 2:
@@ -270,7 +274,7 @@ class ElasticStrip:
         self.locked = locked_mask(robot, self.plan.waypoints, locked_joints)
         """Joints that never move, shape (nq,) bool."""
         model = robot.model
-        self.certifier = Certifier(robot, capacity=max(2 * n_configs, 16))
+        self.certifier = Certifier(robot, capacity=max(2 * n_configs, 16), swept=swept_hulls)
         self._plan_kin = BatchKinematics(robot, capacity=max(2 * n_configs, 16))
         self._support = support_matrix(model)
         sp = robot.spines

@@ -79,13 +79,15 @@ def test_blocked_corridor_replans_and_reaches_the_goal_collision_free(mobile_ur5
     summary, steps = result["summary"], result["steps"]
     assert summary["replans"] >= 1
     statuses = [s["status"] for s in steps]
-    first_bad = next(i for i, s in enumerate(statuses) if s in ("invalid", "replanning"))
-    # After the strip is blocked, the planner runs (at once: the strip runs through the wall).
-    assert "replanning" in statuses[first_bad : first_bad + 3], "after the strip is blocked, the planner runs"
-    k = statuses.index("replanning")
-    assert "valid" in statuses[k:]
-    found = statuses.index("valid", k)  # the strip follows the path found: it says replanning until then
-    assert all(s == "replanning" for s in statuses[k:found])
+    # The wall comes down on the strip (it lands at t = 0.5 s) and the planner runs at once (the strip runs through
+    # the wall). A step records its last update: the planner may have found its path and the strip
+    # taken it within the step (a few updates of 20 ms slices), else the steps in between say
+    # replanning; never valid on the blocked plan.
+    k = next(i for i, s in enumerate(steps) if s["planner"] != "idle")
+    assert 0.3 <= steps[k]["t"] <= 0.7, steps[k]["t"]
+    found = next(i for i in range(k, len(steps)) if statuses[i] == "valid" and steps[i]["route"] == "planner")
+    assert all(s == "replanning" for s in statuses[k:found]) and found - k <= 5
+    assert all(s == "valid" for s in statuses[:k])
     assert summary["reached_goal"] is True
     np.testing.assert_allclose(steps[-1]["robot_q"], scene.path[-1], atol=1e-9)
     assert_executed_motion_is_free(scene, mobile_ur5, result, samples=6)
