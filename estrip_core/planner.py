@@ -327,11 +327,8 @@ class RRTConnect:
         u = np.arange(len(Q), dtype=float)  # the given configurations keep whole parameters
         rows = np.repeat(np.arange(len(chains)), lengths)
         params = self.params if depth == EDGE_DEPTH else self.params.replace(insert_rounds=depth)
-        # The first-order motion test only (no swept hulls): with them the paths were shorter and
-        # hugged the obstacles, and a task could not be projected back onto them (ee_planner:
-        # 107 of 300 steps task_suspended, 10 without).
         cert = self.certifier.certify(
-            Q, u, self.world, params, anchors=anchors.take(rows), edges=edges, margin=self.margin, swept=False
+            Q, u, self.world, params, anchors=anchors.take(rows), edges=edges, margin=self.margin
         )
         self.edges_checked += int(edges.sum())
         given = np.flatnonzero(cert.u == np.round(cert.u))  # the rows of the given configurations

@@ -249,9 +249,9 @@ class ElasticStrip:
         task: the task the strip keeps (a :class:`Task`, a mode name, or None for ``free``).
         locked_joints: names of joints held at their planned values, never moved in any mode or
             replan; None: the robot's gripper joints (fingers), an empty list: none.
-        swept_hulls: let the swept hulls of :mod:`estrip_core.swept` certify the strip's motions
-            where the first-order test refuses them (opt-in for now: far fewer configurations
-            near obstacles, see the README; the planner keeps the first-order test either way).
+        swept_hulls: let the swept hulls of :mod:`estrip_core.swept` certify the motions of the
+            strip and of its planner where the first-order test refuses them (opt-in for now: far
+            fewer configurations near obstacles and faster recovery, see the README).
     """
 
     def __init__(
