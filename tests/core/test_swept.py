@@ -182,8 +182,9 @@ def _sizes(robot, swept: bool, frames: int = 40) -> list[int]:
 
 
 def test_a_strip_near_contact_needs_far_fewer_configurations_with_swept_hulls(panda):
-    """Measured: ~80 configurations with the first-order test (128 at most), ~35 with the swept
-    hulls; certified in every frame and free under the judge either way."""
+    """Measured: 144 configurations with the first-order test (the planner's path it took is
+    longer than max_configs, and nothing could be removed), 34 with the swept hulls; certified
+    in every frame and free under the judge either way."""
     assert not Judge(panda, _world(0)).collides(START) and not Judge(panda, _world(0)).collides(GOAL)
     first_order = _sizes(panda, swept=False)
     swept = _sizes(panda, swept=True)
