@@ -118,7 +118,7 @@ class Certifier:
         robot: the robot.
         capacity: configurations its kinematics hold without growing.
         swept: whether the swept hulls (:mod:`estrip_core.swept`) certify motions the first-order
-            test refuses, unless a call says otherwise (:meth:`certify`).
+            test refuses (:meth:`_pairs`).
     """
 
     def __init__(self, robot: Robot, capacity: int = 64, swept: bool = False):
@@ -133,7 +133,7 @@ class Certifier:
         self.motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.self_collision = SelfCollision(robot)
         self.exact = ExactClearance(robot, self.self_collision.hull_model)
-        self.swept = SweptClearance(robot, self.self_collision.hull_model)
+        self.swept = SweptClearance(robot, self.exact)
         # Revolute joints (velocity index) moving each body: their rates bound its angular speed.
         revolute = np.array([kind == "revolute" for kind in joint_kinds(robot.model)])
         self._turns = (support_matrix(robot.model)[sp.joint] > 0) & revolute[None, :]  # (S, nv)
@@ -186,12 +186,11 @@ class Certifier:
         i: np.ndarray,
         j: np.ndarray,
         margin: float = 0.0,
-        swept: bool | None = None,
     ) -> np.ndarray:
         """Connectedness of the motions Q[i] -> Q[j] (hulls and self-collision), shape (P,).
 
         A spine whose bubbles do not certify the motion gets the swept hull of
-        :mod:`estrip_core.swept` (where ``swept``, by default the certifier's), then the first-order test of
+        :mod:`estrip_core.swept` (when the certifier uses it), then the first-order test of
         :mod:`estrip_core.exact`, ``d_i + d_j - 2 margin > L``, with the body's exact clearances.
         """
         A, B = hulls.A, hulls.B
@@ -206,7 +205,7 @@ class Certifier:
             # case near one; :mod:`estrip_core.swept`), then the first-order test with the
             # bodies' exact clearances (a turn the deviation bound overestimates).
             passed = np.zeros(len(p), dtype=bool)
-            if self.use_swept if swept is None else swept:
+            if self.use_swept:
                 clear = self.swept.motion_clearance(
                     Q, kin.joint_pos, kin.joint_rot, A, B, i[p], j[p], s, L, hulls.obstacles, margin
                 )
@@ -277,7 +276,6 @@ class Certifier:
         anchors: Anchors | None = None,
         edges: np.ndarray | None = None,
         margin: float = 0.0,
-        swept: bool | None = None,
     ) -> Certificate:
         """Hulls and connectivity of ``Q`` in ``world``, inserting midpoints where hulls are
         disconnected (``params.insert_rounds`` rounds, up to ``params.max_configs``).
@@ -293,10 +291,7 @@ class Certifier:
                 The others (between independent motions laid end to end, as a planner checks
                 many edges at once) are reported connected and never split.
             margin: extra clearance [m] every certified motion keeps.
-            swept: whether the swept hulls may certify a motion (:meth:`_pairs`); None: as
-                the certifier was made.
         """
-        swept = self.use_swept if swept is None else swept
         Q = np.asarray(Q, dtype=float)
         kin = self.kin.compute(Q, jacobians=True)  # Jacobians too: the strip's evaluation reuses them
         A, B = self.spine_ends(kin)
@@ -306,7 +301,7 @@ class Certifier:
         i = np.flatnonzero(is_edge)
         connected = np.ones(len(Q) - 1, dtype=bool)
         rows = _Rows(Q, u, kin)
-        connected[i] = self._pairs(rows.Q, rows.kin, hulls, self_d, i, i + 1, margin, swept)
+        connected[i] = self._pairs(rows.Q, rows.kin, hulls, self_d, i, i + 1, margin)
         first = connected.copy()
         # Midpoints are appended (physical rows in the order they came); ``seq`` is the strip's
         # order of the rows, so a round copies nothing that is already there.
@@ -354,7 +349,7 @@ class Certifier:
             connected = np.insert(connected, bad + 1, False)
             is_edge = np.insert(is_edge, bad + 1, True)
             check = np.concatenate([split, split + 1])
-            connected[check] = self._pairs(rows.Q, rows.kin, hulls, self_d, seq[check], seq[check + 1], margin, swept)
+            connected[check] = self._pairs(rows.Q, rows.kin, hulls, self_d, seq[check], seq[check + 1], margin)
             inserted += len(bad)
         if inserted == 0:
             return Certificate(Q, u, kin, A, B, hulls, connected, 0, self_d, is_edge, first, colliding)

@@ -34,7 +34,7 @@ import numpy as np
 
 from .bvh import point_bound, segment_bound
 from .closest import segment_box_t, segment_segment
-from .jit import jit
+from .jit import jit, jit_inline
 from .obstacles import (
     _BOUND,
     _HALF,
@@ -406,11 +406,13 @@ def _geometry_segment(nodes, prims, ob, a, ab, cutoff):
     return d, t, nrm, axpy(1.0, _rotate(ob, axpy(r, n_local, x)), c)
 
 
-@jit
-def segment_pair(obs, m, a, ab, cutoff, iterations):
+@jit_inline
+def segment_pair(rows, nodes, prims, m, a, ab, cutoff, iterations):
     """(distance, t, normal, closest, point) of the segment [a, a + ab] (world) to obstacle m of
-    the packed world ``obs``, as :func:`segment_distances` gives each pair."""
-    rows, nodes, prims = obs
+    the packed world ``(rows, nodes, prims)``, as :func:`segment_distances` gives each pair.
+    Inlined into its callers: called, it took the 544 x 8 sphere case from 0.26 to 0.43-0.53 ms;
+    inlined it costs 0.26 -> 0.29 ms, the price of one shared copy for the segment kernel and
+    the swept hulls' (measured alternately, five runs each)."""
     L2 = max(dot(ab, ab), 1e-18)
     ob = _obstacle(rows, m)
     c = (ob[0], ob[1], ob[2])
@@ -420,25 +422,30 @@ def segment_pair(obs, m, a, ab, cutoff, iterations):
     away = sub(p, c)
     lower = math.sqrt(dot(away, away)) - ob[_BOUND]
     if lower > cutoff:
-        nrm = unit(away, (1.0, 0.0, 0.0))
-        return lower, t, nrm, axpy(-lower, nrm, p), p
-    if int(ob[_KIND]) >= MESH:
+        d, nrm = lower, unit(away, (1.0, 0.0, 0.0))
+        cl = axpy(-lower, nrm, p)
+    elif int(ob[_KIND]) >= MESH:
         d, t, nrm, cl = _geometry_segment(nodes, prims, ob, a, ab, cutoff)
-        return d, t, nrm, cl, axpy(t, ab, a)
-    qa, qab = _to_local(ob, a), _to_local_dir(ob, ab)
-    t = _segment_t(ob, qa, qab, iterations)
-    d, nl, cl_local = _sdf_full(ob, axpy(t, qab, qa))
-    return d, t, _rotate(ob, nl), axpy(1.0, _rotate(ob, cl_local), c), axpy(t, ab, a)
+        p = axpy(t, ab, a)
+    else:
+        qa, qab = _to_local(ob, a), _to_local_dir(ob, ab)
+        t = _segment_t(ob, qa, qab, iterations)
+        p = axpy(t, ab, a)
+        d, nl, cl_local = _sdf_full(ob, axpy(t, qab, qa))
+        nrm = _rotate(ob, nl)
+        cl = axpy(1.0, _rotate(ob, cl_local), c)
+    return d, t, nrm, cl, p
 
 
 @jit
 def _segment_kernel(Pa, Pb, obs, cutoff, iterations, dist, closest, normal, t_out, point):
     """Fill the (N, M) outputs of :func:`segment_distances`."""
+    rows, nodes, prims = obs
     for n in range(Pa.shape[0]):
         a = row(Pa, n)
         ab = sub(row(Pb, n), a)
-        for m in range(obs[0].shape[0]):
-            d, t, nrm, cl, p = segment_pair(obs, m, a, ab, cutoff, iterations)
+        for m in range(rows.shape[0]):
+            d, t, nrm, cl, p = segment_pair(rows, nodes, prims, m, a, ab, cutoff, iterations)
             dist[n, m], t_out[n, m] = d, t
             for i in range(3):
                 normal[n, m, i], closest[n, m, i], point[n, m, i] = nrm[i], cl[i], p[i]

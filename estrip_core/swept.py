@@ -30,10 +30,9 @@ joints that move the body count; the root prismatic joints of a holonomic base a
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 
 from .distance import SEGMENT_ITERATIONS, _obstacle, segment_pair
-from .exact import GJK_TOLERANCE, body_vertices
+from .exact import GJK_TOLERANCE, ExactClearance
 from .gjk import swept_obstacle_lower_bound
 from .jit import jit
 from .kinematics import body_reach
@@ -73,7 +72,7 @@ def _swept_kernel(
     """out[k] = a lower bound on body si[k]'s clearance over the motion Q[i[k]] -> Q[j[k]]:
     per obstacle the better of the capsules' first-order bound ``(d_i + d_j - L) / 2`` and the
     swept hull's GJK bound less the deviation, the smallest over the obstacles."""
-    rows = obs[0]
+    rows, nodes, prims = obs
     M = rows.shape[0]
     first_order = np.empty(M)
     for k in range(i.shape[0]):
@@ -82,8 +81,9 @@ def _swept_kernel(
         # the motion more than margin of clearance (a lower bound beyond the cutoff).
         cutoff = L[k] + 2.0 * margin + radius[s]
         for m in range(M):
-            d_i = segment_pair(obs, m, at(A, a, s), sub(at(B, a, s), at(A, a, s)), cutoff, SEGMENT_ITERATIONS)[0]
-            d_j = segment_pair(obs, m, at(A, b, s), sub(at(B, b, s), at(A, b, s)), cutoff, SEGMENT_ITERATIONS)[0]
+            a_i, a_j = at(A, a, s), at(A, b, s)
+            d_i = segment_pair(rows, nodes, prims, m, a_i, sub(at(B, a, s), a_i), cutoff, SEGMENT_ITERATIONS)[0]
+            d_j = segment_pair(rows, nodes, prims, m, a_j, sub(at(B, b, s), a_j), cutoff, SEGMENT_ITERATIONS)[0]
             first_order[m] = 0.5 * (d_i + d_j - 2.0 * radius[s] - L[k])
         first, last = offsets[s], offsets[s + 1]
         jt = joint[s]
@@ -110,13 +110,13 @@ class SweptClearance:
 
     Args:
         robot: the robot; body s is its collision geometry s (the body of spine s).
-        hulls: the collision model with every mesh replaced by its convex hull.
+        exact: the robot's exact clearances, whose bodies' hull vertices (body frame) and
+            joints the swept hulls share.
     """
 
-    def __init__(self, robot: Robot, hulls: pin.GeometryModel):
+    def __init__(self, robot: Robot, exact: ExactClearance):
         self.spines = robot.spines
-        self.V, self.offsets = body_vertices(robot, hulls)
-        self.joint = np.ascontiguousarray(robot.spines.joint, dtype=np.int64)
+        self.V, self.offsets, self.joint = exact.V, exact.offsets, exact.joint
         self.radius = np.ascontiguousarray(robot.spines.radius, dtype=np.float64)
         reach, revolute = body_reach(robot)
         self.reach = np.ascontiguousarray(reach, dtype=np.float64)
