@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams
+from estrip_core import ElasticStrip, StripParams
 
-from .judge import Judge
+from .clutter import certified_sizes
 
 START = np.array([-0.0366, -0.4267, -0.1502, -2.151, -0.1714, 1.785, 0.3995, 0.001, 0.0])
 GOAL = np.array([-1.162, -0.3861, -1.1853, -1.9591, -0.7825, 0.8422, 1.0005, 0.001, 0.0])
@@ -34,11 +34,6 @@ FALLING = (0.1, (0.0448, -0.3762, 1.6))
 FRAMES = 60
 
 
-def _world(frame: int) -> list[Obstacle]:
-    balls = [*SPHERES, (FALLING[0], (FALLING[1][0], FALLING[1][1], FALLING[1][2] - 0.01 * frame))]
-    return [Obstacle(name=f"s{k}", shape="sphere", radius=r, position=np.array(c)) for k, (r, c) in enumerate(balls)]
-
-
 def _self_distance(robot, Q: np.ndarray) -> float:
     """The smallest distance [m] between the robot's own collision pairs over Q (coal on the meshes)."""
     model, gm = robot.model, robot.collision_model
@@ -53,17 +48,7 @@ def _self_distance(robot, Q: np.ndarray) -> float:
 def _run(robot, params: StripParams) -> tuple[list[int], float]:
     """Sizes of the certified strip per frame, and the smallest self distance [m] of the last one."""
     strip = ElasticStrip(robot, np.stack([START, GOAL]), 24, params)
-    sizes = []
-    for frame in range(FRAMES):
-        world = ObstacleSet.from_obstacles(_world(frame))
-        for _ in range(50):
-            state = strip.step(world)
-            if state.valid:
-                break
-        assert state.valid, f"frame {frame} not certified"
-        sizes.append(state.n_configs)
-        if frame % 10 == 0:
-            assert not Judge(robot, _world(frame)).strip_collides(np.asarray(state.configurations), samples=3)
+    sizes = certified_sizes(robot, strip, SPHERES, FALLING, FRAMES, max_updates=50)
     return sizes, _self_distance(robot, np.asarray(strip.configurations))
 
 

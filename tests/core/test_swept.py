@@ -9,6 +9,7 @@ import pytest
 from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams
 from estrip_core.certificate import Certifier
 
+from .clutter import certified_sizes, falling_world
 from .judge import Judge
 from .test_exact import _surface_points
 
@@ -159,33 +160,17 @@ SPHERES = (  # radius [m], centre [m]
 FALLING = (0.1, (0.198, 0.2092, 1.6))  # descends 1 cm per frame
 
 
-def _world(frame: int) -> list[Obstacle]:
-    balls = [*SPHERES, (FALLING[0], (FALLING[1][0], FALLING[1][1], FALLING[1][2] - 0.01 * frame))]
-    return [Obstacle(name=f"s{k}", shape="sphere", radius=r, position=np.array(c)) for k, (r, c) in enumerate(balls)]
-
-
 def _sizes(robot, swept: bool, frames: int = 40) -> list[int]:
-    """The certified strip's size per frame, stepped until certified; every 10th frame judged."""
     strip = ElasticStrip(robot, np.stack([START, GOAL]), 24, StripParams(min_configs=24), swept_hulls=swept)
-    sizes = []
-    for frame in range(frames):
-        world = ObstacleSet.from_obstacles(_world(frame))
-        for _ in range(60):
-            state = strip.step(world)
-            if state.valid:
-                break
-        assert state.valid, f"frame {frame} not certified (swept hulls {swept})"
-        sizes.append(state.n_configs)
-        if frame % 10 == 0:
-            assert not Judge(robot, _world(frame)).strip_collides(np.asarray(state.configurations), samples=3)
-    return sizes
+    return certified_sizes(robot, strip, SPHERES, FALLING, frames, max_updates=60)
 
 
 def test_a_strip_near_contact_needs_far_fewer_configurations_with_swept_hulls(panda):
     """Measured: 144 configurations with the first-order test (the planner's path it took is
     longer than max_configs, and nothing could be removed), 34 with the swept hulls; certified
     in every frame and free under the judge either way."""
-    assert not Judge(panda, _world(0)).collides(START) and not Judge(panda, _world(0)).collides(GOAL)
+    judge = Judge(panda, falling_world(SPHERES, FALLING, 0))
+    assert not judge.collides(START) and not judge.collides(GOAL)
     first_order = _sizes(panda, swept=False)
     swept = _sizes(panda, swept=True)
     assert np.mean(swept[10:]) < 0.6 * np.mean(first_order[10:]), (np.mean(swept[10:]), np.mean(first_order[10:]))
