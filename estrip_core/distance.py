@@ -412,7 +412,7 @@ def segment_pair(rows, nodes, prims, m, a, ab, cutoff, iterations):
     the packed world ``(rows, nodes, prims)``, as :func:`segment_distances` gives each pair.
     Inlined into its callers: called, it took the 544 x 8 sphere case from 0.26 to 0.43-0.53 ms;
     inlined it costs 0.26 -> 0.29 ms, the price of one shared copy for the segment kernel and
-    the swept hulls' (measured alternately, five runs each)."""
+    the swept hulls' (alternated with the fused loop, two to three runs each)."""
     L2 = max(dot(ab, ab), 1e-18)
     ob = _obstacle(rows, m)
     c = (ob[0], ob[1], ob[2])
