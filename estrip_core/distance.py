@@ -439,13 +439,14 @@ def segment_pair(rows, nodes, prims, m, a, ab, cutoff, iterations):
 
 @jit
 def _segment_kernel(Pa, Pb, obs, cutoff, iterations, dist, closest, normal, t_out, point):
-    """Fill the (N, M) outputs of :func:`segment_distances`."""
+    """Fill the (N, M) outputs of :func:`segment_distances` (segment n's cutoff: ``cutoff[n % C]``)."""
     rows, nodes, prims = obs
+    C = cutoff.shape[0]
     for n in range(Pa.shape[0]):
         a = row(Pa, n)
         ab = sub(row(Pb, n), a)
         for m in range(rows.shape[0]):
-            d, t, nrm, cl, p = segment_pair(rows, nodes, prims, m, a, ab, cutoff, iterations)
+            d, t, nrm, cl, p = segment_pair(rows, nodes, prims, m, a, ab, cutoff[n % C], iterations)
             dist[n, m], t_out[n, m] = d, t
             for i in range(3):
                 normal[n, m, i], closest[n, m, i], point[n, m, i] = nrm[i], cl[i], p[i]
@@ -518,23 +519,28 @@ def segment_distances(
     Pa: np.ndarray,
     Pb: np.ndarray,
     obs: ObstacleSet,
-    cutoff: float | None = None,
+    cutoff: float | np.ndarray | None = None,
     iterations: int = SEGMENT_ITERATIONS,
 ) -> Distances:
     """Signed distance of each segment [Pa, Pb] to each obstacle, with the closest points.
 
     Args:
         Pa, Pb: segment ends [m], shape (N, 3) each (equal ends make a point query).
-        cutoff: when given, pairs whose bounding-sphere distance exceeds it are not resolved:
-            their ``distance`` is that lower bound (> cutoff) and their closest points and
-            normal are the bounding sphere's. Pairs within ``cutoff`` are exact.
+        cutoff: when given [m], one for all segments, or C values repeated over them (segment n
+            gets ``cutoff[n % C]``, N a multiple of C: one per segment, or one per spine of
+            configurations laid end to end): pairs whose bounding-sphere distance exceeds it
+            are not resolved: their ``distance`` is that lower bound (> cutoff) and their closest
+            points and normal are the bounding sphere's. Pairs within ``cutoff`` are exact
+            (meshes and point clouds: within their tolerance).
         iterations: golden-section iterations for cylinders.
     """
     Pa, Pb = _points(Pa), _points(Pb)
     N, M = len(Pa), obs.count
     dist, t = np.empty((N, M)), np.empty((N, M))
     closest, normal, point = np.empty((N, M, 3)), np.empty((N, M, 3)), np.empty((N, M, 3))
-    limit = np.inf if cutoff is None else float(cutoff)
+    limit = np.array(np.inf if cutoff is None else cutoff, dtype=np.float64, ndmin=1)
+    if N % len(limit):
+        raise ValueError(f"{len(limit)} cutoffs do not repeat over {N} segments")
     _segment_kernel(Pa, Pb, obs.packed, limit, int(iterations), dist, closest, normal, t, point)
     return Distances(dist, closest, normal, t, point)
 
@@ -569,10 +575,14 @@ def spine_distances(
         A, B: spine ends in the world [m], shape (n, S, 3) each.
         radius: capsule radii [m], shape (S,).
         margin: clearances up to this are exact [m]; farther pairs get a cheap lower bound.
+            The segment's cutoff is ``margin`` plus its own capsule's radius: with the widest
+            radius for every spine (a mobile base's 0.29 m against a wrist's 0.06 m), point-cloud
+            distances of the thin spines searched 0.23 m farther than any force needs (the
+            point_cloud scene's spine distances 0.29 -> 0.08 ms with every cutoff at the thin one's).
     """
     n, S = A.shape[:2]
     M = obs.count
-    cutoff = margin + float(np.max(radius)) if S else margin
+    cutoff = margin + np.asarray(radius, dtype=np.float64) if S else margin  # (S,), repeated over the configurations
     seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), obs, cutoff=cutoff)
     clearance = seg.distance.reshape(n, S, M) - np.asarray(radius)[None, :, None]
     assert seg.point is not None  # a segment query always gives its closest points

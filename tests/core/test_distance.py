@@ -6,7 +6,13 @@ import pytest
 
 from estrip_core import Obstacle, ObstacleSet
 from estrip_core.closest import segment_box_distance
-from estrip_core.distance import point_clearance, point_distances, segment_distances, segment_segment_params
+from estrip_core.distance import (
+    point_clearance,
+    point_distances,
+    segment_distances,
+    segment_segment_params,
+    spine_distances,
+)
 from estrip_core.obstacles import SHAPES, wxyz_to_matrix
 
 from .judge import coal_shape
@@ -264,6 +270,33 @@ def test_cutoff_is_exact_inside_and_a_lower_bound_outside():
     assert np.all(cut.distance[~inside] <= exact.distance[~inside] + 1e-12)
     assert np.all(exact.distance[~inside] > 0.3)
     assert inside.sum() > 50 and (~inside).sum() > 100
+
+
+def test_a_cutoff_per_segment_is_each_segments_own():
+    """spine_distances gives each spine its own cutoff (margin + its radius): a thin spine is
+    not searched as far as the widest one. Each segment: exact within its cutoff, a lower bound
+    above it beyond."""
+    rng = np.random.default_rng(11)
+    world = ObstacleSet.from_obstacles(_random_obstacles(rng, 16))
+    A = rng.uniform(-2.5, 2.5, (300, 3))
+    B = A + rng.normal(size=(300, 3)) * 0.4
+    cutoff = rng.choice([0.05, 0.3, 0.8], 300)
+    exact = segment_distances(A, B, world)
+    cut = segment_distances(A, B, world, cutoff=cutoff)
+    inside = cut.distance <= cutoff[:, None]
+    np.testing.assert_allclose(cut.distance[inside], exact.distance[inside], atol=1e-12)
+    assert np.all(cut.distance[~inside] <= exact.distance[~inside] + 1e-12)
+    assert np.all(exact.distance > np.where(inside, -np.inf, cutoff[:, None]))
+    for c in (0.05, 0.8):  # both ends of the range resolve some pairs and bound others
+        rows = cutoff == c
+        assert inside[rows].sum() >= 5 and (~inside[rows]).sum() > 100
+    # The spines of a capsule model: exact clearances up to the margin, each with its radius.
+    radius = np.array([0.3, 0.05])
+    sd = spine_distances(A[:150].reshape(75, 2, 3), B[:150].reshape(75, 2, 3), radius, world, 0.1)
+    full = exact.distance[:150].reshape(75, 2, -1) - radius[None, :, None]
+    near = full <= 0.1
+    np.testing.assert_allclose(sd.clearance[near], full[near], atol=1e-12)
+    assert np.all(sd.clearance[~near] > 0.1) and np.all(sd.clearance <= full + 1e-12)
 
 
 def test_nan_obstacles_give_nan_never_a_large_distance():
