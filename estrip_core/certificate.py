@@ -23,7 +23,7 @@ from .distance import spine_distances
 from .exact import ExactClearance
 from .hulls import MAX_LEVEL, ProtectiveHulls, grown
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, joint_kinds, support_matrix
-from .obstacles import ObstacleSet
+from .obstacles import MESH, ObstacleSet
 from .params import StripParams
 from .robot import Robot
 from .selfcollision import Anchors, SelfCollision, SelfDistances
@@ -137,6 +137,7 @@ class Certifier:
         # Revolute joints (velocity index) moving each body: their rates bound its angular speed.
         revolute = np.array([kind == "revolute" for kind in joint_kinds(robot.model)])
         self._turns = (support_matrix(robot.model)[sp.joint] > 0) & revolute[None, :]  # (S, nv)
+        self._turns_f = self._turns.astype(float)
 
     def spine_ends(self, kin: KinematicsBatch) -> tuple[np.ndarray, np.ndarray]:
         """Spine ends in the world, shape (n, S, 3) each [m]."""
@@ -189,34 +190,43 @@ class Certifier:
     ) -> np.ndarray:
         """Connectedness of the motions Q[i] -> Q[j] (hulls and self-collision), shape (P,).
 
-        A spine whose bubbles do not certify the motion gets the swept hull of
-        :mod:`estrip_core.swept` (when the certifier uses it), then the first-order test of
-        :mod:`estrip_core.exact`, ``d_i + d_j - 2 margin > L``, with the body's exact clearances.
+        Each spine's motion is certified by the cheapest test that can: the first-order test of
+        :mod:`estrip_core.exact`, ``d_i + d_j - 2 margin > L``, with its capsule's clearances
+        (they are computed for the forces anyway, and a lower bound on the body's); then its
+        bubbles, coarsest level first; then the swept hull of :mod:`estrip_core.swept` (when
+        the certifier uses it); then the first-order test with the body's exact clearances.
+        The capsule test passes only where the exact one would (a capsule's clearance is at
+        most its body's), so it decides no motion differently: it spares the bubbles (a
+        mesh or point cloud's costliest queries) where the step is short for the clearance.
         """
         A, B = hulls.A, hulls.B
         S = A.shape[1]
         dev, arc = self.motion.bounds(Q, np.concatenate([A, B], axis=1), i, j, kin.J)
-        ok, level = hulls.connected(i, j, np.maximum(dev[:, :S], dev[:, S:]), margin)
+        # L: a bound on the path length of every point of each body over the motion (exact.py).
+        turn = np.abs(Q[j] - Q[i]) @ self._turns_f.T  # (P, S): the bodies' angular speed bound
+        L = np.maximum(arc[:, :S], arc[:, S:]) + self.radius[None, :] * turn
+        by_capsule = None
+        if hulls.capsule_margin is not None:
+            d = hulls.capsule_clearance(np.concatenate([i, j]))
+            d_i, d_j = d[: len(i)], d[len(i) :]  # (np.split costs ~35 us a call)
+            by_capsule = d_i + d_j - 2.0 * margin > L
+        ok, level = hulls.connected(i, j, np.maximum(dev[:, :S], dev[:, S:]), margin, settled=by_capsule)
         if not ok.all():
             p, s = np.nonzero(level < 0)
-            turn = np.einsum("ks,ks->k", np.abs(Q[j[p]] - Q[i[p]]), self._turns[s].astype(float))
-            L = np.maximum(arc[p, s], arc[p, S + s]) + self.radius[s] * turn
             # The swept hull first (second order: a body sliding past an obstacle, the usual
             # case near one; :mod:`estrip_core.swept`), then the first-order test with the
             # bodies' exact clearances (a turn the deviation bound overestimates).
             passed = np.zeros(len(p), dtype=bool)
             if self.use_swept:
                 clear = self.swept.motion_clearance(
-                    Q, kin.joint_pos, kin.joint_rot, A, B, i[p], j[p], s, L, hulls.obstacles, margin
+                    Q, kin.joint_pos, kin.joint_rot, A, B, i[p], j[p], s, L[p, s], hulls.obstacles, margin
                 )
                 passed = clear > margin
             rest = np.flatnonzero(~passed)
             if len(rest):
                 pr, sr = p[rest], s[rest]
-                d_i, d_j = np.split(
-                    self._exact(kin, hulls, np.concatenate([i[pr], j[pr]]), np.concatenate([sr, sr])), 2
-                )
-                passed[rest] = d_i + d_j - 2.0 * margin > L[rest]
+                d = self._exact(kin, hulls, np.concatenate([i[pr], j[pr]]), np.concatenate([sr, sr]))
+                passed[rest] = d[: len(pr)] + d[len(pr) :] - 2.0 * margin > L[pr, sr]
             level[p[passed], s[passed]] = hulls.max_level + 1  # certified by the exact distances
             ok = np.all(level >= 0, axis=1)
         # Self-collision only where the obstacles let the motion pass: its bounds may need coal
@@ -241,8 +251,9 @@ class Certifier:
         self, kin: KinematicsBatch, hulls: ProtectiveHulls, rows: np.ndarray, margin: float
     ) -> np.ndarray:
         """Are the bodies of each configuration of ``rows`` ``margin`` [m] or more from every
-        obstacle (bubbles, then the bodies' exact distances)? shape (len(rows),)."""
-        free, level = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])), margin)
+        obstacle (capsules, bubbles, then the bodies' exact distances)? shape (len(rows),)."""
+        by_capsule = hulls.capsule_clearance(rows) > margin if hulls.capsule_margin is not None else None
+        free, level = hulls.connected(rows, rows, np.zeros((len(rows), hulls.A.shape[1])), margin, settled=by_capsule)
         if not free.all():
             p, s = np.nonzero(level < 0)
             level[p, s] = np.where(self._exact(kin, hulls, rows[p], s) > margin, hulls.max_level + 1, -1)
@@ -276,6 +287,7 @@ class Certifier:
         anchors: Anchors | None = None,
         edges: np.ndarray | None = None,
         margin: float = 0.0,
+        capsules: bool = True,
     ) -> Certificate:
         """Hulls and connectivity of ``Q`` in ``world``, inserting midpoints where hulls are
         disconnected (``params.insert_rounds`` rounds, up to ``params.max_configs``).
@@ -291,11 +303,21 @@ class Certifier:
                 The others (between independent motions laid end to end, as a planner checks
                 many edges at once) are reported connected and never split.
             margin: extra clearance [m] every certified motion keeps.
+            capsules: whether the capsules' first-order test may come first (:meth:`_pairs`; only
+                in a world with a mesh or point cloud), its distances exact up to ``params.d0``
+                (the forces' own, when the strip adopts this certificate); a planner's long
+                edges gain nothing from it.
         """
         Q = np.asarray(Q, dtype=float)
         kin = self.kin.compute(Q, jacobians=True)  # Jacobians too: the strip's evaluation reuses them
         A, B = self.spine_ends(kin)
-        hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL)
+        # The capsule distances exact up to d0 (the forces' own, when this strip is adopted),
+        # where bubbles are dear: against a mesh or point cloud a bubble radius is a hierarchy
+        # query (~0.6 us); against primitives it costs tens of ns, and the capsule distances of
+        # the certificates an update discards would cost more than the bubbles they spare
+        # (clutter_panda 1.2-1.4 -> 1.4-1.6 ms an update with them, point_cloud 1.6 -> 1.2).
+        caps = params.d0 if capsules and bool(np.any(world.kind >= MESH)) else None
+        hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL, caps)
         self_d = self.self_collision.distances(Q, A, B, anchors if anchors is not None else _inherit(prior, Q, u))
         is_edge = np.ones(len(Q) - 1, dtype=bool) if edges is None else np.asarray(edges, dtype=bool).copy()
         i = np.flatnonzero(is_edge)

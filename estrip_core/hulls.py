@@ -27,11 +27,12 @@ delta = 0 and D_k = 0 it reduces to the single-configuration test rho_k > r + h.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import CLEARANCE_TOLERANCE, clearance
+from .distance import CLEARANCE_TOLERANCE, SpineDistances, clearance, spine_distances
 from .jit import jit
 from .obstacles import ObstacleSet
 from .vec3 import at, axpy, sub
@@ -110,15 +111,19 @@ def _hopeless(rho_i, rho_j, slack, h, need0, h_min):
 
 
 @jit
-def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, store, level, certified):
+def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, store, level, settled, certified):
     """Condition (2) for every pair (i[p], j[p]) and spine, coarsest level first.
 
-    ``certified[p, s]``: the level that certified spine s of pair p, -1 where none did.
+    ``certified[p, s]``: the level that certified spine s of pair p, -1 where none did, and
+    ``max_level + 1`` where ``settled[p, s]`` said another test had (no bubble computed).
     """
     for p in range(i.shape[0]):
         ci, cj = i[p], j[p]
         for s in range(A.shape[1]):
             certified[p, s] = -1
+            if settled[p, s]:
+                certified[p, s] = max_level + 1
+                continue
             for L in range(max_level + 1):
                 cells = 1 << L
                 first = cells - 1
@@ -172,6 +177,10 @@ def _bubbles_kernel(A, B, obs, max_level, store, level, centre, radius, config, 
                     b += 1
 
 
+#: The per-configuration arrays of the capsule distances (:meth:`ProtectiveHulls.capsules`).
+_CAPSULE_ROWS = ("_cap", "_cap_normal", "_cap_point", "_cap_min", "_cap_done")
+
+
 def grown(a: np.ndarray, rows: int) -> np.ndarray:
     """``a`` with room for at least ``rows`` rows (its capacity doubled when short; rows kept)."""
     if len(a) >= rows:
@@ -188,10 +197,21 @@ class ProtectiveHulls:
     certify, and at most once per (configuration, spine, level). Configurations can be appended
     (:meth:`append`, for inserted midpoints): the rows are physical, in the order they came; a
     certificate keeps the order of the strip separately.
+
+    The spine capsules' distances to every obstacle (:func:`distance.spine_distances`, exact up
+    to ``capsule_margin``; None: not used) are kept too, computed once per configuration when
+    first asked for (:meth:`capsules`): they are the certificate's cheapest motion test and the
+    forces' input for the strip adopted, one computation for both.
     """
 
     def __init__(
-        self, A: np.ndarray, B: np.ndarray, radius: np.ndarray, obstacles: ObstacleSet, max_level: int = MAX_LEVEL
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        radius: np.ndarray,
+        obstacles: ObstacleSet,
+        max_level: int = MAX_LEVEL,
+        capsule_margin: float | None = None,
     ):
         self._A, self._B = np.array(A, dtype=np.float64), np.array(B, dtype=np.float64)
         self.r = np.ascontiguousarray(radius, dtype=np.float64)
@@ -204,6 +224,13 @@ class ProtectiveHulls:
         self._store = np.full((n, S, _offset(max_level + 1)), np.nan)
         self._level = np.zeros((n, S), dtype=np.int64)  # finest level requested per (config, spine), for display
         self._exact = np.full((n, S), np.nan)
+        self.capsule_margin = capsule_margin
+        M = obstacles.count
+        self._cap = np.full((n, S, M), np.nan)  # capsule clearances [m] (NaN row: not computed)
+        self._cap_normal = np.zeros((n, S, M, 3))
+        self._cap_point = np.zeros((n, S, M, 3))
+        self._cap_min = np.full((n, S), np.inf)  # each row's smallest over the obstacles
+        self._cap_done = np.zeros(n, dtype=bool)
 
     @property
     def A(self) -> np.ndarray:
@@ -229,21 +256,24 @@ class ProtectiveHulls:
     def append(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
         """Add the hulls of k more configurations (spine ends (k, S, 3)); returns their rows (k,)."""
         k, n = len(A), self.n
-        for name in ("_A", "_B", "_store", "_level", "_exact"):
+        for name in ("_A", "_B", "_store", "_level", "_exact", *_CAPSULE_ROWS):
             setattr(self, name, grown(getattr(self, name), n + k))
         self._A[n : n + k], self._B[n : n + k] = A, B
         self._store[n : n + k] = np.nan
         self._level[n : n + k] = 0
         self._exact[n : n + k] = np.nan
+        self._cap_done[n : n + k] = False
         self.n = n + k
         return np.arange(n, n + k)
 
     def take(self, idx: np.ndarray) -> ProtectiveHulls:
         """The hulls of configurations ``idx`` only, with every bubble already computed."""
-        out = ProtectiveHulls(self.A[idx], self.B[idx], self.r, self.obstacles, self.max_level)
+        out = ProtectiveHulls(self.A[idx], self.B[idx], self.r, self.obstacles, self.max_level, self.capsule_margin)
         out._store = self._store[: self.n][idx]
         out._level = self.level[idx]
         out._exact = self.exact[idx]
+        for name in _CAPSULE_ROWS:
+            setattr(out, name, getattr(self, name)[: self.n][idx])
         return out
 
     def moved(self, rows: np.ndarray, A: np.ndarray, B: np.ndarray) -> ProtectiveHulls:
@@ -255,7 +285,36 @@ class ProtectiveHulls:
         out._store[rows] = np.nan
         out._level[rows] = 0
         out._exact[rows] = np.nan
+        out._cap_done[rows] = False
         return out
+
+    def _compute_capsules(self, rows: np.ndarray) -> None:
+        """Compute the capsule distances of the configurations of ``rows`` that have none yet."""
+        assert self.capsule_margin is not None, "these hulls keep no capsule distances"
+        todo = np.unique(rows[~self._cap_done[rows]])
+        if len(todo) == 0:
+            return
+        if self.obstacles.count:
+            d = spine_distances(self.A[todo], self.B[todo], self.r, self.obstacles, self.capsule_margin)
+            self._cap[todo], self._cap_normal[todo], self._cap_point[todo] = d.clearance, d.normal, d.point
+            self._cap_min[todo] = d.clearance.min(axis=2)
+        else:
+            self._cap_min[todo] = np.inf
+        self._cap_done[todo] = True
+
+    def capsules(self) -> SpineDistances:
+        """The capsule distances of every configuration, each computed once: exact up to
+        ``capsule_margin``, a lower bound above it beyond (:func:`distance.spine_distances`)."""
+        rows = np.arange(self.n)
+        self._compute_capsules(rows)
+        return SpineDistances(self._cap[: self.n], self._cap_normal[: self.n], self._cap_point[: self.n])
+
+    def capsule_clearance(self, rows: np.ndarray) -> np.ndarray:
+        """Each spine capsule's smallest clearance [m] in configurations ``rows`` (k,), shape
+        (k, S): +inf without obstacles; a lower bound on its body's (the capsule encloses it)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        self._compute_capsules(rows)
+        return self._cap_min[rows]
 
     @staticmethod
     def _tau(L: int) -> np.ndarray:
@@ -274,7 +333,12 @@ class ProtectiveHulls:
         return self._store[ci, si, _offset(L) : _offset(L + 1)]
 
     def connected(
-        self, i: np.ndarray, j: np.ndarray, delta: np.ndarray, margin: float = 0.0
+        self,
+        i: np.ndarray,
+        j: np.ndarray,
+        delta: np.ndarray,
+        margin: float = 0.0,
+        settled: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Are the hulls of configurations i[p] and j[p] connected (condition (2))?
 
@@ -282,6 +346,8 @@ class ProtectiveHulls:
             i, j: configuration indices of the P pairs, shape (P,).
             delta: rotation bound of each spine for each pair [m], shape (P, S).
             margin: extra clearance demanded [m] (used with hysteresis for removals).
+            settled: spines of pairs another test has certified, shape (P, S) bool (None:
+                none); they are reported certified at level ``max_level + 1``.
 
         Returns:
             (connected (P,), level (P, S)): the level that certified each spine, -1 where none did.
@@ -303,25 +369,75 @@ class ProtectiveHulls:
             int(self.max_level),
             self._store,
             self._level,
+            np.zeros((P, S), dtype=np.bool_) if settled is None else np.ascontiguousarray(settled, dtype=np.bool_),
             level,
         )
         return np.all(level >= 0, axis=1), level
 
+    def lazy_bubbles(self) -> LazyBubbles:
+        """:meth:`bubbles` as these hulls stand now, computed only when first read."""
+        return LazyBubbles(self)
+
     def bubbles(self) -> Bubbles:
         """The bubbles of every configuration at the finest level its checks used."""
-        count = int((1 << self.level).sum())
-        centre, radius = np.empty((count, 3)), np.empty(count)
-        config, spine = np.empty(count, np.int64), np.empty(count, np.int64)
-        _bubbles_kernel(
-            self.A,
-            self.B,
-            self.obstacles.packed,
-            self.max_level,
-            self._store,
-            self._level,
-            centre,
-            radius,
-            config,
-            spine,
-        )
-        return Bubbles(centre, radius, config, spine)
+        return _bubbles(self.A, self.B, self.obstacles, self.max_level, self._store, self._level)
+
+
+def _bubbles(
+    A: np.ndarray, B: np.ndarray, obstacles: ObstacleSet, max_level: int, store: np.ndarray, level: np.ndarray
+) -> Bubbles:
+    """The bubbles of spines A, B (n, S, 3) at levels ``level`` (n, S), radii from ``store``
+    (computed into it where NaN)."""
+    count = int((1 << level[: len(A)]).sum())
+    centre, radius = np.empty((count, 3)), np.empty(count)
+    config, spine = np.empty(count, np.int64), np.empty(count, np.int64)
+    _bubbles_kernel(A, B, obstacles.packed, max_level, store, level, centre, radius, config, spine)
+    return Bubbles(centre, radius, config, spine)
+
+
+class LazyBubbles:
+    """The bubbles of hulls as they stood when this was made, computed on first read.
+
+    A strip's update never reads its bubbles (its tests read the radii they need); a display
+    does, a few dozen times a second at most. Computing them for every update cost the level-0
+    radii of every spine the capsule test had settled (the so101_shelf scene's updates
+    1.6 -> 1.9 ms). The hulls' arrays are copied (a few kB), so the strip may go on changing
+    its own while another thread reads these; the first read computes them under a lock.
+    Read-only arrays, as :class:`Bubbles`'s in a strip state.
+    """
+
+    def __init__(self, hulls: ProtectiveHulls):
+        A, B, store, level = hulls.A.copy(), hulls.B.copy(), hulls._store[: hulls.n].copy(), hulls.level.copy()
+        self._args: tuple | None = (A, B, hulls.obstacles, hulls.max_level, store, level)
+        self._value: Bubbles | None = None
+        self._lock = threading.Lock()
+
+    def _get(self) -> Bubbles:
+        with self._lock:
+            if self._value is None:
+                assert self._args is not None
+                b = _bubbles(*self._args)
+                for a in (b.centre, b.radius, b.config, b.spine):
+                    a.setflags(write=False)
+                self._value, self._args = b, None
+            return self._value
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Bubble centres [m], shape (n_b, 3)."""
+        return self._get().centre
+
+    @property
+    def radius(self) -> np.ndarray:
+        """Bubble radii rho [m], shape (n_b,)."""
+        return self._get().radius
+
+    @property
+    def config(self) -> np.ndarray:
+        """Index of the configuration each bubble belongs to, shape (n_b,)."""
+        return self._get().config
+
+    @property
+    def spine(self) -> np.ndarray:
+        """Index of the spine each bubble is on, shape (n_b,)."""
+        return self._get().spine

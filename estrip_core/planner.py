@@ -328,7 +328,7 @@ class RRTConnect:
         rows = np.repeat(np.arange(len(chains)), lengths)
         params = self.params if depth == EDGE_DEPTH else self.params.replace(insert_rounds=depth)
         cert = self.certifier.certify(
-            Q, u, self.world, params, anchors=anchors.take(rows), edges=edges, margin=self.margin
+            Q, u, self.world, params, anchors=anchors.take(rows), edges=edges, margin=self.margin, capsules=False
         )
         self.edges_checked += int(edges.sum())
         given = np.flatnonzero(cert.u == np.round(cert.u))  # the rows of the given configurations

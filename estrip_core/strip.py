@@ -30,9 +30,9 @@ import pinocchio as pin
 from . import forces
 from . import planner as planning
 from .certificate import Certificate, Certifier
-from .distance import spine_distances
+from .distance import SpineDistances, spine_distances
 from .errors import SceneError
-from .hulls import Bubbles
+from .hulls import Bubbles, LazyBubbles
 from .joints import locked_mask
 from .kinematics import BatchKinematics, KinematicsBatch, support_matrix
 from .obstacles import ObstacleSet
@@ -80,7 +80,7 @@ class StripState:
             a lower bound (farther pairs are not resolved, as no force acts there).
         joint_positions: joint frame origins (control points) [m], shape (n, J, 3).
         spine_a, spine_b: spine ends in the world [m], shape (n, S, 3).
-        bubbles: the protective hulls' bubbles.
+        bubbles: the protective hulls' bubbles (computed when first read: an update needs none).
         insertions, removals: configurations inserted and removed by this update.
         held: True when the update's deformation could not be certified and the previous,
             still certified strip was kept instead.
@@ -109,7 +109,7 @@ class StripState:
     joint_positions: np.ndarray
     spine_a: np.ndarray
     spine_b: np.ndarray
-    bubbles: Bubbles
+    bubbles: Bubbles | LazyBubbles
     insertions: int
     removals: int
     held: bool
@@ -535,8 +535,20 @@ class ElasticStrip:
         and their smallest clearance [m] (exact up to d0)."""
         if world.count == 0:
             return length(cert.Q), np.inf
-        d = spine_distances(cert.A, cert.B, self._radius, world, p.d0).clearance.min(axis=2)  # (n, S)
+        caps = self._capsules(cert, world, p)
+        if caps is None:
+            caps = spine_distances(cert.A, cert.B, self._radius, world, p.d0)
+        d = caps.clearance.min(axis=2)  # (n, S)
         return route_cost(cert.Q, d, p.d0), float(d.min())
+
+    @staticmethod
+    def _capsules(cert: Certificate, world: ObstacleSet, p: StripParams) -> SpineDistances | None:
+        """``cert``'s spine capsule distances in ``world`` when they are exact up to d0 (what the
+        forces and route costs need), else None."""
+        margin = cert.hulls.capsule_margin
+        if margin is None or margin < p.d0 or cert.hulls.obstacles is not world:
+            return None
+        return cert.hulls.capsules()
 
     def _worth(self, kind: str, cert: Certificate, active: float, p: StripParams) -> bool:
         """Whether a candidate of this kind could pay at all (cheap: ``active`` is the strip's
@@ -850,9 +862,14 @@ class ElasticStrip:
         self._Q, self._r, self._cert, self._connected = cert.Q, cert.u, cert, cert.connected
         kin = cert.kin if cert.kin.M is not None else replace(cert.kin, M=self._inertia(cert.Q, cert.u))
         self._eval = self._evaluate(
-            self._Q, world, p, kin=kin, self_terms=cert.self_distance.capsule, ends=(cert.A, cert.B)
+            self._Q,
+            world,
+            p,
+            kin=kin,
+            self_terms=cert.self_distance.capsule,
+            ends=(cert.A, cert.B),
+            capsules=self._capsules(cert, world, p),
         )
-        bubbles = cert.hulls.bubbles()
         valid = cert.valid
         self._valid = valid
         self._colliding = cert.colliding and not valid
@@ -874,7 +891,7 @@ class ElasticStrip:
             joint_positions=_frozen(ev.kin.joint_pos[:, 1:]),
             spine_a=_frozen(cert.A),
             spine_b=_frozen(cert.B),
-            bubbles=Bubbles(*(_frozen(x) for x in (bubbles.centre, bubbles.radius, bubbles.config, bubbles.spine))),
+            bubbles=cert.hulls.lazy_bubbles(),
             insertions=cert.insertions,
             removals=removals,
             held=held,
@@ -905,13 +922,15 @@ class ElasticStrip:
         reuse: _Evaluation | None = None,
         self_terms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
         ends: tuple[np.ndarray, np.ndarray] | None = None,
+        capsules: SpineDistances | None = None,
     ) -> _Evaluation:
         """Kinematics, inertia, obstacle and self distances of strip Q in ``world``.
 
         ``kin``: Q's kinematics with Jacobians, already computed (by the certificate); ``reuse``:
         an evaluation of the same Q in another world, whose Q-only terms are kept. Either saves
         a kinematics pass per update. ``self_terms``: Q's capsule self-distances, likewise, and
-        ``ends`` its spine ends.
+        ``ends`` its spine ends, and ``capsules`` its spine capsules' distances in ``world``,
+        exact up to d0 at least (the certificate's).
         """
         batch = self.certifier.kin
         if reuse is not None:
@@ -930,7 +949,7 @@ class ElasticStrip:
         if world.count == 0:
             return _Evaluation(Q, world, p.d0, kin, None, None, None, self_d, self_pa, self_pb)
         # Forces need exact distances only inside d0; farther pairs get a cheap lower bound.
-        d = spine_distances(A, B, self._radius, world, p.d0)
+        d = capsules if capsules is not None else spine_distances(A, B, self._radius, world, p.d0)
         return _Evaluation(Q, world, p.d0, kin, d.clearance, d.normal, d.point, self_d, self_pa, self_pb)
 
     def _inertia(self, Q: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -227,3 +227,26 @@ def test_skipping_the_levels_that_cannot_certify_changes_no_answer():
         # A spine that failed everywhere without having asked for its finest bubbles was skipped.
         skipped += int(np.sum(failed & (hulls.level[i] < hulls.max_level) & (hulls.level[j] < hulls.max_level)))
     assert skipped > 10 and compared == 60 * 5 * 4, (skipped, compared)
+
+
+def test_lazy_bubbles_are_the_hulls_bubbles_as_they_stood():
+    """A strip state's bubbles are computed when first read, from a copy of the hulls: later
+    refinement of the hulls (finer levels, appended rows) does not change them, and they are
+    read-only, like the rest of a state."""
+    A = np.array([[[0.0, 0, 0]], [[0.0, 0, 1.0]]])
+    B = A + [1.0, 0, 0]
+    world = ObstacleSet.from_obstacles(
+        [Obstacle(name="ball", shape="sphere", radius=0.3, position=np.array([0.5, 0, 1.45]))]
+    )
+    hulls = ProtectiveHulls(A, B, np.array([0.05]), world)
+    every = np.arange(2)
+    hulls.connected(every, every, np.zeros((2, 1)))
+    eager = hulls.bubbles()
+    lazy = hulls.lazy_bubbles()
+    # Refine afterwards: a wider capsule asks for finer levels; then append a configuration.
+    hulls.connected(every, every, np.zeros((2, 1)), margin=0.12)
+    hulls.append(A[:1] + [0.0, 0.0, 2.0], B[:1] + [0.0, 0.0, 2.0])
+    assert len(hulls.bubbles().radius) > len(eager.radius)
+    for field in ("centre", "radius", "config", "spine"):
+        np.testing.assert_array_equal(getattr(lazy, field), getattr(eager, field))
+        assert not getattr(lazy, field).flags.writeable
