@@ -190,10 +190,11 @@ class Certifier:
     ) -> np.ndarray:
         """Connectedness of the motions Q[i] -> Q[j] (hulls and self-collision), shape (P,).
 
-        Each spine's motion is certified by the cheapest test that can: the first-order test of
-        :mod:`estrip_core.exact`, ``d_i + d_j - 2 margin > L``, with its capsule's clearances
-        (they are computed for the forces anyway, and a lower bound on the body's); then its
-        bubbles, coarsest level first; then the swept hull of :mod:`estrip_core.swept` (when
+        Each spine's motion is certified by the cheapest test that can: where the hulls keep
+        capsule distances (a world with a mesh or point cloud, see :meth:`certify`), the
+        first-order test of :mod:`estrip_core.exact`, ``d_i + d_j - 2 margin > L``, with its
+        capsule's clearances (computed for the forces anyway, and a lower bound on the body's);
+        then its bubbles, coarsest level first; then the swept hull of :mod:`estrip_core.swept` (when
         the certifier uses it); then the first-order test with the body's exact clearances.
         The capsule test passes only where the exact one would (a capsule's clearance is at
         most its body's), so it decides no motion differently: it spares the bubbles (a

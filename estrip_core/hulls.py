@@ -226,11 +226,12 @@ class ProtectiveHulls:
         self._exact = np.full((n, S), np.nan)
         self.capsule_margin = capsule_margin
         M = obstacles.count
-        self._cap = np.full((n, S, M), np.nan)  # capsule clearances [m] (NaN row: not computed)
-        self._cap_normal = np.zeros((n, S, M, 3))
-        self._cap_point = np.zeros((n, S, M, 3))
-        self._cap_min = np.full((n, S), np.inf)  # each row's smallest over the obstacles
-        self._cap_done = np.zeros(n, dtype=bool)
+        rows = n if capsule_margin is not None else 0  # none kept: no room (they are copied with the rows)
+        self._cap = np.full((rows, S, M), np.nan)  # capsule clearances [m] (NaN row: not computed)
+        self._cap_normal = np.zeros((rows, S, M, 3))
+        self._cap_point = np.zeros((rows, S, M, 3))
+        self._cap_min = np.full((rows, S), np.inf)  # each row's smallest over the obstacles
+        self._cap_done = np.zeros(rows, dtype=bool)
 
     @property
     def A(self) -> np.ndarray:
@@ -256,13 +257,14 @@ class ProtectiveHulls:
     def append(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
         """Add the hulls of k more configurations (spine ends (k, S, 3)); returns their rows (k,)."""
         k, n = len(A), self.n
-        for name in ("_A", "_B", "_store", "_level", "_exact", *_CAPSULE_ROWS):
+        for name in ("_A", "_B", "_store", "_level", "_exact", *self._capsule_rows):
             setattr(self, name, grown(getattr(self, name), n + k))
         self._A[n : n + k], self._B[n : n + k] = A, B
         self._store[n : n + k] = np.nan
         self._level[n : n + k] = 0
         self._exact[n : n + k] = np.nan
-        self._cap_done[n : n + k] = False
+        if self.capsule_margin is not None:
+            self._cap_done[n : n + k] = False
         self.n = n + k
         return np.arange(n, n + k)
 
@@ -272,7 +274,7 @@ class ProtectiveHulls:
         out._store = self._store[: self.n][idx]
         out._level = self.level[idx]
         out._exact = self.exact[idx]
-        for name in _CAPSULE_ROWS:
+        for name in self._capsule_rows:
             setattr(out, name, getattr(self, name)[: self.n][idx])
         return out
 
@@ -285,8 +287,14 @@ class ProtectiveHulls:
         out._store[rows] = np.nan
         out._level[rows] = 0
         out._exact[rows] = np.nan
-        out._cap_done[rows] = False
+        if self.capsule_margin is not None:
+            out._cap_done[rows] = False
         return out
+
+    @property
+    def _capsule_rows(self) -> tuple[str, ...]:
+        """The per-configuration arrays of the capsule distances, when these hulls keep them."""
+        return _CAPSULE_ROWS if self.capsule_margin is not None else ()
 
     def _compute_capsules(self, rows: np.ndarray) -> None:
         """Compute the capsule distances of the configurations of ``rows`` that have none yet."""
