@@ -57,14 +57,14 @@ COPY --from=build /opt/estrip /opt/estrip
 
 # The strip's kernels (numba) are compiled here, once, into a cache the image ships: a
 # container's first update does not wait ~7 s for them. The bench compiles those of its cases,
-# a headless run of every shipped scene those the app's presets use (the exact GJK clearances,
-# the planner's, ...; ~1 min). The root filesystem may be read-only at run time, where numba
+# warm_kernels those the app's presets use: a headless run of every shipped scene (the exact GJK
+# clearances, the planner's, ...) and the bubbles the display draws (~1 min). The root filesystem may be read-only at run time, where numba
 # will not use a cache in place: estrip_core.jit then copies it (~4 MB) into a private
 # directory under /tmp (a tmpfs) and loads it from there. A host with another CPU recompiles
 # there, once per container. (The chown is of that cache alone, in the same layer: no copy.)
 ENV NUMBA_CACHE_DIR=/home/estrip/.cache/numba
 RUN estrip bench --quick > /dev/null \
-    && python -c "from estrip_core import load_scene, run_scene, shipped_scenes; [run_scene(load_scene(p)) for p in shipped_scenes().values()]" \
+    && python -c "from estrip_core.runner import warm_kernels; warm_kernels()" \
     && chown -R estrip:estrip /home/estrip/.cache
 
 USER 10001:10001

@@ -115,3 +115,22 @@ def run_scene(scene: Scene, progress: Callable[[int, int], None] | None = None) 
         # shapes and certify each step's hulls again (estrip_core.results).
         "scene": scene.to_dict(),
     }
+
+
+def warm_kernels(steps: int | None = None) -> None:
+    """Load every compiled kernel the app uses, compiling (into numba's cache) the missing ones:
+    each shipped scene run headless (its first ``steps`` time steps; None: all of it), and the
+    bubbles its display draws, which a run never reads (a state computes them when first read).
+    A Docker image calls this once at build time, so that a container compiles nothing."""
+    import dataclasses
+
+    from .scene import load_scene, shipped_scenes
+
+    for path in shipped_scenes().values():
+        scene = load_scene(path)
+        if steps is not None:
+            scene = dataclasses.replace(scene, duration=steps * scene.dt)
+        run_scene(scene)
+        strip = scene.make_strip()
+        state = strip.step(ObstacleSet.from_obstacles(scene.obstacles, scene.dt))
+        _ = state.bubbles.radius  # the display's kernels

@@ -92,14 +92,19 @@ def test_rotation_bound_is_zero_for_pure_translation(mobile_ur5):
     assert np.allclose(rotation_bound(L, np.full_like(L, np.hypot(0.3, 0.2))), 0.0)
 
 
-def test_hull_levels_refine_only_near_obstacles():
-    # One spine, far from a ball at one end of the strip and near it at the other.
+def _one_spine_by_a_ball() -> ProtectiveHulls:
+    """One spine in two configurations, far from a ball in the first and near it in the second."""
     A = np.array([[[0.0, 0, 0]], [[0.0, 0, 1.0]]])
     B = A + [1.0, 0, 0]
     world = ObstacleSet.from_obstacles(
         [Obstacle(name="ball", shape="sphere", radius=0.3, position=np.array([0.5, 0, 1.45]))]
     )
     hulls = ProtectiveHulls(A, B, np.array([0.05]), world)
+    return hulls
+
+
+def test_hull_levels_refine_only_near_obstacles():
+    hulls = _one_spine_by_a_ball()
     every = np.arange(2)
     free, level = hulls.connected(every, every, np.zeros((2, 1)))
     assert free.all()
@@ -233,12 +238,8 @@ def test_lazy_bubbles_are_the_hulls_bubbles_as_they_stood():
     """A strip state's bubbles are computed when first read, from a copy of the hulls: later
     refinement of the hulls (finer levels, appended rows) does not change them, and they are
     read-only, like the rest of a state."""
-    A = np.array([[[0.0, 0, 0]], [[0.0, 0, 1.0]]])
-    B = A + [1.0, 0, 0]
-    world = ObstacleSet.from_obstacles(
-        [Obstacle(name="ball", shape="sphere", radius=0.3, position=np.array([0.5, 0, 1.45]))]
-    )
-    hulls = ProtectiveHulls(A, B, np.array([0.05]), world)
+    hulls = _one_spine_by_a_ball()
+    A, B = hulls.A.copy(), hulls.B.copy()
     every = np.arange(2)
     hulls.connected(every, every, np.zeros((2, 1)))
     eager = hulls.bubbles()

@@ -276,3 +276,19 @@ def test_shipped_replays_are_runs_of_the_shipped_scenes():
         replay = ResultReplay(result)
         assert replay.state(len(replay) - 1).n_configs >= 1
         assert len(result.steps) >= 30
+
+
+def test_warm_kernels_loads_the_displays_kernels_too(monkeypatch):
+    """What a Docker image compiles at build time (``warm_kernels``) includes the kernels the
+    display uses and a headless run does not (the bubbles are computed when first read): the
+    image check found the app compiling them in a container otherwise."""
+    from estrip_core import hulls
+    from estrip_core.runner import warm_kernels
+    from estrip_core.scene import shipped_scenes
+
+    drawn = []
+    bubbles = hulls._bubbles
+    monkeypatch.setattr(hulls, "_bubbles", lambda *a: drawn.append(1) or bubbles(*a))
+    warm_kernels(steps=1)
+    assert len(drawn) >= len(shipped_scenes())  # one state's bubbles per scene at least
+    assert hulls._bubbles_kernel.signatures  # compiled, or loaded from the cache

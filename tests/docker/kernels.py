@@ -3,7 +3,8 @@
     python -m tests.docker.kernels [--steps 20]
 
 Runs the first ``--steps`` time steps of every shipped scene headless (every task mode, the
-replanner, self-collision: every kernel the app uses), then reads the statistics numba keeps per
+replanner, self-collision) and reads the bubbles the display draws (``warm_kernels``: every
+kernel the app uses), then reads the statistics numba keeps per
 compiled function: a cache hit means its machine code was loaded, a miss that it was compiled
 in this process. Prints one line and exits 1 if any kernel was compiled, i.e. the image's
 compiled kernels were not used (on a read-only root filesystem numba refuses a cache in place:
@@ -17,7 +18,6 @@ the copy with the image's cache file by file: a difference means that a process 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import importlib
 import os
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tests.docker.kernels")
     p.add_argument("--steps", type=int, default=20, help="time steps of each shipped scene")
     a = p.parse_args(argv)
-    from estrip_core import load_scene, run_scene
+    from estrip_core.runner import warm_kernels
     from estrip_core.scene import shipped_scenes
 
     status = 0
@@ -84,9 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             status = 1 if differ else 0
 
     t0 = time.perf_counter()
-    for path in shipped_scenes().values():
-        scene = load_scene(path)
-        run_scene(dataclasses.replace(scene, duration=a.steps * scene.dt))
+    warm_kernels(a.steps)
     elapsed = time.perf_counter() - t0
     hits, misses = {}, {}
     for name, dispatcher in kernels().items():
