@@ -17,6 +17,7 @@ import numpy as np
 from estrip_core import (
     ElasticStrip,
     Obstacle,
+    ObstacleSet,
     Robot,
     RobotSpec,
     Scene,
@@ -29,6 +30,7 @@ from estrip_core import (
     load_scene,
     shipped_scenes,
 )
+from estrip_core.hulls import ProtectiveHulls
 
 #: The scene ``estrip-app`` opens without ``--scene``.
 DEFAULT_SCENE = "crossing"
@@ -64,7 +66,18 @@ def build_setup(scene: Scene) -> Setup:
         EstripError: the robot does not load or the plan does not fit it.
     """
     robot = load_robot(scene.robot)
-    return Setup(scene=scene, robot=robot, strip=scene.make_strip(robot))
+    strip = scene.make_strip(robot)
+    _load_display_kernels(strip, robot, scene)
+    return Setup(scene=scene, robot=robot, strip=strip)
+
+
+def _load_display_kernels(strip: ElasticStrip, robot: Robot, scene: Scene) -> None:
+    """Load (on a fresh install: compile) the kernels of the bubbles the display draws, now,
+    while the page says "preparing". A strip state computes its bubbles when first read, in the
+    publisher's thread: on a fresh install the first drawing then waited seconds for them after
+    the status already said the strip was certified."""
+    A, B = strip.spine_ends()
+    ProtectiveHulls(A, B, robot.spines.radius, ObstacleSet.from_obstacles(scene.obstacles)).bubbles()
 
 
 def robot_label(robot: str | RobotSpec) -> str:

@@ -203,17 +203,18 @@ class Certifier:
         A, B = hulls.A, hulls.B
         S = A.shape[1]
         dev, arc = self.motion.bounds(Q, np.concatenate([A, B], axis=1), i, j, kin.J)
-        # L: a bound on the path length of every point of each body over the motion (exact.py).
-        turn = np.abs(Q[j] - Q[i]) @ self._turns_f.T  # (P, S): the bodies' angular speed bound
-        L = np.maximum(arc[:, :S], arc[:, S:]) + self.radius[None, :] * turn
+        L = None  # (P, S) path-length bounds, computed where a test needs them
         by_capsule = None
         if hulls.capsule_margin is not None:
+            L = self._path_length(Q, arc, i, j)
             d = hulls.capsule_clearance(np.concatenate([i, j]))
             d_i, d_j = d[: len(i)], d[len(i) :]  # (np.split costs ~35 us a call)
             by_capsule = d_i + d_j - 2.0 * margin > L
         ok, level = hulls.connected(i, j, np.maximum(dev[:, :S], dev[:, S:]), margin, settled=by_capsule)
         if not ok.all():
             p, s = np.nonzero(level < 0)
+            if L is None:
+                L = self._path_length(Q, arc, i, j)
             # The swept hull first (second order: a body sliding past an obstacle, the usual
             # case near one; :mod:`estrip_core.swept`), then the first-order test with the
             # bodies' exact clearances (a turn the deviation bound overestimates).
@@ -236,6 +237,14 @@ class Certifier:
         if len(k):
             ok[k] = self_d.connected(i[k], j[k], margin, kin.J, np.concatenate([A, B], axis=1))
         return ok
+
+    def _path_length(self, Q: np.ndarray, arc: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """L of :mod:`estrip_core.exact` for every spine's body over each motion Q[i] -> Q[j],
+        shape (P, S) [m]: its spine ends' path-length bound ``arc`` (P, 2 S), the larger one,
+        plus its radius times its angular speed bound (the rates of the revolute joints moving it)."""
+        S = len(self.radius)
+        turn = np.abs(Q[j] - Q[i]) @ self._turns_f.T
+        return np.maximum(arc[:, :S], arc[:, S:]) + self.radius[None, :] * turn
 
     def _exact(self, kin: KinematicsBatch, hulls: ProtectiveHulls, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
         """The bodies' exact clearances (:mod:`estrip_core.exact`), computed once per entry."""

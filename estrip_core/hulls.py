@@ -179,6 +179,10 @@ def _bubbles_kernel(A, B, obs, max_level, store, level, centre, radius, config, 
 
 #: The per-configuration arrays of the capsule distances (:meth:`ProtectiveHulls.capsules`).
 _CAPSULE_ROWS = ("_cap", "_cap_normal", "_cap_point", "_cap_min", "_cap_done")
+#: What stands for them in hulls that keep none (read-only: nothing may write there).
+_NONE, _NONE_BOOL = np.zeros(0), np.zeros(0, dtype=bool)
+_NONE.setflags(write=False)
+_NONE_BOOL.setflags(write=False)
 
 
 def grown(a: np.ndarray, rows: int) -> np.ndarray:
@@ -225,13 +229,16 @@ class ProtectiveHulls:
         self._level = np.zeros((n, S), dtype=np.int64)  # finest level requested per (config, spine), for display
         self._exact = np.full((n, S), np.nan)
         self.capsule_margin = capsule_margin
+        if capsule_margin is None:  # none kept (and nothing allocated: hulls are made every update)
+            self._cap = self._cap_normal = self._cap_point = self._cap_min = _NONE
+            self._cap_done = _NONE_BOOL
+            return
         M = obstacles.count
-        rows = n if capsule_margin is not None else 0  # none kept: no room (they are copied with the rows)
-        self._cap = np.full((rows, S, M), np.nan)  # capsule clearances [m] (NaN row: not computed)
-        self._cap_normal = np.zeros((rows, S, M, 3))
-        self._cap_point = np.zeros((rows, S, M, 3))
-        self._cap_min = np.full((rows, S), np.inf)  # each row's smallest over the obstacles
-        self._cap_done = np.zeros(rows, dtype=bool)
+        self._cap = np.full((n, S, M), np.nan)  # capsule clearances [m] (NaN row: not computed)
+        self._cap_normal = np.zeros((n, S, M, 3))
+        self._cap_point = np.zeros((n, S, M, 3))
+        self._cap_min = np.full((n, S), np.inf)  # each row's smallest over the obstacles
+        self._cap_done = np.zeros(n, dtype=bool)
 
     @property
     def A(self) -> np.ndarray:
