@@ -178,7 +178,7 @@ def _bubbles_kernel(A, B, obs, max_level, store, level, centre, radius, config, 
 
 
 #: The per-configuration arrays of the capsule distances (:meth:`ProtectiveHulls.capsules`).
-_CAPSULE_ROWS = ("_cap", "_cap_normal", "_cap_point", "_cap_min", "_cap_done")
+_CAPSULE_ROWS = ("_cap", "_cap_normal", "_cap_point", "_cap_done")
 #: What stands for them in hulls that keep none (read-only: nothing may write there).
 _NONE, _NONE_BOOL = np.zeros(0), np.zeros(0, dtype=bool)
 _NONE.setflags(write=False)
@@ -230,14 +230,13 @@ class ProtectiveHulls:
         self._exact = np.full((n, S), np.nan)
         self.capsule_margin = capsule_margin
         if capsule_margin is None:  # none kept (and nothing allocated: hulls are made every update)
-            self._cap = self._cap_normal = self._cap_point = self._cap_min = _NONE
+            self._cap = self._cap_normal = self._cap_point = _NONE
             self._cap_done = _NONE_BOOL
             return
         M = obstacles.count
         self._cap = np.full((n, S, M), np.nan)  # capsule clearances [m] (NaN row: not computed)
         self._cap_normal = np.zeros((n, S, M, 3))
         self._cap_point = np.zeros((n, S, M, 3))
-        self._cap_min = np.full((n, S), np.inf)  # each row's smallest over the obstacles
         self._cap_done = np.zeros(n, dtype=bool)
 
     @property
@@ -312,9 +311,6 @@ class ProtectiveHulls:
         if self.obstacles.count:
             d = spine_distances(self.A[todo], self.B[todo], self.r, self.obstacles, self.capsule_margin)
             self._cap[todo], self._cap_normal[todo], self._cap_point[todo] = d.clearance, d.normal, d.point
-            self._cap_min[todo] = d.clearance.min(axis=2)
-        else:
-            self._cap_min[todo] = np.inf
         self._cap_done[todo] = True
 
     def capsules(self) -> SpineDistances:
@@ -329,7 +325,8 @@ class ProtectiveHulls:
         (k, S): +inf without obstacles; a lower bound on its body's (the capsule encloses it)."""
         rows = np.asarray(rows, dtype=np.int64)
         self._compute_capsules(rows)
-        return self._cap_min[rows]
+        c = self._cap[rows]
+        return c.min(axis=2) if c.shape[2] else np.full(c.shape[:2], np.inf)
 
     @staticmethod
     def _tau(L: int) -> np.ndarray:
