@@ -19,7 +19,10 @@ to frame and stepped until it is certified (at most ``--max-updates`` updates); 
 - the frames in which the descending sphere hits the robot at its start or its goal (coal, the
   real meshes): no collision-free path exists there, so they count neither in the reaction nor
   among the uncertified frames (reported as ``frames_ends_colliding``; the strip is stepped
-  through them all the same, and reported invalid).
+  through them all the same, and reported invalid);
+- the frames the strip leaves uncertified that provably have no collision-free path at all (the
+  arm's first body touches the descending sphere somewhere on the turn every path must make:
+  :func:`no_path`): set apart the same way (``frames_no_path``).
 
 ``--swept-hulls`` makes the strips certify with the swept hulls of ``estrip_core.swept`` (opt-in,
 see the README: far fewer configurations near obstacles).
@@ -131,6 +134,33 @@ def jump(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(resample(a) - resample(b), axis=1).max())
 
 
+#: Joint step [rad] of :func:`no_path`'s sweep (a body 0.1 m from the axis moves 0.1 mm).
+SWEEP_STEP = 1e-3
+
+
+def no_path(robot, judge: Judge, start: np.ndarray, goal: np.ndarray) -> bool:
+    """A proof that no collision-free path joins ``start`` and ``goal`` (False: none found).
+
+    The bodies of a joint on the fixed world (the arm's first) are placed by that joint alone,
+    and every path turns it through each value between its start and goal: where one of those
+    bodies touches an obstacle (the judge, real meshes) at such a value, every path does. A
+    sphere resting on the Panda's shoulder makes such frames (0.2 mm from it at the start, into
+    it 0.05 rad further round). Sampled every ``SWEEP_STEP``: a touch between two samples is
+    missed, so frames are only ever kept, never set apart wrongly."""
+    model = robot.model
+    for j in range(1, model.njoints):
+        if model.parents[j] != 0 or model.joints[j].nq != 1:
+            continue
+        k = model.joints[j].idx_q
+        steps = max(2, int(np.ceil(abs(goal[k] - start[k]) / SWEEP_STEP)) + 1)
+        q = start.copy()
+        for value in np.linspace(start[k], goal[k], steps):
+            q[k] = value
+            if judge.bodies_collide(q, j):
+                return True
+    return False
+
+
 def _until_certified(strip: ElasticStrip, world: ObstacleSet, max_updates: int):
     """Step ``strip`` in ``world`` until it is certified or ``max_updates`` were made;
     returns (last state, updates made, midpoints inserted)."""
@@ -160,6 +190,7 @@ def run_estrip(
     previous = None
     strip_time = 0.0
     blocked = 0  # frames whose start or goal collides: no certified strip exists
+    no_paths = 0  # frames proved to have no collision-free path (no_path): neither
     for frame in range(frames):
         obstacles = layout.world(frame)
         world = ObstacleSet.from_obstacles(obstacles)
@@ -170,14 +201,16 @@ def run_estrip(
         strip_time += dt
         judge = Judge(robot, obstacles)
         ends_free = not (judge.collides(layout.start) or judge.collides(layout.goal))
+        pathless = ends_free and not state.valid and no_path(robot, judge, layout.start, layout.goal)
+        no_paths += pathless
         sizes.append(state.n_configs)
         if frame == 0:
             recovery = {"updates": k, "ms": round(1e3 * dt, 2), "certified": bool(state.valid)}
-        elif ends_free:
+        elif ends_free and not pathless:
             reaction.append(1e3 * dt)
             updates.append(k)
         if ends_free:
-            uncertified += not state.valid
+            uncertified += not (state.valid or pathless)
         else:
             blocked += 1  # a strip certified here would collide: the check below counts it
         Q = np.asarray(state.configurations)
@@ -201,6 +234,7 @@ def run_estrip(
         "jump_rad_max": round(float(np.max(jumps)), 4) if jumps else None,
         "frames_uncertified": uncertified,
         "frames_ends_colliding": blocked,
+        "frames_no_path": no_paths,
         "checked": checked,
         "colliding": colliding,
     }
@@ -226,7 +260,7 @@ def run_ompl(robot, layout: Layout, frames: int, every: int, timeout: float = 2.
         bounds.setLow(k, float(robot.lower[d]))
         bounds.setHigh(k, float(robot.upper[d]))
     space.setBounds(bounds)
-    times, jumps, colliding, failed, blocked = [], [], 0, 0, 0
+    times, jumps, colliding, failed, blocked, no_paths = [], [], 0, 0, 0, 0
     previous = None
     for frame in range(1, frames, every):
         obstacles = layout.world(frame)
@@ -253,7 +287,11 @@ def run_ompl(robot, layout: Layout, frames: int, every: int, timeout: float = 2.
         solved = ss.solve(timeout) and ss.haveExactSolutionPath()
         if solved:
             ss.simplifySolution()
-        times.append(1e3 * (time.perf_counter() - t0))
+        elapsed = 1e3 * (time.perf_counter() - t0)
+        if not solved and no_path(robot, judge, layout.start, layout.goal):
+            no_paths += 1  # as for the strip: no planner could, so the frame is not timed
+            continue
+        times.append(elapsed)
         if not solved:
             failed += 1
             continue
@@ -272,6 +310,7 @@ def run_ompl(robot, layout: Layout, frames: int, every: int, timeout: float = 2.
         "failed": failed,
         "colliding": colliding,
         "frames_ends_colliding": blocked,
+        "frames_no_path": no_paths,
     }
 
 

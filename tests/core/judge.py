@@ -92,6 +92,7 @@ class Judge:
                 gm.addCollisionPair(pin.CollisionPair(i, gid))
         self.gm = gm
         self.gd = pin.GeometryData(gm)
+        self._body_pairs: dict[int, list[int]] = {}  # joint -> its bodies' pairs with obstacles
 
     def _all_self_pairs(self, gm: pin.GeometryModel, q_ref: np.ndarray) -> None:
         gm.removeAllCollisionPairs()
@@ -125,6 +126,18 @@ class Judge:
             for pair, r in zip(self.gm.collisionPairs, self.gd.distanceResults, strict=True)
             if pair.second in ids
         )
+
+    def bodies_collide(self, q: np.ndarray, joint: int) -> bool:
+        """Does a body attached to ``joint`` touch an obstacle at q? (Its other bodies are not asked.)"""
+        if joint not in self._body_pairs:
+            ids = {gid for _, gid in self._obstacles}
+            self._body_pairs[joint] = [
+                k
+                for k, pair in enumerate(self.gm.collisionPairs)
+                if pair.second in ids and self.gm.geometryObjects[pair.first].parentJoint == joint
+            ]
+        pin.updateGeometryPlacements(self.model, self.data, self.gm, self.gd, np.asarray(q, float))
+        return any(pin.computeCollision(self.gm, self.gd, k) for k in self._body_pairs[joint])
 
     def segment_collides(self, qa: np.ndarray, qb: np.ndarray, samples: int = 20) -> bool:
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)

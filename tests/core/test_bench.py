@@ -88,3 +88,32 @@ def test_reaction_benchmark_sets_apart_the_frames_whose_start_collides(panda):
     assert est["frames_ends_colliding"] == 3
     assert est["frames_uncertified"] == 0 and est["colliding"] == 0 and est["checked"] == 0
     assert est["reaction_ms_median"] is None and est["recovery"]["certified"] is False
+
+
+def test_reaction_benchmark_sets_apart_the_frames_that_have_no_path(panda):
+    """A layout whose descending sphere comes to rest on the shoulder (frame 142 of the fifth
+    layout of seed 0): the start and goal are free, but the shoulder's link touches the sphere a
+    few hundredths of a radian round the turn to the goal, so no path exists (the judge, real
+    meshes): the frame is set apart, neither timed nor counted as uncertified; one frame later
+    (the sphere 1 cm lower) a path exists and the proof finds none."""
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from bench.reaction import Layout, make_layout, no_path, run_estrip
+    from tests.core.judge import Judge
+
+    rng = np.random.default_rng(0)
+    layouts = [make_layout(panda, rng) for _ in range(5)]
+    layout = layouts[4]
+    for frame, expected in ((142, True), (143, False)):
+        judge = Judge(panda, layout.world(frame))
+        assert not (judge.collides(layout.start) or judge.collides(layout.goal))
+        assert no_path(panda, judge, layout.start, layout.goal) is expected
+    # The frames from 142 on, as a layout whose first frame is 142's world.
+    resting = layout.falling.moved(layout.world(142)[-1].position)
+    est = run_estrip(panda, Layout(layout.start, layout.goal, layout.spheres, resting), 1, 5, 1)
+    assert est["frames_no_path"] == 1 and est["frames_uncertified"] == 0 and est["colliding"] == 0
+    assert est["recovery"]["certified"] is False
