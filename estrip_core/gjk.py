@@ -40,14 +40,24 @@ def _cross(a, b):
 
 
 @jit
+def _core_radius(ob):
+    """The radius GJK leaves out of obstacle ``ob``: a sphere is its centre grown by its radius
+    and a capsule its segment, so GJK runs on the point or segment (:func:`_obstacle_support`),
+    whose support has no curvature, and the radius is subtracted from its bound after (the
+    distance to a convex set grown by r is the distance to the set minus r). On the ball itself
+    GJK converged only linearly, near a face of the body ten and more iterations."""
+    kind = int(ob[_KIND])
+    return ob[_RADIUS] if kind == SPHERE or kind == CAPSULE else 0.0
+
+
+@jit
 def _obstacle_support(ob, d):
-    """The point of obstacle ``ob`` (a packed row as a tuple) farthest along world direction d."""
+    """The point of obstacle ``ob`` (a packed row as a tuple) farthest along world direction d;
+    of a sphere or capsule, of its core (the centre, the segment: see :func:`_core_radius`)."""
     kind = int(ob[_KIND])
     c = (ob[0], ob[1], ob[2])
-    n = math.sqrt(dot(d, d))
-    u = (d[0] / n, d[1] / n, d[2] / n) if n > 1e-300 else (1.0, 0.0, 0.0)
     if kind == SPHERE:
-        return _add(c, _scale(ob[_RADIUS], u))
+        return c
     # the direction in the obstacle's frame: R^T d (R row-major in columns 3..11)
     l0 = ob[3] * d[0] + ob[6] * d[1] + ob[9] * d[2]
     l1 = ob[4] * d[0] + ob[7] * d[1] + ob[10] * d[2]
@@ -73,10 +83,7 @@ def _obstacle_support(ob, d):
         ob[6] * p[0] + ob[7] * p[1] + ob[8] * p[2],
         ob[9] * p[0] + ob[10] * p[1] + ob[11] * p[2],
     )
-    out = _add(c, world)
-    if kind == CAPSULE:
-        out = _add(out, _scale(ob[_RADIUS], u))
-    return out
+    return _add(c, world)
 
 
 @jit
@@ -217,7 +224,14 @@ def _swept_support(V, first, last, R1, t1, R2, t2, two, d):
 @jit
 def _lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol):
     """GJK between the body (at one placement, or the hull of two: see :func:`_swept_support`)
-    and obstacle ``ob``: the best separating-plane lower bound of its iterations."""
+    and obstacle ``ob``'s core: the best separating-plane lower bound of its iterations, less
+    the core's radius (:func:`_core_radius`), and 0 where they touch or overlap."""
+    return max(_core_lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol) - _core_radius(ob), 0.0)
+
+
+@jit
+def _core_lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol):
+    """:func:`_lower_bound` before the core's radius is subtracted."""
     S = np.empty((4, 3))
     T = np.empty((6, 3))
     c = (ob[0], ob[1], ob[2])
