@@ -160,12 +160,37 @@ def _mirror_upper(M):
 
 
 @jit
-def _arc_length(C, root_idx, root_axes, moved_by_root, J, Q, X, a, b, k):
+def _levers_kernel(C, J, X, i, j, out):
+    """out[e, k, v] = |J_lin,v + J_ang,v x p_k|, point k's distance from joint v's axis in
+    configuration e (WORLD Jacobian), for the configurations that start or end a motion (i, j)
+    and the joints that move the point (``C[k, v] > 0``): once per configuration, not once per
+    motion end (most configurations end one motion and start the next)."""
+    seen = np.zeros(X.shape[0], dtype=np.bool_)
+    for m in range(2 * i.shape[0]):
+        e = i[m] if m < i.shape[0] else j[m - i.shape[0]]
+        if seen[e]:
+            continue
+        seen[e] = True
+        for k in range(X.shape[1]):
+            p0, p1, p2 = X[e, k, 0], X[e, k, 1], X[e, k, 2]
+            for v in range(C.shape[1]):
+                if C[k, v] == 0.0:
+                    continue
+                w0, w1, w2 = J[e, 3, v], J[e, 4, v], J[e, 5, v]
+                u0 = J[e, 0, v] + w1 * p2 - w2 * p1
+                u1 = J[e, 1, v] + w2 * p0 - w0 * p2
+                u2 = J[e, 2, v] + w0 * p1 - w1 * p0
+                out[e, k, v] = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+
+
+@jit
+def _arc_length(C, root_idx, root_axes, moved_by_root, levers, Q, a, b, k):
     """Path-length bound [m] of point k under the straight motion Q[a] -> Q[b] (see MotionBound).
 
-    With Jacobians (``J.shape[0] > 0``) each revolute joint's lever is the point's distance from
-    the joint's axis at the two ends, ``|J_lin + J_ang x p|``, widened by what the joints between
-    that axis and the point can change it along the motion; without, the chain length ``C``.
+    With levers (``levers.shape[0] > 0``, :func:`_levers_kernel`) each revolute joint's lever
+    is the point's distance from the joint's axis at the two ends, widened by what the joints
+    between that axis and the point can change it along the motion; without, the chain length
+    ``C``.
     """
     shift2 = 0.0  # the root prismatic joints translate every point they move by exactly this
     if moved_by_root[k]:
@@ -175,7 +200,7 @@ def _arc_length(C, root_idx, root_axes, moved_by_root, J, Q, X, a, b, k):
                 s += root_axes[x, r] * (Q[b, root_idx[r]] - Q[a, root_idx[r]])
             shift2 += s * s
     L = math.sqrt(shift2)
-    levers = J.shape[0] > 0
+    tight = levers.shape[0] > 0
     downstream = 0.0  # sum over the joints after v (towards the point) of C |dq|
     for v in range(C.shape[1] - 1, -1, -1):
         c = C[k, v]
@@ -183,27 +208,19 @@ def _arc_length(C, root_idx, root_axes, moved_by_root, J, Q, X, a, b, k):
             continue
         dq = abs(Q[b, v] - Q[a, v])
         lever = c
-        if levers and dq > 0.0:
-            ends = 0.0
-            for e in (a, b):
-                w0, w1, w2 = J[e, 3, v], J[e, 4, v], J[e, 5, v]
-                p0, p1, p2 = X[e, k, 0], X[e, k, 1], X[e, k, 2]
-                u0 = J[e, 0, v] + w1 * p2 - w2 * p1
-                u1 = J[e, 1, v] + w2 * p0 - w0 * p2
-                u2 = J[e, 2, v] + w0 * p1 - w1 * p0
-                ends += math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-            lever = min(c, 0.5 * (ends + downstream))
+        if tight and dq > 0.0:
+            lever = min(c, 0.5 * (levers[a, k, v] + levers[b, k, v] + downstream))
         L += lever * dq
         downstream += c * dq
     return L
 
 
 @jit
-def _deviation_kernel(C, root_idx, root_axes, moved_by_root, J, Q, X, i, j, out, arc):
+def _deviation_kernel(C, root_idx, root_axes, moved_by_root, levers, Q, X, i, j, out, arc):
     for p in range(i.shape[0]):
         a, b = i[p], j[p]
         for k in range(X.shape[1]):
-            L = _arc_length(C, root_idx, root_axes, moved_by_root, J, Q, X, a, b, k)
+            L = _arc_length(C, root_idx, root_axes, moved_by_root, levers, Q, a, b, k)
             c2 = (X[b, k, 0] - X[a, k, 0]) ** 2 + (X[b, k, 1] - X[a, k, 1]) ** 2 + (X[b, k, 2] - X[a, k, 2]) ** 2
             out[p, k] = 0.5 * math.sqrt(max(L * L - c2, 0.0))
             arc[p, k] = L
@@ -263,16 +280,23 @@ class MotionBound:
         """
         out = np.empty((len(i), X.shape[1]))
         arc = np.empty((len(i), X.shape[1]))
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        i = np.ascontiguousarray(i, dtype=np.int64)
+        j = np.ascontiguousarray(j, dtype=np.int64)
+        levers = np.zeros((0, 0, 0))
+        if J is not None:
+            levers = np.empty((len(X), X.shape[1], self._nv))  # rows outside i and j stay unread
+            _levers_kernel(self.C, np.ascontiguousarray(J, dtype=np.float64), X, i, j, levers)
         _deviation_kernel(
             self.C,
             self.root_idx,
             np.ascontiguousarray(self.root_axes, dtype=np.float64),
             self._moved_by_root,
-            np.zeros((0, 6, self._nv)) if J is None else np.ascontiguousarray(J, dtype=np.float64),
+            levers,
             np.ascontiguousarray(Q, dtype=np.float64),
-            np.ascontiguousarray(X, dtype=np.float64),
-            np.ascontiguousarray(i, dtype=np.int64),
-            np.ascontiguousarray(j, dtype=np.int64),
+            X,
+            i,
+            j,
             out,
             arc,
         )
