@@ -53,7 +53,7 @@ from .routes import (
 from .selfcollision import SelfCollision
 from .status import PlannerStatus, RouteOrigin, SearchStatus, Status
 from .supervisor import ReplanSupervisor
-from .task import Task, TaskReference, make_servo
+from .task import TASK_REFERENCE_FIELDS, Task, TaskReference, make_servo
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -199,6 +199,14 @@ def _rotation_witnesses(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(joints, dtype=int), np.asarray(local, dtype=float).reshape(-1, 3)
 
 
+def _merge_rows(n: int, kept: np.ndarray, kept_rows: np.ndarray, fresh: np.ndarray, fresh_rows: np.ndarray):
+    """The n rows of an array whose rows ``kept`` are ``kept_rows`` and rows ``fresh`` are
+    ``fresh_rows`` (leading axis)."""
+    out = np.empty((n, *kept_rows.shape[1:]), dtype=kept_rows.dtype)
+    out[kept], out[fresh] = kept_rows, fresh_rows
+    return out
+
+
 def _finite_world(world: ObstacleSet) -> bool:
     return world.finite  # every pose and dimension
 
@@ -335,7 +343,8 @@ class ElasticStrip:
         self._colliding = False  # whether a configuration of it collided (last update)
         self._trust = np.ones(len(Q))  # fraction of its displacement each configuration takes
         self._M_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (r, where computed, A(q))
-        self._ref_cache: tuple[Route, bytes, _Reference] | None = None
+        # (route, parameters' bytes, reference, parameters, control points (n, J, 3))
+        self._ref_cache: tuple[Route, bytes, _Reference, np.ndarray, np.ndarray] | None = None
         if route.origin == RouteOrigin.PLAN and route.path is self.plan:
             self.servo.reset(route.plan_parameter(r))
 
@@ -345,22 +354,62 @@ class ElasticStrip:
         return self._reference(self._r).u
 
     def _reference(self, r: np.ndarray) -> _Reference:
-        """The plan and the route at route parameters ``r``: spacing, posture and task (cached)."""
+        """The plan and the route at route parameters ``r`` (n,): spacing, posture and task.
+
+        Cached, and computed only for the parameters the last one did not have: every row is
+        a function of its own parameter alone (the spacing, of consecutive rows' control
+        points), and in clutter an update inserts or removes a few configurations in most
+        updates, which made every row's plan kinematics be computed again."""
         key = r.tobytes()
-        if self._ref_cache is None or self._ref_cache[0] is not self.route or self._ref_cache[1] != key:
-            u = self.route.plan_parameter(r)
-            q = self.plan.at(u)
-            kin = self._plan_kin.compute(q, jacobians=False)
-            task = self.servo.reference(q, kin)
-            posture = q
-            if self.route.path is not self.plan:
-                q_route = self.route.path.at(r)
-                kin = self._plan_kin.compute(q_route, jacobians=False)
-                if not self.servo.keeps_task:  # free of a task, the strip keeps its own route's shape
-                    posture = q_route
-            spacing = forces.plan_spacing(self._control_points(kin))
-            self._ref_cache = (self.route, key, _Reference(spacing, task, u, posture))
-        return self._ref_cache[2]
+        cache = self._ref_cache
+        if cache is not None and cache[0] is self.route and cache[1] == key:
+            return cache[2]
+        keep = np.zeros(len(r), dtype=bool)
+        old = np.zeros(len(r), dtype=np.int64)
+        if cache is not None and cache[0] is self.route:
+            r0 = cache[3]
+            old = np.searchsorted(r0, r).clip(0, len(r0) - 1)  # both increasing
+            keep = r0[old] == r
+        fresh = np.flatnonzero(~keep)
+        if len(fresh) == len(r):
+            u, task, posture, points = self._reference_rows(r)
+        else:  # some rows kept (keep is all False without a cache)
+            prev, prev_points = cache[2], cache[4]  # type: ignore[index]
+            kept, at = np.flatnonzero(keep), old[keep]
+            u, task, posture, points = prev.u[at], prev.task, prev.posture[at], prev_points[at]
+            task = TaskReference(*(getattr(task, f)[at] for f in TASK_REFERENCE_FIELDS))
+            if len(fresh):
+                n = len(r)
+                u_new, task_new, posture_new, points_new = self._reference_rows(r[fresh])
+                u = _merge_rows(n, kept, u, fresh, u_new)
+                posture = _merge_rows(n, kept, posture, fresh, posture_new)
+                points = _merge_rows(n, kept, points, fresh, points_new)
+                task = TaskReference(
+                    *(
+                        _merge_rows(n, kept, getattr(task, f), fresh, getattr(task_new, f))
+                        for f in TASK_REFERENCE_FIELDS
+                    )
+                )
+        ref = _Reference(forces.plan_spacing(points), task, u, posture)
+        self._ref_cache = (self.route, key, ref, r.copy(), points)
+        return ref
+
+    def _reference_rows(self, r: np.ndarray) -> tuple[np.ndarray, TaskReference, np.ndarray, np.ndarray]:
+        """For route parameters ``r`` (k,): plan parameters (k,), the planned task, the posture
+        (k, nq) and the route's control points (k, J, 3), from which the spacing comes."""
+        u = self.route.plan_parameter(r)
+        q = self.plan.at(u)
+        on_plan = self.route.path is self.plan
+        kin = self._plan_kin.compute(q, jacobians=False) if on_plan or self.servo.keeps_task else None
+        task = self.servo.reference(q, kin)  # free of a task, the servo reads no kinematics
+        posture = q
+        if not on_plan:
+            q_route = self.route.path.at(r)
+            kin = self._plan_kin.compute(q_route, jacobians=False)
+            if not self.servo.keeps_task:  # free of a task, the strip keeps its own route's shape
+                posture = q_route
+        assert kin is not None
+        return u, task, posture, self._control_points(kin)
 
     def _plan_spacing(self, r: np.ndarray) -> np.ndarray:
         """d_j^i of the unmodified trajectory (the route) for the current configurations (§2.5), (n-1, J)."""

@@ -14,7 +14,7 @@ through the dynamic model, and ``J N = 0``: the task frame does not move to firs
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal, get_args
 
 import numpy as np
@@ -288,6 +288,10 @@ class TaskReference:
     body_b: np.ndarray
 
 
+#: TaskReference's fields in order: every one an array with one row per path parameter.
+TASK_REFERENCE_FIELDS = tuple(f.name for f in fields(TaskReference))
+
+
 @dataclass(frozen=True)
 class TaskReport:
     """How well a strip keeps its task.
@@ -417,8 +421,9 @@ class TaskServo:
         q[:, self._arm] = self.task.posture[self._arm]
         return q
 
-    def reference(self, q_plan: np.ndarray, kin_plan: KinematicsBatch) -> TaskReference:
-        """The planned task at configurations ``q_plan`` (n, nq), whose kinematics is ``kin_plan``."""
+    def reference(self, q_plan: np.ndarray, kin_plan: KinematicsBatch | None) -> TaskReference:
+        """The planned task at configurations ``q_plan`` (n, nq), whose kinematics is ``kin_plan``
+        (None: not computed, as a servo that keeps no task reads none)."""
         none = np.zeros((len(q_plan), 0, 3))
         return TaskReference(q_plan, np.zeros((len(q_plan), 0)), np.zeros((len(q_plan), 0, 0)), none, none)
 
@@ -506,7 +511,8 @@ class _NullSpaceServo(TaskServo):
         """Position [m] and orientation [rad] error norms of task errors ``e`` (n, m), each (n,)."""
         return np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1)
 
-    def reference(self, q_plan: np.ndarray, kin_plan: KinematicsBatch) -> TaskReference:
+    def reference(self, q_plan: np.ndarray, kin_plan: KinematicsBatch | None) -> TaskReference:
+        assert kin_plan is not None  # a servo that keeps a task is given its plan's kinematics
         pos, rot = frame_poses(kin_plan.joint_pos, kin_plan.joint_rot, self.task)
         A, B = world_ends(self._bodies, kin_plan.joint_pos, kin_plan.joint_rot)
         return TaskReference(q_plan, pos, rot, A, B)

@@ -150,6 +150,29 @@ def test_spacing_is_rederived_from_the_plan_after_insertion(mobile_ur5):
     np.testing.assert_allclose(d[:, : expected_pts.shape[1]], forces.plan_spacing(expected_pts), atol=1e-12)
 
 
+@pytest.mark.parametrize("mode", ["free", "end_effector"])
+def test_the_reference_kept_row_by_row_equals_a_fresh_one(mobile_ur5, mode):
+    """The plan's reference (spacing, posture, task) is computed only for the path parameters the
+    last one did not have: through insertions and removals it equals one computed afresh, bit
+    for bit, with both kept and new rows in most updates that change the strip's size."""
+    strip = ElasticStrip(mobile_ur5, PLAN, 4, StripParams(min_configs=4), task=mode)
+    ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
+    sizes = []
+    for k in range(60):
+        state = strip.step(ObstacleSet.from_obstacles([ball] if k < 30 else []))
+        sizes.append(state.n_configs)
+        kept = strip._reference(strip._r)
+        cache, strip._ref_cache = strip._ref_cache, None
+        fresh = strip._reference(strip._r)
+        strip._ref_cache = cache
+        np.testing.assert_array_equal(kept.u, fresh.u)
+        np.testing.assert_array_equal(kept.spacing, fresh.spacing)
+        np.testing.assert_array_equal(kept.posture, fresh.posture)
+        for f in dataclasses.fields(kept.task):
+            np.testing.assert_array_equal(getattr(kept.task, f.name), getattr(fresh.task, f.name))
+    assert max(sizes) > 4 and sizes[-1] == 4  # insertions, then removals
+
+
 def test_incremental_insertion_certifies_what_a_fresh_certificate_does(mobile_ur5):
     """Midpoints inserted round by round (only their kinematics, hulls and bounds computed) give
     the connectedness a certificate of the final sequence computed from scratch gives."""
