@@ -1,6 +1,6 @@
 """Reaction in clutter: how fast the strip answers a moving obstacle when obstacles sit on the path.
 
-    python bench/reaction.py [--layouts 3] [--frames 200] [--ompl-every 10] [--first-order] [--json OUT]
+    python bench/reaction.py [--layouts 3] [--frames 200] [--ompl-every 10] [--swept-hulls] [--json OUT]
 
 The problem family (issue 13): a fixed Panda between a start and a goal 2 rad apart in joint
 space, eight spheres of 5-15 cm radius of which two sit on the straight joint-space path, and one
@@ -24,9 +24,8 @@ to frame and stepped until it is certified (at most ``--max-updates`` updates); 
   arm's first body touches the descending sphere somewhere on the turn every path must make:
   :func:`no_path`): set apart the same way (``frames_no_path``).
 
-The strips certify as a free strip does by default, with the swept hulls of ``estrip_core.swept``
-where the first-order test refuses a motion; ``--first-order`` turns them off (the default before
-2026-12-22: the README compares the two).
+``--swept-hulls`` makes the strips certify with the swept hulls of ``estrip_core.swept`` (opt-in,
+see the README: far fewer configurations near obstacles).
 
 OMPL's RRT-Connect (a coal checker on the same meshes, from Python, planning from scratch every
 ``--ompl-every``-th frame) runs beside it on the same frames: its planning time per frame, its
@@ -175,7 +174,7 @@ def _until_certified(strip: ElasticStrip, world: ObstacleSet, max_updates: int):
 
 
 def run_estrip(
-    robot, layout: Layout, frames: int, max_updates: int, check_every: int, swept_hulls: bool | None = None
+    robot, layout: Layout, frames: int, max_updates: int, check_every: int, swept_hulls: bool = False
 ) -> dict:
     params = StripParams(min_configs=24)
     path = np.stack([layout.start, layout.goal])
@@ -323,7 +322,7 @@ def main() -> None:
     ap.add_argument("--check-every", type=int, default=10, help="judge every k-th certified frame")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ompl-every", type=int, default=10, help="OMPL plans every k-th frame (0: not at all)")
-    ap.add_argument("--first-order", action="store_true", help="the strips certify without the swept hulls")
+    ap.add_argument("--swept-hulls", action="store_true", help="the strip certifies with swept hulls (opt-in)")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args()
     robot = load_robot(ROBOT)
@@ -334,12 +333,11 @@ def main() -> None:
     gc.freeze()
     rng = np.random.default_rng(args.seed)
     rows = []
-    swept = False if args.first_order else None  # None: the strip's default
     for k in range(args.layouts):
         layout = make_layout(robot, rng)
         row = {
             "layout": k,
-            "estrip": run_estrip(robot, layout, args.frames, args.max_updates, args.check_every, swept),
+            "estrip": run_estrip(robot, layout, args.frames, args.max_updates, args.check_every, args.swept_hulls),
         }
         if args.ompl_every:
             row["ompl"] = run_ompl(robot, layout, args.frames, args.ompl_every)

@@ -34,7 +34,6 @@ from .robot import Robot, load_robot
 from .scene import Scene, parse_scene, shipped_scenes_dir
 from .status import Status
 from .strip import StripState
-from .task import swept_by_default
 
 #: A result file larger than this is refused unread [bytes] (a 30 s run of 24 configurations
 #: is ~7 MB; the parsed numbers take about twice the file's size in memory).
@@ -430,7 +429,7 @@ class ResultReplay:
         self.scene: Scene = result.scene
         self.robot = robot if robot is not None else load_robot(self.scene.robot)
         self._params = self.scene.params.replace(insert_rounds=0)
-        self._certifier = Certifier(self.robot, swept=swept_by_default(self.scene.task.mode))  # as the run's strip
+        self._certifier = Certifier(self.robot)
 
     def __len__(self) -> int:
         return len(self.result.steps)

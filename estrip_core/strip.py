@@ -53,7 +53,7 @@ from .routes import (
 from .selfcollision import SelfCollision
 from .status import PlannerStatus, RouteOrigin, SearchStatus, Status
 from .supervisor import ReplanSupervisor
-from .task import TASK_REFERENCE_FIELDS, Task, TaskReference, make_servo, swept_by_default
+from .task import TASK_REFERENCE_FIELDS, Task, TaskReference, make_servo
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -258,9 +258,8 @@ class ElasticStrip:
         locked_joints: names of joints held at their planned values, never moved in any mode or
             replan; None: the robot's gripper joints (fingers), an empty list: none.
         swept_hulls: let the swept hulls of :mod:`estrip_core.swept` certify the motions of the
-            strip and of its planner where the first-order test refuses them (far fewer
-            configurations near obstacles and faster recovery, see the README); None: on free of
-            a task, off with one (:func:`~estrip_core.task.swept_by_default`).
+            strip and of its planner where the first-order test refuses them (opt-in for now: far
+            fewer configurations near obstacles and faster recovery, see the README).
     """
 
     def __init__(
@@ -271,7 +270,7 @@ class ElasticStrip:
         params: StripParams | None = None,
         task: Task | str | None = None,
         locked_joints: list[str] | tuple[str, ...] | None = None,
-        swept_hulls: bool | None = None,
+        swept_hulls: bool = False,
     ):
         self.plan = PlannedPath(robot, path)
         if n_configs < 2:
@@ -283,8 +282,7 @@ class ElasticStrip:
         self.locked = locked_mask(robot, self.plan.waypoints, locked_joints)
         """Joints that never move, shape (nq,) bool."""
         model = robot.model
-        swept = swept_by_default(self.task.mode) if swept_hulls is None else bool(swept_hulls)
-        self.certifier = Certifier(robot, capacity=max(2 * n_configs, 16), swept=swept)
+        self.certifier = Certifier(robot, capacity=max(2 * n_configs, 16), swept=swept_hulls)
         self._plan_kin = BatchKinematics(robot, capacity=max(2 * n_configs, 16))
         self._support = support_matrix(model)
         sp = robot.spines

@@ -81,16 +81,6 @@ class TaskSpec:
         return d
 
 
-def swept_by_default(mode: str) -> bool:
-    """Whether a strip of task ``mode`` certifies with the swept hulls (:mod:`estrip_core.swept`)
-    unless told otherwise: free of a task, yes (in the reaction bench's clutter a quarter fewer
-    configurations, a third less time a frame, the recovery's median 60 -> 26 ms); with a task,
-    not yet: the first-order test's conservatism also kept the strip off the obstacles a task
-    pulls it towards, and what the task's suspension and projection were tuned on moves (see
-    the README, "Swept hulls")."""
-    return mode == "free"
-
-
 @dataclass(frozen=True)
 class Task:
     """What the strip must keep while it deforms: a :class:`TaskSpec` resolved for one robot.

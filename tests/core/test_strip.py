@@ -12,10 +12,6 @@ from .judge import Judge, joint_points
 
 PLAN = np.array([[0, 0, 0, 0, -1.2, 1.5, -0.3, 1.57, 0], [3, 0, 0, 0, -1.2, 1.5, -0.3, 1.57, 0]], dtype=float)
 
-#: The strips of the insertion tests certify with the first-order test alone: a ball beside the
-#: base's drive makes it insert midpoints, which the swept hulls (a free strip's default) need not.
-FIRST_ORDER = False
-
 
 def _deviation_from_plan(robot, strip_Q, plan_path):
     """Largest distance of a joint frame of the strip from the planned sweep of that frame [m]."""
@@ -89,11 +85,9 @@ def test_no_obstacles_leave_the_plan_alone(mobile_ur5):
 
 def test_configurations_are_inserted_near_obstacles_and_removed_after(mobile_ur5):
     # Few configurations: a ball brought close disconnects consecutive hulls, so the strip
-    # inserts configurations; when it leaves, the redundant ones are removed again. The
-    # first-order certificate (FIRST_ORDER): the swept hulls certify these four configurations
-    # as they are (test_swept: far fewer insertions with them).
+    # inserts configurations; when it leaves, the redundant ones are removed again.
     params = StripParams(min_configs=4)
-    strip = ElasticStrip(mobile_ur5, PLAN, 4, params, swept_hulls=FIRST_ORDER)
+    strip = ElasticStrip(mobile_ur5, PLAN, 4, params)
     ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
     inserted = 0
     for _ in range(40):
@@ -144,7 +138,7 @@ def test_deformed_strip_never_leaves_joint_limits(ur5):
 def test_spacing_is_rederived_from_the_plan_after_insertion(mobile_ur5):
     from estrip_core import forces
 
-    strip = ElasticStrip(mobile_ur5, PLAN, 4, StripParams(min_configs=4), swept_hulls=FIRST_ORDER)  # it inserts
+    strip = ElasticStrip(mobile_ur5, PLAN, 4, StripParams(min_configs=4))
     ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
     for _ in range(5):
         state = strip.step(ObstacleSet.from_obstacles([ball]))
@@ -161,7 +155,7 @@ def test_the_reference_kept_row_by_row_equals_a_fresh_one(mobile_ur5, mode):
     """The plan's reference (spacing, posture, task) is computed only for the path parameters the
     last one did not have: through insertions and removals it equals one computed afresh, bit
     for bit, with both kept and new rows in most updates that change the strip's size."""
-    strip = ElasticStrip(mobile_ur5, PLAN, 4, StripParams(min_configs=4), task=mode, swept_hulls=FIRST_ORDER)
+    strip = ElasticStrip(mobile_ur5, PLAN, 4, StripParams(min_configs=4), task=mode)
     ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
     sizes = []
     for k in range(60):
