@@ -343,8 +343,8 @@ class ElasticStrip:
         self._colliding = False  # whether a configuration of it collided (last update)
         self._trust = np.ones(len(Q))  # fraction of its displacement each configuration takes
         self._M_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (r, where computed, A(q))
-        # (route, parameters' bytes, reference, parameters, control points (n, J, 3))
-        self._ref_cache: tuple[Route, bytes, _Reference, np.ndarray, np.ndarray] | None = None
+        # (route, parameters' bytes, reference, parameters, its rows: _reference_rows)
+        self._ref_cache: tuple[Route, bytes, _Reference, np.ndarray, tuple[np.ndarray, ...]] | None = None
         if route.origin == RouteOrigin.PLAN and route.path is self.plan:
             self.servo.reset(route.plan_parameter(r))
 
@@ -365,38 +365,28 @@ class ElasticStrip:
         if cache is not None and cache[0] is self.route and cache[1] == key:
             return cache[2]
         keep = np.zeros(len(r), dtype=bool)
-        old = np.zeros(len(r), dtype=np.int64)
         if cache is not None and cache[0] is self.route:
             r0 = cache[3]
             old = np.searchsorted(r0, r).clip(0, len(r0) - 1)  # both increasing
             keep = r0[old] == r
-        fresh = np.flatnonzero(~keep)
-        if len(fresh) == len(r):
-            u, task, posture, points = self._reference_rows(r)
-        else:  # some rows kept (keep is all False without a cache)
-            prev, prev_points = cache[2], cache[4]  # type: ignore[index]
-            kept, at = np.flatnonzero(keep), old[keep]
-            u, task, posture, points = prev.u[at], prev.task, prev.posture[at], prev_points[at]
-            task = TaskReference(*(getattr(task, f)[at] for f in TASK_REFERENCE_FIELDS))
+        if not keep.any():
+            rows = self._reference_rows(r)
+        else:
+            kept, fresh = np.flatnonzero(keep), np.flatnonzero(~keep)
+            prev = tuple(x[old[kept]] for x in cache[4])  # type: ignore[index]  # a cache when keep.any()
             if len(fresh):
-                n = len(r)
-                u_new, task_new, posture_new, points_new = self._reference_rows(r[fresh])
-                u = _merge_rows(n, kept, u, fresh, u_new)
-                posture = _merge_rows(n, kept, posture, fresh, posture_new)
-                points = _merge_rows(n, kept, points, fresh, points_new)
-                task = TaskReference(
-                    *(
-                        _merge_rows(n, kept, getattr(task, f), fresh, getattr(task_new, f))
-                        for f in TASK_REFERENCE_FIELDS
-                    )
-                )
-        ref = _Reference(forces.plan_spacing(points), task, u, posture)
-        self._ref_cache = (self.route, key, ref, r.copy(), points)
+                new = self._reference_rows(r[fresh])
+                prev = tuple(_merge_rows(len(r), kept, a, fresh, b) for a, b in zip(prev, new, strict=True))
+            rows = prev
+        u, posture, points, *task = rows
+        ref = _Reference(forces.plan_spacing(points), TaskReference(*task), u, posture)
+        self._ref_cache = (self.route, key, ref, r.copy(), rows)
         return ref
 
-    def _reference_rows(self, r: np.ndarray) -> tuple[np.ndarray, TaskReference, np.ndarray, np.ndarray]:
-        """For route parameters ``r`` (k,): plan parameters (k,), the planned task, the posture
-        (k, nq) and the route's control points (k, J, 3), from which the spacing comes."""
+    def _reference_rows(self, r: np.ndarray) -> tuple[np.ndarray, ...]:
+        """For route parameters ``r`` (k,), one row each: the plan parameters (k,), the posture
+        (k, nq), the route's control points (k, J, 3), from which the spacing comes, then the
+        planned task's fields (:data:`~estrip_core.task.TASK_REFERENCE_FIELDS`)."""
         u = self.route.plan_parameter(r)
         q = self.plan.at(u)
         on_plan = self.route.path is self.plan
@@ -409,7 +399,7 @@ class ElasticStrip:
             if not self.servo.keeps_task:  # free of a task, the strip keeps its own route's shape
                 posture = q_route
         assert kin is not None
-        return u, task, posture, self._control_points(kin)
+        return (u, posture, self._control_points(kin), *(getattr(task, f) for f in TASK_REFERENCE_FIELDS))
 
     def _plan_spacing(self, r: np.ndarray) -> np.ndarray:
         """d_j^i of the unmodified trajectory (the route) for the current configurations (§2.5), (n-1, J)."""
