@@ -173,28 +173,7 @@ class SceneView:
         self._painted: dict[str, tuple[int, int, int]] = {}  # obstacle name -> its shape's colour as last set
         self.selected: str | None = None
         self._restores: dict[str, int] = {}  # Controls.restores as last acted on
-        self._broken: set[str] = set()  # gizmos a put-back failed on (event loop): recreated next frame
         self._written: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # gizmo poses as last set from here
-
-    def _put_back(self, name: str, ctl: viser.TransformControlsHandle, target: tuple[np.ndarray, np.ndarray]) -> None:
-        """Put a refused gizmo back at ``target`` on viser's event loop, not from this thread.
-
-        A gizmo's handle is written there by every pose message (orientation, then position)
-        and read there by the drag handler (position, then orientation). Written from the
-        publisher's thread, the two writes could land between those: the refused position with
-        the restored orientation is a valid pose, and the handler committed it (a drag with a
-        zero quaternion moved the ball to its position, under load). On the loop, the put-back
-        runs between messages, after the relay of the refused pose (so it overrides it everywhere).
-        A handle whose setters fail on what a client left in it is recreated next frame."""
-
-        def write() -> None:
-            try:
-                ctl.position, ctl.wxyz = target
-            except Exception:  # noqa: BLE001 - a gizmo a client left in a bad state: recreate it
-                log.warning("recreating the gizmo of %s", name, exc_info=True)
-                self._broken.add(name)
-
-        self.server.get_event_loop().call_soon_threadsafe(write)
 
     # -- robot -----------------------------------------------------------------------------
     def set_robot(self, robot: Robot, light_geometry: bool) -> None:
@@ -296,13 +275,10 @@ class SceneView:
             entry = self.obstacles.get(o.name)
             if entry is not None and _same_shape(entry[0], o):
                 _, ctl, mesh = entry
-                if o.name not in self._broken and (o.name not in refused or _holds_pose(ctl)):
+                if o.name not in refused or _holds_pose(ctl):
                     try:
                         target = gizmo_pose(pose)
-                        if o.name in refused:
-                            self._put_back(o.name, ctl, target)
-                            self._written[o.name] = target
-                        elif scripted and not _same_pose(self._written.get(o.name), target):
+                        if o.name in refused or (scripted and not _same_pose(self._written.get(o.name), target)):
                             ctl.position, ctl.wxyz = target
                             self._written[o.name] = target
                         self.obstacles[o.name] = (o, ctl, mesh)
@@ -313,7 +289,6 @@ class SceneView:
                 # setters fail on it, so the gizmo is recreated.
             if entry is not None:
                 _remove(entry[1])
-            self._broken.discard(o.name)
             self._painted.pop(o.name, None)
             self.obstacles[o.name] = self._add_obstacle(pose)
             self._written[o.name] = gizmo_pose(pose)

@@ -151,8 +151,7 @@ def test_a_refused_pose_comes_back_to_every_browser_through_the_publisher(app, m
     real_queue = scene._queue_scene_message
 
     def spy(message):
-        name = getattr(message, "name", None)
-        queued.append((threading.current_thread().name, type(message).__name__, message.excluded_self_client, name))
+        queued.append((threading.current_thread().name, type(message).__name__, message.excluded_self_client))
         real_queue(message)
 
     monkeypatch.setattr(scene, "_queue_scene_message", spy)
@@ -183,15 +182,8 @@ def test_a_refused_pose_comes_back_to_every_browser_through_the_publisher(app, m
         b.close()
     assert "Publisher" not in reads, "the publisher read the Inbox"
     # Every scene message after start-up is the publisher's, but for viser's own relay of a
-    # client's gizmo pose to the other clients (excluded_self_client set) and the put-back of the
-    # refused pose, which the publisher hands to viser's event loop (where the gizmo's pose
-    # messages are applied: see SceneView._put_back).
-    loop_thread: list[str] = []
-    app.server.get_event_loop().call_soon_threadsafe(lambda: loop_thread.append(threading.current_thread().name))
-    wait_until(lambda: loop_thread)
-    ours = {thread for thread, _, relay, _ in queued if relay is None}
-    assert ours <= {"Publisher", loop_thread[0]} and "Publisher" in ours, queued
-    put_back = [(kind, name) for thread, kind, relay, name in queued if relay is None and thread == loop_thread[0]]
-    gizmo_pose = {("SetPositionMessage", "/obstacles/ball"), ("SetOrientationMessage", "/obstacles/ball")}
-    assert put_back and set(put_back) <= gizmo_pose, put_back
+    # client's gizmo pose to the other clients (excluded_self_client set).
+    ours = {thread for thread, _, relay in queued if relay is None}
+    assert ours == {"Publisher"}, queued
+    assert any(kind == "SetPositionMessage" and relay is None for _, kind, relay in queued)
     assert app.publisher.errors == 0

@@ -95,34 +95,6 @@ def test_nan_and_out_of_range_gui_values_are_rejected(app, client):
     assert app.loop.running and app.publisher.errors == 0
 
 
-def test_a_refused_gizmo_is_put_back_on_the_event_loop(app, client, monkeypatch):
-    """The put-back of a refused pose is written on viser's event loop, where the pose messages
-    are applied and the drag handler reads them: written from the publisher's thread, its two
-    writes could land between the handler's two reads, and the refused position was committed
-    with the restored orientation (a drag with a zero quaternion moved the ball, under load)."""
-    import viser
-
-    original = next(k.__dict__["position"] for k in viser.TransformControlsHandle.__mro__ if "position" in k.__dict__)
-    writers: list[int] = []
-
-    def set_position(handle, value):
-        if handle.name == "/obstacles/ball":
-            writers.append(threading.get_ident())
-        original.fset(handle, value)
-
-    monkeypatch.setattr(viser.TransformControlsHandle, "position", property(original.fget, set_position))
-    loop_thread: list[int] = []
-    app.server.get_event_loop().call_soon_threadsafe(lambda: loop_thread.append(threading.get_ident()))
-    ball = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
-    client.drag("/obstacles/ball", (1.0, 0.0, 1.0), wxyz=(0.0, 0.0, 0.0, 0.0))
-    client.wait_for(lambda c: len(c.notifications()) > 0, timeout=5)
-    wait_until(lambda: len(writers) > 0, timeout=5)
-    assert loop_thread and set(writers) == {loop_thread[0]}, (writers, loop_thread)
-    wait_until(lambda: np.allclose(np.asarray(app.publisher.view.obstacles["ball"][1].position), ball.position))
-    now = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
-    np.testing.assert_array_equal(now.position, ball.position)
-
-
 def test_nan_pose_and_unknown_names_are_rejected(app, client):
     ball = next(o for o in app.inbox.snapshot().obstacles if o.name == "ball")
     bad_inputs = [
