@@ -7,18 +7,19 @@ mesh, and the obstacles under transform gizmos: primitives and meshes as solid s
 its own triangles), point clouds as points (at most ``MAX_DRAWN_POINTS`` of them). Consecutive
 hulls are coloured by connectedness: green connected, red not.
 
-Only the publisher thread touches these nodes. The drag and click handlers are given once, at
-construction; they run on viser's threads and write to the Inbox only (a refused pose is a
+Only the publisher thread creates, removes and updates these nodes, with one exception: a
+gizmo's pose is written on viser's event loop, where viser applies the clients' pose messages
+to it and the drag handler reads them (see ``SceneView._write_gizmo``). The drag and click
+handlers are given once, at construction; they write to the Inbox only (a refused pose is a
 restore request there, which the publisher carries out from the next snapshot's controls).
 """
 
 from __future__ import annotations
 
-import asyncio
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import trimesh
@@ -36,7 +37,6 @@ from .geometry import (
     robot_meshes,
     shape_pivot,
 )
-from .inbox import Controls
 
 log = logging.getLogger("estrip.app")
 
@@ -122,7 +122,7 @@ def ghost_indices(n: int, k: int = GHOSTS) -> np.ndarray:
 
 #: Called with a pose a client sent for an obstacle's gizmo: (obstacle name, position (3,) [m] and
 #: wxyz (4,) as sent, unchecked, the client or None). Runs on viser's event loop, in message order,
-#: after viser has relayed that pose to the other browsers.
+#: within the handling of that message (nothing else writes the gizmo in between).
 DragHandler = Callable[[str, np.ndarray, np.ndarray, "viser.ClientHandle | None"], None]
 
 #: Called with an obstacle's name when a client clicks its shape (viser's thread pool).
@@ -132,18 +132,38 @@ ClickHandler = Callable[[str], None]
 ShapeHandle = viser.MeshHandle | viser.PointCloudHandle
 
 
+class PlacedObstacles(Protocol):
+    """What the view reads of the controls (the live :class:`~estrip_app.inbox.Controls` or a
+    replay's): the obstacles as placed and, per name, how many poses sent for it were refused."""
+
+    @property
+    def obstacles(self) -> tuple[Obstacle, ...]: ...
+
+    @property
+    def restores(self) -> Mapping[str, int]: ...
+
+
 class SceneView:
-    """Owns the scene nodes of one viser server; only the publisher thread calls it after construction.
+    """Owns the scene nodes of one viser server; only the publisher thread calls it after construction
+    (a gizmo's pose is then written on viser's event loop: ``_write_gizmo``).
 
     Args:
         server: the viser server.
         on_drag: given every gizmo's pose updates (registered once per gizmo, when it is created).
         on_click: given clicks on obstacle shapes.
+        controls: the controls as they are now (the Inbox's of what runs, live or a replay),
+            read on viser's event loop just before a gizmo is written (``_write_gizmo``).
     """
 
-    def __init__(self, server: viser.ViserServer, on_drag: DragHandler, on_click: ClickHandler):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        on_drag: DragHandler,
+        on_click: ClickHandler,
+        controls: Callable[[], PlacedObstacles],
+    ):
         self.server = server
-        self._on_drag, self._on_click = on_drag, on_click
+        self._on_drag, self._on_click, self._controls = on_drag, on_click, controls
         scene = server.scene
         scene.add_grid("/grid", width=8, height=6, cell_size=0.5, position=(1.5, 0.0, 0.0))
         sphere = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
@@ -172,8 +192,50 @@ class SceneView:
         self.obstacles: dict[str, tuple[Obstacle, viser.TransformControlsHandle, ShapeHandle]] = {}
         self._painted: dict[str, tuple[int, int, int]] = {}  # obstacle name -> its shape's colour as last set
         self.selected: str | None = None
-        self._restores: dict[str, int] = {}  # Controls.restores as last acted on
+        self._restores: dict[str, int] = {}  # controls.restores as last acted on
         self._written: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # gizmo poses as last set from here
+        self._broken: set[str] = set()  # gizmos whose pose setters failed (event loop): recreated next frame
+
+    def _write_gizmo(
+        self,
+        name: str,
+        ctl: viser.TransformControlsHandle,
+        target: tuple[np.ndarray, np.ndarray],
+        placed: Obstacle | None,
+        restores: int,
+    ) -> None:
+        """Set the gizmo of ``name`` to ``target`` (position (3,) [m], wxyz (4,)) on viser's event
+        loop, if that is still the latest word on it.
+
+        Why on the loop: viser writes a gizmo's handle there from each pose message (orientation,
+        then position) and the drag handler reads it there. Written from the publisher's thread,
+        the two writes could land between those, and a refused position with the restored
+        orientation is a valid pose, which the handler committed (a drag with a zero quaternion
+        moved the ball to its position, under load). On the loop, each message is applied and
+        decided on as one step, and this write runs between messages, after the relay of a
+        refused pose to the other browsers (so it overrides it everywhere).
+
+        Why the check: ``target`` was decided from a snapshot (``placed``: the obstacle as placed
+        there, ``restores``: its refusal count there). If, by the time the write runs, a drag has
+        been accepted (the obstacle is placed elsewhere) or refused again (another count: that
+        refusal's own put-back follows), writing it would undo a newer word, so it is dropped
+        (a scripted gizmo is written again next frame, where its pose differs from this one).
+        A handle whose setters fail on what a client left in it is recreated next frame.
+        """
+
+        def write() -> None:
+            now = self._controls()
+            if ctl._impl.removed or now.restores.get(name, 0) != restores:
+                return
+            if not _same_placement(next((o for o in now.obstacles if o.name == name), None), placed):
+                return
+            try:
+                ctl.position, ctl.wxyz = target
+            except Exception:  # noqa: BLE001 - a gizmo a client left in a bad state: recreate it
+                log.warning("recreating the gizmo of %s", name, exc_info=True)
+                self._broken.add(name)
+
+        self.server.get_event_loop().call_soon_threadsafe(write)
 
     # -- robot -----------------------------------------------------------------------------
     def set_robot(self, robot: Robot, light_geometry: bool) -> None:
@@ -238,7 +300,7 @@ class SceneView:
             set_props(h, batched_positions=pos[:, m.index], batched_wxyzs=wxyz[:, m.index])
 
     # -- obstacles -------------------------------------------------------------------------
-    def sync_obstacles(self, shown: tuple[Obstacle, ...], controls: Controls, rebuild: bool = False) -> None:
+    def sync_obstacles(self, shown: tuple[Obstacle, ...], controls: PlacedObstacles, rebuild: bool = False) -> None:
         """Create gizmos for new obstacles, remove gone ones, move scripted ones, put refused ones back.
 
         Args:
@@ -251,10 +313,12 @@ class SceneView:
         A gizmo is only moved from here while its obstacle follows a script (playing, or paused
         and held where the update saw it: the gizmo, the drawn shape and the certified world
         agree, so a drag that starts without moving changes nothing), or to undo a refused pose;
-        otherwise the gizmo *is* the obstacle's pose and writing it back would fight the user. A
-        gizmo put back or recreated takes the pose of ``controls.obstacles`` (a scripted one: the
-        pose shown): the refusal and that pose are one Inbox value, so the pose is never older
-        than the refusal (the next drag then starts from where the obstacle really is).
+        otherwise the gizmo *is* the obstacle's pose and writing it back would fight the user.
+        Such a move is written on viser's event loop, and dropped there if a newer drag was
+        accepted or refused meanwhile (``_write_gizmo``). A gizmo put back or recreated takes
+        the pose of ``controls.obstacles`` (a scripted one: the pose shown): the refusal and that
+        pose are one Inbox value, so the pose is never older than the refusal (the next drag
+        then starts from where the obstacle really is).
         """
         placed = {o.name: o for o in controls.obstacles}
         refused = {n for n, k in controls.restores.items() if self._restores.get(n, 0) != k}
@@ -273,22 +337,20 @@ class SceneView:
             latest = placed.get(o.name)
             pose = o if scripted or latest is None or not _same_shape(latest, o) else latest
             entry = self.obstacles.get(o.name)
-            if entry is not None and _same_shape(entry[0], o):
+            if entry is not None and _same_shape(entry[0], o) and o.name not in self._broken:
                 _, ctl, mesh = entry
                 if o.name not in refused or _holds_pose(ctl):
-                    try:
-                        target = gizmo_pose(pose)
-                        if o.name in refused or (scripted and not _same_pose(self._written.get(o.name), target)):
-                            ctl.position, ctl.wxyz = target
-                            self._written[o.name] = target
-                        self.obstacles[o.name] = (o, ctl, mesh)
-                        continue
-                    except Exception:  # noqa: BLE001 - a gizmo a client left in a bad state: recreate it
-                        log.warning("recreating the gizmo of %s", o.name, exc_info=True)
+                    target = gizmo_pose(pose)
+                    if o.name in refused or (scripted and not _same_pose(self._written.get(o.name), target)):
+                        self._write_gizmo(o.name, ctl, target, latest, controls.restores.get(o.name, 0))
+                        self._written[o.name] = target
+                    self.obstacles[o.name] = (o, ctl, mesh)
+                    continue
                 # else: viser stored the refused pose as sent (another shape or type): its pose
                 # setters fail on it, so the gizmo is recreated.
             if entry is not None:
                 _remove(entry[1])
+            self._broken.discard(o.name)
             self._painted.pop(o.name, None)
             self.obstacles[o.name] = self._add_obstacle(pose)
             self._written[o.name] = gizmo_pose(pose)
@@ -333,14 +395,14 @@ class SceneView:
 
         # async: viser then runs a gizmo's callbacks in message order on its event loop (a
         # thread-pool callback could commit an older pose after a newer one). The pose read
-        # here is the one this message carried; the drag's end (phase "end") commits it again.
-        # The handler runs just after this message's handling (call_soon keeps the order): after
-        # viser has relayed the pose to the other browsers, so a restore the handler asks for
-        # is always queued after that relay and overrides it everywhere.
+        # here is the one this message carried (gizmos are written on the loop only: see
+        # _write_gizmo), and the handler decides on it within this message's handling, so a
+        # put-back queued meanwhile sees that decision. The drag's end (phase "end") commits
+        # the pose again.
         @ctl.on_update
         async def _(event: viser.TransformControlsEvent) -> None:
             pose = obstacle_pose(pivot, np.array(event.target.position), np.array(event.target.wxyz))
-            asyncio.get_running_loop().call_soon(on_drag, name, *pose, event.client)
+            on_drag(name, *pose, event.client)
 
         if isinstance(shape, viser.MeshHandle):  # viser's point clouds take no clicks: pick it in 'selected'
 
@@ -442,6 +504,17 @@ def _holds_pose(ctl: viser.TransformControlsHandle) -> bool:
 def _same_pose(a: tuple[np.ndarray, np.ndarray] | None, b: tuple[np.ndarray, np.ndarray]) -> bool:
     """Whether gizmo poses ``a`` (None: never written) and ``b`` ((3,) [m], wxyz (4,)) are the same."""
     return a is not None and np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def _same_placement(a: Obstacle | None, b: Obstacle | None) -> bool:
+    """Whether ``a`` and ``b`` (None: not placed) are placed alike: the same pose, both scripted or neither."""
+    if a is None or b is None:
+        return a is b
+    return (
+        np.array_equal(a.position, b.position)
+        and np.array_equal(a.wxyz, b.wxyz)
+        and (a.motion is None) == (b.motion is None)
+    )
 
 
 def _same_shape(a: Obstacle, b: Obstacle) -> bool:

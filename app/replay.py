@@ -61,6 +61,14 @@ class ReplayControls:
     version: int = 0
 
 
+@dataclass(frozen=True)
+class Placed:
+    """A replay's obstacles as shown and the poses refused for them (a :class:`~estrip_app.drawing.PlacedObstacles`)."""
+
+    obstacles: tuple[Obstacle, ...]
+    restores: Mapping[str, int]
+
+
 class ReplayInbox:
     """Thread-safe store of the replay's controls (callbacks write, the ReplayLoop reads)."""
 
@@ -312,6 +320,14 @@ class Feed:
     def latest(self) -> LoopSnapshot:
         replay = self._replay
         return replay.latest if replay is not None else self.loop.latest
+
+    def controls(self) -> Controls | Placed:
+        """The obstacles as placed now and their refused poses: the live Inbox's, or, during a
+        replay, the obstacles of the step it shows last and the poses refused for them."""
+        replay = self._replay
+        if replay is None:
+            return self.loop.inbox.snapshot()
+        return Placed(replay.latest.obstacles, replay.inbox.snapshot().restores)
 
     @property
     def running(self) -> bool:

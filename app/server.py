@@ -137,7 +137,7 @@ class EstripApp:
         # gizmos refuse drags; the replay panel opens and plays replays.
         feed = self.feed = Feed(loop)
         feed.set_live_drag(panel.on_drag)
-        view = self.view = SceneView(server, on_drag=feed.on_drag, on_click=panel.select)
+        view = self.view = SceneView(server, on_drag=feed.on_drag, on_click=panel.select, controls=feed.controls)
         self.replay_panel = ReplayPanel(server, feed, panel)
         publisher = self.publisher = Publisher(
             server, feed, view, panel, rate_hz=self.config.display_hz, replay_panel=self.replay_panel

@@ -8,8 +8,11 @@ reads the Inbox for drawing or queues scene messages.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -36,15 +39,40 @@ def server():
 
 def _view(server: viser.ViserServer) -> tuple[SceneView, Inbox, list]:
     drags: list = []
-    view = SceneView(server, on_drag=lambda *a: drags.append(a), on_click=lambda name: None)
     ball = Obstacle(name="ball", shape="sphere", radius=0.2, position=BALL)
-    return view, Inbox((ball,), StripParams(), animate=False), drags
+    inbox = Inbox((ball,), StripParams(), animate=False)
+    view = SceneView(server, on_drag=lambda *a: drags.append(a), on_click=lambda name: None, controls=inbox.snapshot)
+    return view, inbox, drags
+
+
+def _drain(server: viser.ViserServer) -> None:
+    """Wait until viser's event loop has run everything queued on it so far (gizmo writes)."""
+    asyncio.run_coroutine_threadsafe(asyncio.sleep(0), server.get_event_loop()).result(timeout=5)
 
 
 def _sync(view: SceneView, inbox: Inbox) -> viser.TransformControlsHandle:
     c = inbox.snapshot()
     view.sync_obstacles(c.obstacles, c)
+    _drain(view.server)
     return view.obstacles["ball"][1]
+
+
+@contextlib.contextmanager
+def _loop_held(server: viser.ViserServer) -> Iterator[None]:
+    """Keep viser's event loop busy inside the block: what is queued there meanwhile runs after it."""
+    release, held = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        held.set()
+        release.wait(5)
+
+    server.get_event_loop().call_soon_threadsafe(hold)
+    assert held.wait(5)
+    try:
+        yield
+    finally:
+        release.set()
+        _drain(server)
 
 
 def test_a_refused_pose_of_the_right_shape_is_overwritten_in_place(server):
@@ -82,6 +110,67 @@ def test_a_restore_is_carried_out_once_and_never_undoes_an_accepted_drag(server)
     for _ in range(5):
         assert _sync(view, inbox) is gizmo
     np.testing.assert_allclose(gizmo.position, moved)
+
+
+def test_a_put_back_overtaken_by_an_accepted_drag_is_dropped(server):
+    """The put-back is written on viser's event loop (where the pose messages are applied), so
+    it can run after later messages; one that an accepted drag overtook must not undo it."""
+    view, inbox, _ = _view(server)
+    gizmo = _sync(view, inbox)
+    moved = np.array([1.5, 0.4, 0.8])
+    with _loop_held(server):
+        inbox.refuse_pose("ball")
+        c = inbox.snapshot()
+        view.sync_obstacles(c.obstacles, c)  # the put-back, queued behind the held loop
+        gizmo._impl.position = moved.copy()  # then a client's pose, accepted
+        inbox.move_obstacle("ball", moved, (1.0, 0.0, 0.0, 0.0))
+    np.testing.assert_allclose(gizmo.position, moved)
+    assert _sync(view, inbox) is gizmo
+    np.testing.assert_allclose(gizmo.position, moved)
+
+
+def test_a_put_back_overtaken_by_another_refusal_leaves_it_to_that_refusal(server):
+    view, inbox, _ = _view(server)
+    gizmo = _sync(view, inbox)
+    with _loop_held(server):
+        inbox.refuse_pose("ball")
+        c = inbox.snapshot()
+        view.sync_obstacles(c.obstacles, c)  # the first put-back, queued
+        gizmo._impl.position = np.array([9.0, 9.0, 9.0])  # a second refused pose
+        inbox.refuse_pose("ball")
+    np.testing.assert_allclose(gizmo.position, (9.0, 9.0, 9.0))  # the first put-back was dropped...
+    assert _sync(view, inbox) is gizmo
+    np.testing.assert_allclose(gizmo.position, BALL)  # ...and the second one puts the gizmo back
+
+
+def test_gizmo_poses_are_written_on_the_event_loop_only(server, monkeypatch):
+    """Every pose the view writes to a gizmo (a put-back, a scripted move) is written on viser's
+    event loop: from another thread, its two writes could land between viser's application of a
+    client's pose message and the drag handler's reads (a refused position with the restored
+    orientation was committed, under load)."""
+    original = next(k.__dict__["position"] for k in viser.TransformControlsHandle.__mro__ if "position" in k.__dict__)
+    writers: list[int] = []
+
+    def set_position(handle, value):
+        writers.append(threading.get_ident())
+        original.fset(handle, value)
+
+    monkeypatch.setattr(viser.TransformControlsHandle, "position", property(original.fget, set_position))
+    loop_thread: list[int] = []
+    server.get_event_loop().call_soon_threadsafe(lambda: loop_thread.append(threading.get_ident()))
+    view, inbox, _ = _view(server)
+    gizmo = _sync(view, inbox)
+    gizmo._impl.position = np.array([1.0, 0.0, 1.0])
+    inbox.refuse_pose("ball")
+    _sync(view, inbox)
+    np.testing.assert_allclose(gizmo.position, BALL)
+    keyframes = np.array([[0.0, *BALL], [1.0, *(BALL + 1.0)]])
+    for k in range(1, 4):  # a scripted obstacle's gizmo follows the pose its script has it at
+        shown = (Obstacle(name="ball", shape="sphere", radius=0.2, position=BALL + 0.1 * k, motion=keyframes),)
+        view.sync_obstacles(shown, inbox.snapshot())
+        _drain(server)
+        np.testing.assert_allclose(gizmo.position, BALL + 0.1 * k)
+    assert len(writers) == 4 and set(writers) == {loop_thread[0]}, (writers, loop_thread)
 
 
 def test_the_drag_handler_is_registered_once_per_gizmo_whatever_the_frames(server):
@@ -151,7 +240,8 @@ def test_a_refused_pose_comes_back_to_every_browser_through_the_publisher(app, m
     real_queue = scene._queue_scene_message
 
     def spy(message):
-        queued.append((threading.current_thread().name, type(message).__name__, message.excluded_self_client))
+        name = getattr(message, "name", None)
+        queued.append((threading.current_thread().name, type(message).__name__, message.excluded_self_client, name))
         real_queue(message)
 
     monkeypatch.setattr(scene, "_queue_scene_message", spy)
@@ -182,8 +272,15 @@ def test_a_refused_pose_comes_back_to_every_browser_through_the_publisher(app, m
         b.close()
     assert "Publisher" not in reads, "the publisher read the Inbox"
     # Every scene message after start-up is the publisher's, but for viser's own relay of a
-    # client's gizmo pose to the other clients (excluded_self_client set).
-    ours = {thread for thread, _, relay in queued if relay is None}
-    assert ours == {"Publisher"}, queued
-    assert any(kind == "SetPositionMessage" and relay is None for _, kind, relay in queued)
+    # client's gizmo pose to the other clients (excluded_self_client set) and the put-back of the
+    # refused pose, which the publisher hands to viser's event loop (where the gizmo's pose
+    # messages are applied: see SceneView._put_back).
+    loop_thread: list[str] = []
+    app.server.get_event_loop().call_soon_threadsafe(lambda: loop_thread.append(threading.current_thread().name))
+    wait_until(lambda: loop_thread)
+    ours = {thread for thread, _, relay, _ in queued if relay is None}
+    assert ours <= {"Publisher", loop_thread[0]} and "Publisher" in ours, queued
+    put_back = [(kind, name) for thread, kind, relay, name in queued if relay is None and thread == loop_thread[0]]
+    gizmo_pose = {("SetPositionMessage", "/obstacles/ball"), ("SetOrientationMessage", "/obstacles/ball")}
+    assert put_back and set(put_back) <= gizmo_pose, put_back
     assert app.publisher.errors == 0
