@@ -156,11 +156,23 @@ def _redraw(app, page, field: str, value: bool) -> None:
     _wait(lambda: app.publisher.frames > frames + 2, 10)
 
 
+def _green(shot: np.ndarray) -> np.ndarray:
+    """Pixels of the 3D view drawn green (the connected strip's colour)."""
+    view = shot[:, :600]
+    return (view[:, :, 1] > view[:, :, 0] + 30) & (view[:, :, 1] > view[:, :, 2] + 20)
+
+
 def test_page_shows_robot_and_strip(app, page):
-    # Looked at once the status says the strip is certified, as a person would: on one CI run
-    # under load the shot was taken before the first certified strip was drawn (290 green pixels).
+    # Looked at once the status says the strip is certified and the page has drawn it, as a
+    # person would: on CI runs under load a shot was taken, settled, before the software
+    # renderer had drawn the first certified strip (290 green pixels). A person waits up to a
+    # minute for it; the strip must then be there.
     page.locator('[data-status="valid"]').wait_for(timeout=30_000)
+    deadline = time.monotonic() + 60.0
     full = _shot(page, "full")
+    while _green(full).sum() <= 1000 and time.monotonic() < deadline:
+        time.sleep(1.0)
+        full = _shot(page, "full")
     _redraw(app, page, "robot", False)
     no_robot = _shot(page, "no_robot")
     _redraw(app, page, "robot", True)
@@ -174,7 +186,7 @@ def test_page_shows_robot_and_strip(app, page):
     assert strip_pixels > 3000, f"hiding the strip changed only {strip_pixels} pixels"
     # The strip is drawn green (connected hulls) and the obstacle orange.
     view = full[:, :600]
-    green = (view[:, :, 1] > view[:, :, 0] + 30) & (view[:, :, 1] > view[:, :, 2] + 20)
+    green = _green(full)
     orange = (view[:, :, 0] > 200) & (view[:, :, 1] > 100) & (view[:, :, 1] < 190) & (view[:, :, 2] < 90)
     assert green.sum() > 1000 and orange.sum() > 100
     assert page.locator('[data-status="valid"]').count() == 1  # the badge (not "INVALID")
