@@ -175,7 +175,7 @@ class Certifier:
                 free[rest] = self._obstacle_free(sub, hulls, np.arange(len(rest)), margin)
         k = np.flatnonzero(free)  # self-collision only where the obstacles leave the configuration free
         if len(k):
-            free[k] = self_d.free(k)
+            free[k] = self_d.free(k, (kin.joint_pos, kin.joint_rot))
         return free, self_d.anchors
 
     def _pairs(
@@ -235,7 +235,8 @@ class Certifier:
         # (the costliest test), and a motion already disconnected gains nothing from it.
         k = np.flatnonzero(ok)
         if len(k):
-            ok[k] = self_d.connected(i[k], j[k], margin, kin.J, np.concatenate([A, B], axis=1))
+            X = np.concatenate([A, B], axis=1)
+            ok[k] = self_d.connected(i[k], j[k], margin, kin.J, X, (kin.joint_pos, kin.joint_rot))
         return ok
 
     def _path_length(self, Q: np.ndarray, arc: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -283,7 +284,7 @@ class Certifier:
         free = self._obstacle_free(kin, hulls, rows, margin)
         k = np.flatnonzero(free)  # self-collision only where the obstacles leave the configuration free
         if len(k):
-            free[k] = self_d.free(rows[k])
+            free[k] = self_d.free(rows[k], (kin.joint_pos, kin.joint_rot))
         return free
 
     def certify(

@@ -255,17 +255,63 @@ def _core_lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol):
             lower = bound
         if vn - lower <= tol:
             break
-        for x in range(3):
-            S[n, x] = w[x]
-        n += 1
-        if n == 2:
-            v, n = _closest_segment(S, n)
-        elif n == 3:
-            v, n = _closest_triangle(S)
-        else:
-            v, n = _closest_tetrahedron(S, T)
-            if n == 4:
-                return 0.0
+        v, n = _simplex_step(S, T, n, w)
+        if n == 4:
+            return 0.0
+    return lower
+
+
+@jit
+def _simplex_step(S, T, n, w):
+    """Add support point w to the simplex S[:n] (n <= 3 points) and reduce it to the face
+    nearest the origin: (that nearest point, the face's size); size 4: the origin is inside."""
+    for x in range(3):
+        S[n, x] = w[x]
+    n += 1
+    if n == 2:
+        return _closest_segment(S, n)
+    if n == 3:
+        return _closest_triangle(S)
+    return _closest_tetrahedron(S, T)
+
+
+@jit
+def _pair_support(V, a0, a1, Ra, ta, b0, b1, Rb, tb, d):
+    """The support point along d of the difference body A - body B (A: V[a0:a1] placed by Ra, ta;
+    B: V[b0:b1] placed by Rb, tb): A's along d less B's along -d."""
+    return sub(_body_support(V, a0, a1, Ra, ta, d), _body_support(V, b0, b1, Rb, tb, _scale(-1.0, d)))
+
+
+@jit
+def body_pair_lower_bound(V, a0, a1, Ra, ta, b0, b1, Rb, tb, tol):
+    """A lower bound [m] on the distance between the convex hulls of V[a0:a1] (placed by Ra, ta)
+    and of V[b0:b1] (placed by Rb, tb), both given in their joints' frames: GJK on their
+    difference, the best separating-plane bound of its iterations (within ``tol`` of the
+    distance when they converge), 0 when the two touch or overlap. The self-collision pairs'
+    exact level (:mod:`estrip_core.selfcollision`)."""
+    S = np.empty((4, 3))
+    T = np.empty((6, 3))
+    d0 = sub(ta, tb)
+    if dot(d0, d0) < 1e-24:
+        d0 = (1.0, 0.0, 0.0)
+    v = _pair_support(V, a0, a1, Ra, ta, b0, b1, Rb, tb, _scale(-1.0, d0))
+    for x in range(3):
+        S[0, x] = v[x]
+    n = 1
+    lower = 0.0
+    for _ in range(ITERATIONS):
+        vn = math.sqrt(dot(v, v))
+        if vn < 1e-12:
+            return 0.0
+        w = _pair_support(V, a0, a1, Ra, ta, b0, b1, Rb, tb, _scale(-1.0, v))
+        bound = dot(v, w) / vn
+        if bound > lower:
+            lower = bound
+        if vn - lower <= tol:
+            break
+        v, n = _simplex_step(S, T, n, w)
+        if n == 4:
+            return 0.0
     return lower
 
 

@@ -134,3 +134,9 @@ def warm_kernels(steps: int | None = None) -> None:
         strip = scene.make_strip()
         state = strip.step(ObstacleSet.from_obstacles(scene.obstacles, scene.dt))
         _ = state.bubbles.radius  # the display's kernels
+        # The self-collision pairs' compiled exact distances, which a run reaches only where
+        # the capsules and anchors do not certify a pair (whether it does depends on timing).
+        sc, Q = strip.certifier.self_collision, np.asarray(state.configurations[:1])
+        if sc.count:
+            kin = strip.certifier.kin.compute(Q, jacobians=False)
+            sc.exact(Q, np.zeros(sc.count, dtype=np.int64), np.arange(sc.count), (kin.joint_pos, kin.joint_rot))

@@ -3,9 +3,11 @@
 For each collision pair of the robot's model (as the model lists them: most exclude adjacent links,
 z1's does not, so its always-touching stator/mover pair makes every z1 strip invalid) a lower
 bound on the distance between the two bodies is needed at every configuration: the capsule
-distance of their spines first (vectorised), and where that is too small to certify, coal's exact
+distance of their spines first (vectorised), and where that is too small to certify, the exact
 distance between the convex hulls of the real collision geometry (a hull contains its mesh, so
-its distance is a lower bound too).
+its distance is a lower bound too): GJK's separating-plane bound, compiled, for two vertex sets
+(meshes, boxes; :func:`estrip_core.gjk.body_pair_lower_bound`), coal's where a body is a
+sphere, capsule or cylinder.
 
 Between configurations q_i and q_j the two bodies move *relative to each other* only through the
 joints below their deepest common ancestor; the chain-length bound of
@@ -30,6 +32,8 @@ import numpy as np
 import pinocchio as pin
 
 from .distance import segment_segment
+from .exact import body_vertices
+from .gjk import body_pair_lower_bound
 from .hulls import grown
 from .jit import jit
 from .kinematics import MotionBound, body_reach
@@ -71,6 +75,24 @@ def _capsule_kernel(A, B, pairs, radius, d, pa, pb):
                 pb[c, k, x] = b0[x] + t * (b1[x] - b0[x])
                 dist2 += (pa[c, k, x] - pb[c, k, x]) ** 2
             d[c, k] = math.sqrt(dist2) - radius[a] - radius[b]
+
+
+@jit
+def _pair_exact_kernel(V, offsets, body_joint, pairs, joint_pos, joint_rot, ci, pi, tol, out):
+    """out[k] = a lower bound [m] on the distance of the convex hulls of pair pi[k]'s two bodies in
+    configuration ci[k] (GJK, less ``tol``), NaN where a body has no vertex set (a sphere, a
+    capsule or a cylinder: coal computes those)."""
+    for k in range(ci.shape[0]):
+        c, p = ci[k], pi[k]
+        a, b = pairs[p, 0], pairs[p, 1]
+        a0, a1, b0, b1 = offsets[a], offsets[a + 1], offsets[b], offsets[b + 1]
+        if a1 == a0 or b1 == b0:
+            out[k] = np.nan
+            continue
+        ja, jb = body_joint[a], body_joint[b]
+        ta = (joint_pos[c, ja, 0], joint_pos[c, ja, 1], joint_pos[c, ja, 2])
+        tb = (joint_pos[c, jb, 0], joint_pos[c, jb, 1], joint_pos[c, jb, 2])
+        out[k] = body_pair_lower_bound(V, a0, a1, joint_rot[c, ja], ta, b0, b1, joint_rot[c, jb], tb, tol) - tol
 
 
 @jit
@@ -182,6 +204,10 @@ class SelfCollision:
         self._hulls = _hull_model(gm, self.pairs)
         #: The collision model with every mesh replaced by its convex hull (primitives kept).
         self.hull_model = self._hulls
+        # Each body's hull vertices in its joint's frame (none for a sphere, capsule or cylinder),
+        # for the compiled exact distances (see exact()).
+        self._V, self._offsets = body_vertices(robot, self._hulls)
+        self._body_joint = np.ascontiguousarray(sp.joint, dtype=np.int64)
         # The joints each pair's distance depends on (rel_joint, padded with -1): an anchor keeps
         # their values where its exact distance was computed.
         width = max((len(r) for r in self._rel_joints), default=0)
@@ -294,9 +320,40 @@ class SelfCollision:
         )
         return out
 
-    def exact(self, Q: np.ndarray, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
+    def exact(
+        self, Q: np.ndarray, ci: np.ndarray, pi: np.ndarray, placements: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> np.ndarray:
         """Convex-hull distances [m] (lower bounds of the real meshes' distance) of pairs pi in
-        configurations Q[ci], shape (len(ci),); the entries should be grouped by configuration."""
+        configurations Q[ci], shape (len(ci),); the entries should be grouped by configuration.
+
+        With the configurations' joint placements (``placements``: joint_pos (n, nj, 3) and
+        joint_rot (n, nj, 3, 3), a :class:`~estrip_core.kinematics.KinematicsBatch`'s), the pairs
+        of two vertex sets get GJK's separating-plane bound in one compiled call (a lower bound
+        within ``GJK_TOLERANCE`` of the distance; 0 less that where they touch); the others,
+        and all without placements, get coal's distance, one Python call each (5 us an entry).
+        """
+        out = np.full(len(ci), np.nan)
+        if placements is not None and len(ci):
+            joint_pos, joint_rot = placements
+            _pair_exact_kernel(
+                self._V,
+                self._offsets,
+                self._body_joint,
+                self.pairs,
+                np.ascontiguousarray(joint_pos, dtype=np.float64),
+                np.ascontiguousarray(joint_rot, dtype=np.float64),
+                np.ascontiguousarray(ci, dtype=np.int64),
+                np.ascontiguousarray(pi, dtype=np.int64),
+                GJK_TOLERANCE,
+                out,
+            )
+        rest = np.flatnonzero(np.isnan(out))
+        if len(rest):
+            out[rest] = self._coal_exact(Q, ci[rest], pi[rest])
+        return out
+
+    def _coal_exact(self, Q: np.ndarray, ci: np.ndarray, pi: np.ndarray) -> np.ndarray:
+        """coal's convex-hull distances of pairs pi in configurations Q[ci] (grouped by configuration)."""
         out = np.empty(len(ci))
         placed = -1
         if self._geom_data is None:  # made on first use: the hull model's pairs are complete by then
@@ -406,26 +463,30 @@ class SelfDistances:
         self.n = n + k
         return np.arange(n, n + k)
 
-    def _refine(self, ci: np.ndarray, pi: np.ndarray) -> None:
-        """Entries (ci, pi) to the exact convex-hull distance (coal), each computed once; they
-        become their configurations' anchors."""
+    def _refine(self, ci: np.ndarray, pi: np.ndarray, placements: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Entries (ci, pi) to the exact convex-hull distance (:meth:`SelfCollision.exact`, with
+        the configurations' joint placements where given), each computed once; they become
+        their configurations' anchors."""
         todo = ~self.exact[ci, pi]
         if not todo.any():
             return
         key = np.unique(ci[todo] * self.d.shape[1] + pi[todo])
         c, p = np.divmod(key, self.d.shape[1])
-        exact = self._owner.exact(self.Q, c, p)
+        exact = self._owner.exact(self.Q, c, p, placements)
         self.d[c, p] = np.maximum(self.d[c, p], exact)
         self.exact[c, p] = True
         self.anchors.q[c, p] = self._owner.anchor_joints(self.Q, c, p)
         self.anchors.d[c, p] = exact
 
-    def free(self, rows: np.ndarray | None = None) -> np.ndarray:
-        """Is each configuration (of ``rows``; all by default) free of self-collision? shape (len(rows),)."""
+    def free(
+        self, rows: np.ndarray | None = None, placements: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> np.ndarray:
+        """Is each configuration (of ``rows``; all by default) free of self-collision? shape
+        (len(rows),). ``placements``: the configurations' joint placements (see :meth:`connected`)."""
         d = self.d if rows is None else self.d[rows]
         ci, pi = np.nonzero(d <= 0.0)
         if len(ci):
-            self._refine(ci if rows is None else rows[ci], pi)
+            self._refine(ci if rows is None else rows[ci], pi, placements)
             d = self.d if rows is None else self.d[rows]
         return np.all(d > 0.0, axis=1)
 
@@ -436,13 +497,16 @@ class SelfDistances:
         margin: float = 0.0,
         J: np.ndarray | None = None,
         X: np.ndarray | None = None,
+        placements: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
         """Is the straight motion from Q[i] to Q[j] free of self-collision? shape (len(i),).
 
         Certified when ``d_i + d_j > L_a + L_b`` for every pair (module docstring), with
         ``margin`` [m] of extra clearance demanded on each side. Where the chain-length bound of
         L does not certify, the tighter one from the configurations' Jacobians ``J`` and spine
-        ends ``X`` is tried (when given), then the distances are refined by coal.
+        ends ``X`` is tried (when given), then the distances are refined to the convex hulls'
+        (compiled where the configurations' joint placements, joint_pos and joint_rot, are
+        given; coal otherwise: :meth:`SelfCollision.exact`).
         """
         if self.d.shape[1] == 0:
             return np.ones(len(i), dtype=bool)
@@ -454,6 +518,6 @@ class SelfDistances:
             ok[bad_k, bad_p] = self.d[i[bad_k], bad_p] + self.d[j[bad_k], bad_p] - 2.0 * margin > L[bad_k, bad_p]
             bad_k, bad_p = np.nonzero(~ok)
         if len(bad_k):
-            self._refine(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]))
+            self._refine(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]), placements)
             ok[bad_k, bad_p] = self.d[i[bad_k], bad_p] + self.d[j[bad_k], bad_p] - 2.0 * margin > L[bad_k, bad_p]
         return ok.all(axis=1)

@@ -171,3 +171,33 @@ def test_the_tight_relative_motion_bounds_how_far_a_pair_closes_in(name):
         moved = loose > 1e-4
         ratios.append(np.median(tight[moved] / loose[moved]))
     assert np.median(ratios) < 0.8
+
+
+@pytest.mark.parametrize("name", ["mobile_ur5", "panda", "panda_collision"])
+def test_the_compiled_pair_distances_are_coals_lower_bounds(name):
+    """With the configurations' joint placements, the pairs of two vertex sets get GJK's
+    separating-plane bound (compiled) instead of coal's distance: never above coal's distance of
+    the same convex hulls (nor the real meshes'), within 1e-4 m of it where they are apart, and
+    not positive where they touch; pairs with a curved primitive fall back to coal."""
+    from estrip_core.kinematics import BatchKinematics
+
+    robot = load_robot(name)
+    sc = SelfCollision(robot)
+    kin = BatchKinematics(robot, 64)
+    rng = np.random.default_rng(11)
+    lo, hi = np.maximum(robot.lower, -3.0), np.minimum(robot.upper, 3.0)
+    Q = rng.uniform(lo, hi, size=(64, robot.model.nq))
+    k = kin.compute(Q, jacobians=False)
+    ci = np.repeat(np.arange(len(Q)), sc.count)
+    pi = np.tile(np.arange(sc.count), len(Q))
+    coal = sc.exact(Q, ci, pi)  # no placements: coal, one call per entry
+    compiled = sc.exact(Q, ci, pi, (k.joint_pos, k.joint_rot))
+    assert np.isfinite(compiled).all()
+    assert np.all(compiled <= np.maximum(coal, 0.0) + 1e-9), np.max(compiled - coal)
+    apart = coal > 1e-3
+    assert apart.sum() > 100 and np.max(coal[apart] - compiled[apart]) < 1e-4
+    assert np.all(compiled[coal <= 0.0] <= 0.0)
+    curved = np.diff(sc._offsets)[sc.pairs].min(axis=1) == 0  # panda_collision's capsules: all of them
+    np.testing.assert_array_equal(compiled[curved[pi]], coal[curved[pi]])
+    if name != "panda_collision":
+        assert not curved.any() and (coal <= 0.0).any()  # the overlap branch is exercised too
