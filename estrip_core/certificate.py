@@ -132,7 +132,7 @@ class Certifier:
         self.radius = sp.radius
         self.motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.self_collision = SelfCollision(robot)
-        self.exact = ExactClearance(robot, self.self_collision.hull_model)
+        self.exact = ExactClearance(robot, self.self_collision.hull_model, self.self_collision.hull_bodies)
         self.swept = SweptClearance(robot, self.exact)
         # Revolute joints (velocity index) moving each body: their rates bound its angular speed.
         revolute = np.array([kind == "revolute" for kind in joint_kinds(robot.model)])

@@ -31,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from .distance import _obstacle, segment_distances
-from .gjk import body_obstacle_lower_bound
+from .gjk import _farthest, body_obstacle_lower_bound
 from .jit import jit
 from .obstacles import _KIND, CYLINDER, ObstacleSet
 from .robot import Robot
@@ -59,8 +59,98 @@ def body_vertices(robot: Robot, hulls: pin.GeometryModel) -> tuple[np.ndarray, n
     return V, np.asarray(offsets, dtype=np.int64)
 
 
+#: Directions on which each body's vertex graph is checked against a scan of its vertices.
+_CHECK_DIRECTIONS = 512
+
+
+def body_graph(
+    hulls: pin.GeometryModel, V: np.ndarray, offsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every body's hull vertex graph, for GJK's support search by hill climbing
+    (:func:`estrip_core.gjk._farthest`): (adj_off (N + 1,), adj (E,), axes (N, 6)), CSR over the
+    rows of :func:`body_vertices`' V (global indices): vertex k's neighbours are
+    ``adj[adj_off[k]:adj_off[k + 1]]``; row ``offsets[s]`` of ``axes`` holds body s's vertices
+    farthest along +x, -x, +y, -y, +z, -z (where a search starts: a few steps from the answer).
+
+    The edges are coal's, which keeps each convex hull's vertex neighbours. The climb is exact
+    only on a graph of the hull's edges over hull vertices alone, so each body's graph is checked
+    against a scan of its vertices on ``_CHECK_DIRECTIONS`` directions and dropped if any answer
+    differs; a body without one (a box, a primitive, a dropped graph) is scanned, as before.
+    """
+    edges: list[np.ndarray] = [np.zeros(0, dtype=np.int64) for _ in range(len(V))]
+    axes = np.zeros((len(V), 6), dtype=np.int64)
+    dirs = _fibonacci_sphere(_CHECK_DIRECTIONS)
+    for s, geom in enumerate(hulls.geometryObjects):
+        first, last = int(offsets[s]), int(offsets[s + 1])
+        local = _coal_neighbours(geom.geometry, last - first)
+        if local is None:
+            continue
+        body = [np.asarray(nb, dtype=np.int64) for nb in local]
+        local_axes = _axis_extremes(V[first:last])
+        if _graph_agrees(np.ascontiguousarray(V[first:last]), *_csr(body), local_axes[None], dirs):
+            edges[first:last] = [first + nb for nb in body]
+            axes[first] = first + local_axes
+    return (*_csr(edges), axes)
+
+
+def _axis_extremes(P: np.ndarray) -> np.ndarray:
+    """The rows of P (n, 3) farthest along +x, -x, +y, -y, +z, -z, shape (6,)."""
+    return np.stack([P.argmax(0), P.argmin(0)], axis=1).reshape(6).astype(np.int64)
+
+
+def _coal_neighbours(g: object, count: int) -> list[list[int]] | None:
+    """coal's neighbour lists of a convex hull's ``count`` vertices (local indices), None where
+    the geometry keeps none or they do not index its vertices."""
+    if count < 2 or not callable(getattr(g, "neighbors", None)) or getattr(g, "num_points", -1) != count:
+        return None
+    try:
+        local = [list(g.neighbors(i)) for i in range(count)]  # type: ignore[attr-defined]
+    except Exception:  # noqa: BLE001 - a geometry without neighbour lists: scanned
+        return None
+    if any(not nb or min(nb) < 0 or max(nb) >= count for nb in local):
+        return None
+    return local
+
+
+def _csr(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbour lists as CSR: (offsets (n + 1,), concatenated entries)."""
+    adj_off = np.zeros(len(lists) + 1, dtype=np.int64)
+    adj_off[1:] = np.cumsum([len(x) for x in lists])
+    adj = np.concatenate(lists).astype(np.int64) if lists else np.zeros(0, dtype=np.int64)
+    return adj_off, np.ascontiguousarray(adj)
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    """n directions spread evenly over the unit sphere, (n, 3)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = np.pi * (1.0 + 5.0**0.5) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
 @jit
-def _exact_kernel(V, offsets, body_joint, joint_pos, joint_rot, rows, ci, si, capsule, tol, out):
+def _graph_agrees(V, adj_off, adj, axes, dirs):
+    """Does climbing the graph (adj_off, adj over V's rows; axes: its start vertices), from
+    vertex 0, from its start and from the last answer, reach a vertex as far along each
+    direction as a scan of all of V does?"""
+    graph = (adj_off, adj, axes)
+    start = 0
+    for i in range(dirs.shape[0]):
+        l0, l1, l2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        best = -np.inf
+        for k in range(V.shape[0]):
+            best = max(best, V[k, 0] * l0 + V[k, 1] * l1 + V[k, 2] * l2)
+        for s in (0, -1, start):
+            k = _farthest(V, graph, 0, V.shape[0], s, l0, l1, l2)
+            if V[k, 0] * l0 + V[k, 1] * l1 + V[k, 2] * l2 < best:
+                return False
+            start = k
+    return True
+
+
+@jit
+def _exact_kernel(V, graph, offsets, body_joint, joint_pos, joint_rot, rows, ci, si, capsule, tol, out):
     """out[k] = min over obstacles of the lower bound for body si[k] in configuration ci[k];
     ``capsule`` (k, M): the capsule clearances (lower bounds too, the answer where GJK is not used)."""
     for k in range(ci.shape[0]):
@@ -83,7 +173,7 @@ def _exact_kernel(V, offsets, body_joint, joint_pos, joint_rot, rows, ci, si, ca
                 ob = _obstacle(rows, m)
                 kind = int(ob[_KIND])
                 if kind <= CYLINDER:
-                    d = body_obstacle_lower_bound(V, first, last, R, t, ob, tol) - tol
+                    d = body_obstacle_lower_bound(V, graph, first, last, R, t, ob, tol) - tol
                     d = max(d, capsule[k, m])  # both are lower bounds
                 else:
                     d = capsule[k, m]
@@ -101,11 +191,21 @@ class ExactClearance:
         robot: the robot; body s is its collision geometry s (the body of spine s).
         hulls: the robot's collision model with every mesh replaced by its convex hull
             (:class:`~estrip_core.selfcollision.SelfCollision` builds it).
+        bodies: its bodies' hull vertices, offsets and vertex graph (:func:`body_vertices`,
+            :func:`body_graph`) where already computed (``SelfCollision.hull_bodies``).
     """
 
-    def __init__(self, robot: Robot, hulls: pin.GeometryModel):
+    def __init__(
+        self,
+        robot: Robot,
+        hulls: pin.GeometryModel,
+        bodies: tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+    ):
         self.spines = robot.spines
-        self.V, self.offsets = body_vertices(robot, hulls)
+        if bodies is None:
+            V, offsets = body_vertices(robot, hulls)
+            bodies = (V, offsets, body_graph(hulls, V, offsets))
+        self.V, self.offsets, self.graph = bodies
         self.joint = np.ascontiguousarray(robot.spines.joint, dtype=np.int64)
 
     def distances(
@@ -132,6 +232,7 @@ class ExactClearance:
         capsule = segment_distances(A[ci, si], B[ci, si], world).distance - self.spines.radius[si][:, None]
         _exact_kernel(
             self.V,
+            self.graph,
             self.offsets,
             self.joint,
             np.ascontiguousarray(joint_pos, dtype=np.float64),

@@ -87,23 +87,63 @@ def _obstacle_support(ob, d):
 
 
 @jit
-def _body_support(V, first, last, R, t, d):
+def _farthest(V, graph, first, last, start, l0, l1, l2):
+    """The index of the vertex of V[first:last] farthest along body-frame direction (l0, l1, l2).
+
+    Over the hull's vertex graph (``graph`` = (adj_off, adj, axes): CSR over V's rows and each
+    body's extreme vertices along the six axis directions, :func:`estrip_core.exact.body_graph`)
+    by steepest ascent from vertex ``start`` (-1: the extreme vertex along the axis nearest the
+    direction): on a convex polytope whose every vertex is a hull vertex, a vertex no neighbour
+    improves on is a maximum of any linear function (the directions into the body from it are
+    spanned by its edges), so a few steps from a near vertex replace a scan of them all. A body
+    without a graph (a box's eight corners, or a graph that failed its check) is scanned.
+    """
+    adj_off, adj, axes = graph
+    if adj_off[first] == adj_off[last]:
+        best, k_best = -np.inf, first
+        for k in range(first, last):
+            s = V[k, 0] * l0 + V[k, 1] * l1 + V[k, 2] * l2
+            if s > best:
+                best, k_best = s, k
+        return k_best
+    k = start
+    if k < 0:
+        a0, a1, a2 = abs(l0), abs(l1), abs(l2)
+        if a0 >= a1 and a0 >= a2:
+            k = axes[first, 0 if l0 >= 0.0 else 1]
+        elif a1 >= a2:
+            k = axes[first, 2 if l1 >= 0.0 else 3]
+        else:
+            k = axes[first, 4 if l2 >= 0.0 else 5]
+    best = V[k, 0] * l0 + V[k, 1] * l1 + V[k, 2] * l2
+    while True:
+        k_next = k
+        for e in range(adj_off[k], adj_off[k + 1]):
+            m = adj[e]
+            s = V[m, 0] * l0 + V[m, 1] * l1 + V[m, 2] * l2
+            if s > best:
+                best, k_next = s, m
+        if k_next == k:
+            return k
+        k = k_next
+
+
+@jit
+def _body_support(V, graph, first, last, start, R, t, d):
     """The vertex of V[first:last] (body frame), placed by rotation R (3x3 array) and
-    translation t, farthest along world direction d (in the world)."""
+    translation t, farthest along world direction d (in the world), and its index (the next
+    search's start; ``start`` -1: none, see :func:`_farthest`)."""
     l0 = R[0, 0] * d[0] + R[1, 0] * d[1] + R[2, 0] * d[2]
     l1 = R[0, 1] * d[0] + R[1, 1] * d[1] + R[2, 1] * d[2]
     l2 = R[0, 2] * d[0] + R[1, 2] * d[1] + R[2, 2] * d[2]
-    best, k_best = -np.inf, first
-    for k in range(first, last):
-        s = V[k, 0] * l0 + V[k, 1] * l1 + V[k, 2] * l2
-        if s > best:
-            best, k_best = s, k
+    k_best = _farthest(V, graph, first, last, start, l0, l1, l2)
     v = (V[k_best, 0], V[k_best, 1], V[k_best, 2])
-    return (
+    point = (
         R[0, 0] * v[0] + R[0, 1] * v[1] + R[0, 2] * v[2] + t[0],
         R[1, 0] * v[0] + R[1, 1] * v[1] + R[1, 2] * v[2] + t[1],
         R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2] + t[2],
     )
+    return point, k_best
 
 
 @jit
@@ -211,26 +251,27 @@ def _closest_tetrahedron(S, T):
 
 
 @jit
-def _swept_support(V, first, last, R1, t1, R2, t2, two, d):
+def _swept_support(V, graph, first, last, k1, k2, R1, t1, R2, t2, two, d):
     """The support point along d of the body placed by (R1, t1), or, when ``two``, of the
-    convex hull of the body at both placements (the farther of the two support points)."""
-    a = _body_support(V, first, last, R1, t1, d)
+    convex hull of the body at both placements (the farther of the two support points); with
+    the two placements' support vertices (k1, k2: the next search's starts)."""
+    a, k1 = _body_support(V, graph, first, last, k1, R1, t1, d)
     if not two:
-        return a
-    b = _body_support(V, first, last, R2, t2, d)
-    return b if dot(b, d) > dot(a, d) else a
+        return a, k1, k2
+    b, k2 = _body_support(V, graph, first, last, k2, R2, t2, d)
+    return (b if dot(b, d) > dot(a, d) else a), k1, k2
 
 
 @jit
-def _lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol):
+def _lower_bound(V, graph, first, last, R1, t1, R2, t2, two, ob, tol):
     """GJK between the body (at one placement, or the hull of two: see :func:`_swept_support`)
     and obstacle ``ob``'s core: the best separating-plane lower bound of its iterations, less
     the core's radius (:func:`_core_radius`), and 0 where they touch or overlap."""
-    return max(_core_lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol) - _core_radius(ob), 0.0)
+    return max(_core_lower_bound(V, graph, first, last, R1, t1, R2, t2, two, ob, tol) - _core_radius(ob), 0.0)
 
 
 @jit
-def _core_lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol):
+def _core_lower_bound(V, graph, first, last, R1, t1, R2, t2, two, ob, tol):
     """:func:`_lower_bound` before the core's radius is subtracted."""
     S = np.empty((4, 3))
     T = np.empty((6, 3))
@@ -238,7 +279,8 @@ def _core_lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol):
     d0 = sub(t1, c) if not two else sub(_scale(0.5, _add(t1, t2)), c)
     if dot(d0, d0) < 1e-24:
         d0 = (1.0, 0.0, 0.0)
-    w = sub(_swept_support(V, first, last, R1, t1, R2, t2, two, _scale(-1.0, d0)), _obstacle_support(ob, d0))
+    p, k1, k2 = _swept_support(V, graph, first, last, -1, -1, R1, t1, R2, t2, two, _scale(-1.0, d0))
+    w = sub(p, _obstacle_support(ob, d0))
     for x in range(3):
         S[0, x] = w[x]
     n = 1
@@ -248,8 +290,8 @@ def _core_lower_bound(V, first, last, R1, t1, R2, t2, two, ob, tol):
         vn = math.sqrt(dot(v, v))
         if vn < 1e-12:
             return 0.0
-        minus = _scale(-1.0, v)
-        w = sub(_swept_support(V, first, last, R1, t1, R2, t2, two, minus), _obstacle_support(ob, v))
+        p, k1, k2 = _swept_support(V, graph, first, last, k1, k2, R1, t1, R2, t2, two, _scale(-1.0, v))
+        w = sub(p, _obstacle_support(ob, v))
         bound = dot(v, w) / vn
         if bound > lower:
             lower = bound
@@ -276,25 +318,29 @@ def _simplex_step(S, T, n, w):
 
 
 @jit
-def _pair_support(V, a0, a1, Ra, ta, b0, b1, Rb, tb, d):
+def _pair_support(V, graph, a0, a1, ka, Ra, ta, b0, b1, kb, Rb, tb, d):
     """The support point along d of the difference body A - body B (A: V[a0:a1] placed by Ra, ta;
-    B: V[b0:b1] placed by Rb, tb): A's along d less B's along -d."""
-    return sub(_body_support(V, a0, a1, Ra, ta, d), _body_support(V, b0, b1, Rb, tb, _scale(-1.0, d)))
+    B: V[b0:b1] placed by Rb, tb): A's along d less B's along -d; with their support vertices
+    (ka, kb: the next search's starts)."""
+    a, ka = _body_support(V, graph, a0, a1, ka, Ra, ta, d)
+    b, kb = _body_support(V, graph, b0, b1, kb, Rb, tb, _scale(-1.0, d))
+    return sub(a, b), ka, kb
 
 
 @jit
-def body_pair_lower_bound(V, a0, a1, Ra, ta, b0, b1, Rb, tb, tol):
+def body_pair_lower_bound(V, graph, a0, a1, Ra, ta, b0, b1, Rb, tb, tol):
     """A lower bound [m] on the distance between the convex hulls of V[a0:a1] (placed by Ra, ta)
-    and of V[b0:b1] (placed by Rb, tb), both given in their joints' frames: GJK on their
-    difference, the best separating-plane bound of its iterations (within ``tol`` of the
-    distance when they converge), 0 when the two touch or overlap. The self-collision pairs'
-    exact level (:mod:`estrip_core.selfcollision`)."""
+    and of V[b0:b1] (placed by Rb, tb), both given in their joints' frames (``graph``: their
+    vertex graphs, :func:`estrip_core.exact.body_graph`): GJK on their difference, the best
+    separating-plane bound of its iterations (within ``tol`` of the distance when they
+    converge), 0 when the two touch or overlap. The self-collision pairs' exact level
+    (:mod:`estrip_core.selfcollision`)."""
     S = np.empty((4, 3))
     T = np.empty((6, 3))
     d0 = sub(ta, tb)
     if dot(d0, d0) < 1e-24:
         d0 = (1.0, 0.0, 0.0)
-    v = _pair_support(V, a0, a1, Ra, ta, b0, b1, Rb, tb, _scale(-1.0, d0))
+    v, ka, kb = _pair_support(V, graph, a0, a1, -1, Ra, ta, b0, b1, -1, Rb, tb, _scale(-1.0, d0))
     for x in range(3):
         S[0, x] = v[x]
     n = 1
@@ -303,7 +349,7 @@ def body_pair_lower_bound(V, a0, a1, Ra, ta, b0, b1, Rb, tb, tol):
         vn = math.sqrt(dot(v, v))
         if vn < 1e-12:
             return 0.0
-        w = _pair_support(V, a0, a1, Ra, ta, b0, b1, Rb, tb, _scale(-1.0, v))
+        w, ka, kb = _pair_support(V, graph, a0, a1, ka, Ra, ta, b0, b1, kb, Rb, tb, _scale(-1.0, v))
         bound = dot(v, w) / vn
         if bound > lower:
             lower = bound
@@ -316,17 +362,17 @@ def body_pair_lower_bound(V, a0, a1, Ra, ta, b0, b1, Rb, tb, tol):
 
 
 @jit
-def body_obstacle_lower_bound(V, first, last, R, t, ob, tol):
+def body_obstacle_lower_bound(V, graph, first, last, R, t, ob, tol):
     """A lower bound [m] on the distance between the convex hull of V[first:last] (body frame,
-    placed by R, t) and obstacle ``ob`` (a packed row tuple; sphere, box, capsule or cylinder):
-    the best separating-plane bound of GJK's iterations, within ``tol`` of the distance when
-    they converge; 0 when the two touch or overlap."""
-    return _lower_bound(V, first, last, R, t, R, t, False, ob, tol)
+    placed by R, t; ``graph``: its vertex graph) and obstacle ``ob`` (a packed row tuple;
+    sphere, box, capsule or cylinder): the best separating-plane bound of GJK's iterations,
+    within ``tol`` of the distance when they converge; 0 when the two touch or overlap."""
+    return _lower_bound(V, graph, first, last, R, t, R, t, False, ob, tol)
 
 
 @jit
-def swept_obstacle_lower_bound(V, first, last, R1, t1, R2, t2, ob, tol):
+def swept_obstacle_lower_bound(V, graph, first, last, R1, t1, R2, t2, ob, tol):
     """As :func:`body_obstacle_lower_bound`, for the convex hull of the body's hull vertices at
     two placements (R1, t1) and (R2, t2): the hull every chord between a vertex's two positions
     lies in (:mod:`estrip_core.swept`)."""
-    return _lower_bound(V, first, last, R1, t1, R2, t2, True, ob, tol)
+    return _lower_bound(V, graph, first, last, R1, t1, R2, t2, True, ob, tol)

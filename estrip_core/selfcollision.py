@@ -32,7 +32,7 @@ import numpy as np
 import pinocchio as pin
 
 from .distance import segment_segment
-from .exact import body_vertices
+from .exact import body_graph, body_vertices
 from .gjk import body_pair_lower_bound
 from .hulls import grown
 from .jit import jit
@@ -78,7 +78,7 @@ def _capsule_kernel(A, B, pairs, radius, d, pa, pb):
 
 
 @jit
-def _pair_exact_kernel(V, offsets, body_joint, pairs, joint_pos, joint_rot, ci, pi, tol, out):
+def _pair_exact_kernel(V, graph, offsets, body_joint, pairs, joint_pos, joint_rot, ci, pi, tol, out):
     """out[k] = a lower bound [m] on the distance of the convex hulls of pair pi[k]'s two bodies in
     configuration ci[k] (GJK, less ``tol``), NaN where a body has no vertex set (a sphere, a
     capsule or a cylinder: coal computes those)."""
@@ -92,7 +92,7 @@ def _pair_exact_kernel(V, offsets, body_joint, pairs, joint_pos, joint_rot, ci, 
         ja, jb = body_joint[a], body_joint[b]
         ta = (joint_pos[c, ja, 0], joint_pos[c, ja, 1], joint_pos[c, ja, 2])
         tb = (joint_pos[c, jb, 0], joint_pos[c, jb, 1], joint_pos[c, jb, 2])
-        out[k] = body_pair_lower_bound(V, a0, a1, joint_rot[c, ja], ta, b0, b1, joint_rot[c, jb], tb, tol) - tol
+        out[k] = body_pair_lower_bound(V, graph, a0, a1, joint_rot[c, ja], ta, b0, b1, joint_rot[c, jb], tb, tol) - tol
 
 
 @jit
@@ -204,9 +204,12 @@ class SelfCollision:
         self._hulls = _hull_model(gm, self.pairs)
         #: The collision model with every mesh replaced by its convex hull (primitives kept).
         self.hull_model = self._hulls
-        # Each body's hull vertices in its joint's frame (none for a sphere, capsule or cylinder),
-        # for the compiled exact distances (see exact()).
+        # Each body's hull vertices in its joint's frame (none for a sphere, capsule or cylinder)
+        # and their graph, for the compiled exact distances (see exact()).
         self._V, self._offsets = body_vertices(robot, self._hulls)
+        self._graph = body_graph(self._hulls, self._V, self._offsets)
+        #: (V, offsets, graph) of the hull model's bodies, shared with :class:`~estrip_core.exact.ExactClearance`.
+        self.hull_bodies = (self._V, self._offsets, self._graph)
         self._body_joint = np.ascontiguousarray(sp.joint, dtype=np.int64)
         # The joints each pair's distance depends on (rel_joint, padded with -1): an anchor keeps
         # their values where its exact distance was computed.
@@ -337,6 +340,7 @@ class SelfCollision:
             joint_pos, joint_rot = placements
             _pair_exact_kernel(
                 self._V,
+                self._graph,
                 self._offsets,
                 self._body_joint,
                 self.pairs,

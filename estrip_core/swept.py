@@ -67,7 +67,7 @@ def _deviation(Q, a, b, reach, revolute, s):
 
 @jit
 def _swept_kernel(
-    V, offsets, joint, joint_pos, joint_rot, Q, reach, revolute, A, B, radius, obs, i, j, si, L, margin, tol, out
+    V, graph, offsets, joint, joint_pos, joint_rot, Q, reach, revolute, A, B, radius, obs, i, j, si, L, margin, tol, out
 ):
     """out[k] = a lower bound on body si[k]'s clearance over the motion Q[i[k]] -> Q[j[k]]:
     per obstacle the better of the capsules' first-order bound ``(d_i + d_j - L) / 2`` and the
@@ -99,7 +99,7 @@ def _swept_kernel(
                 break  # every later obstacle's bound is at least this one's
             ob = _obstacle(rows, m)
             if last > first and int(ob[_KIND]) <= CYLINDER:
-                d = max(d, swept_obstacle_lower_bound(V, first, last, R1, t1, R2, t2, ob, tol) - delta)
+                d = max(d, swept_obstacle_lower_bound(V, graph, first, last, R1, t1, R2, t2, ob, tol) - delta)
             if d < best:
                 best = d
         out[k] = best
@@ -116,7 +116,7 @@ class SweptClearance:
 
     def __init__(self, robot: Robot, exact: ExactClearance):
         self.spines = robot.spines
-        self.V, self.offsets, self.joint = exact.V, exact.offsets, exact.joint
+        self.V, self.graph, self.offsets, self.joint = exact.V, exact.graph, exact.offsets, exact.joint
         self.radius = np.ascontiguousarray(robot.spines.radius, dtype=np.float64)
         reach, revolute = body_reach(robot)
         self.reach = np.ascontiguousarray(reach, dtype=np.float64)
@@ -160,6 +160,7 @@ class SweptClearance:
             return out
         _swept_kernel(
             self.V,
+            self.graph,
             self.offsets,
             self.joint,
             np.ascontiguousarray(joint_pos, dtype=np.float64),

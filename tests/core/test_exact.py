@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from estrip_core import Obstacle, ObstacleSet, StripParams
+from estrip_core import Obstacle, ObstacleSet, StripParams, load_robot
 from estrip_core.certificate import Certifier
 
 from .judge import Judge
@@ -132,3 +132,90 @@ def test_near_contact_motions_are_certified_by_the_exact_level_and_never_collide
         bubbles_alone, _ = cert.hulls.connected(np.array([0]), np.array([1]), np.maximum(dev[:, :S], dev[:, S:]))
         exact_only += not bubbles_alone[0]
     assert certified > 10 and exact_only > 5, (certified, exact_only)
+
+
+@pytest.mark.parametrize("name", ["mobile_ur5", "panda", "z1"])
+def test_the_hull_graph_climb_finds_every_support_a_scan_finds(name):
+    """GJK's supports climb each hull's vertex graph (coal's neighbour lists) instead of scanning
+    its vertices (4880 on an SO-101 link, 6877 on z1's): every mesh body gets a graph, and from
+    any start the climb reaches a vertex exactly as far along a random direction as the scan's."""
+    from estrip_core.exact import body_graph, body_vertices
+    from estrip_core.gjk import _farthest
+    from estrip_core.selfcollision import SelfCollision
+
+    robot = load_robot(name)
+    sc = SelfCollision(robot)
+    V, offsets = body_vertices(robot, sc.hull_model)
+    graph = body_graph(sc.hull_model, V, offsets)
+    adj_off = graph[0]
+    rng = np.random.default_rng(5)
+    for s, geom in enumerate(sc.hull_model.geometryObjects):
+        first, last = int(offsets[s]), int(offsets[s + 1])
+        is_hull = type(geom.geometry).__name__ == "Convex"
+        assert (adj_off[last] > adj_off[first]) == is_hull, geom.name  # boxes and primitives: scanned
+        for _ in range(200):
+            d = rng.normal(size=3)
+            start = int(rng.integers(first, last)) if rng.random() < 0.5 and last > first else -1
+            k = _farthest(V, graph, first, last, start, d[0], d[1], d[2])
+            if last > first:
+                assert first <= k < last and V[k] @ d == pytest.approx(np.max(V[first:last] @ d), abs=1e-15)
+
+
+def test_a_hull_graph_that_does_not_find_the_supports_is_dropped():
+    """The check that guards the climb: a graph missing edges (each vertex keeps only its first
+    neighbour) is refused, so its body is scanned; the real graph passes."""
+    from estrip_core.exact import _axis_extremes, _coal_neighbours, _csr, _fibonacci_sphere, _graph_agrees
+    from estrip_core.selfcollision import SelfCollision
+    from estrip_core.spines import geometry_points
+
+    sc = SelfCollision(load_robot("panda"))
+    geom = next(g for g in sc.hull_model.geometryObjects if type(g.geometry).__name__ == "Convex")
+    P = np.ascontiguousarray(geometry_points(geom))
+    local = _coal_neighbours(geom.geometry, len(P))
+    assert local is not None
+    dirs, axes = _fibonacci_sphere(512), _axis_extremes(P)[None]
+    assert _graph_agrees(P, *_csr([np.asarray(nb) for nb in local]), axes, dirs)
+    assert not _graph_agrees(P, *_csr([np.asarray(nb[:1]) for nb in local]), axes, dirs)
+
+
+@pytest.mark.parametrize("name", ["panda", "z1"])
+def test_climbed_and_scanned_supports_give_the_same_lower_bounds(name):
+    """GJK with climbed supports against GJK with scanned ones (the vertex graph emptied), on
+    self-collision pairs and on bodies beside spheres and boxes: both stay below coal's
+    distance and agree within GJK's tolerance (ties may pick another vertex of equal support)."""
+    from estrip_core.exact import ExactClearance
+    from estrip_core.kinematics import BatchKinematics
+    from estrip_core.selfcollision import GJK_TOLERANCE, SelfCollision
+
+    robot = load_robot(name)
+    sc = SelfCollision(robot)
+    V, offsets, graph = sc.hull_bodies
+    scan = (np.zeros_like(graph[0]), np.zeros(0, dtype=np.int64), graph[2])
+    rng = np.random.default_rng(8)
+    Q = rng.uniform(np.maximum(robot.lower, -3.0), np.minimum(robot.upper, 3.0), size=(32, robot.nq))
+    k = BatchKinematics(robot, len(Q)).compute(Q, jacobians=False)
+    ci, pi = np.repeat(np.arange(len(Q)), sc.count), np.tile(np.arange(sc.count), len(Q))
+    coal = sc.exact(Q, ci, pi)
+    climbed = sc.exact(Q, ci, pi, (k.joint_pos, k.joint_rot))
+    sc._graph = scan
+    scanned = sc.exact(Q, ci, pi, (k.joint_pos, k.joint_rot))
+    # coal's own distances vary by ~1e-6 m with its warm starts (z1's cylinders go to coal).
+    assert np.all(climbed <= np.maximum(coal, 0.0) + 1e-6)
+    np.testing.assert_allclose(climbed, scanned, atol=2 * GJK_TOLERANCE)
+
+    def centre():
+        return rng.uniform(-0.5, 0.5, 3) + [0.0, 0.0, 0.4]
+
+    world = ObstacleSet.from_obstacles(
+        [Obstacle(name=f"s{i}", shape="sphere", radius=0.05, position=centre()) for i in range(4)]
+        + [Obstacle(name=f"b{i}", shape="box", size=[0.1, 0.2, 0.16], position=centre()) for i in range(4)]
+    )
+    A, B = Certifier(robot).spine_ends(k)
+    si = np.tile(np.arange(len(offsets) - 1), len(Q))
+    cj = np.repeat(np.arange(len(Q)), len(offsets) - 1)
+    climb_ex = ExactClearance(robot, sc.hull_model, (V, offsets, graph))
+    scan_ex = ExactClearance(robot, sc.hull_model, (V, offsets, scan))
+    a = climb_ex.distances(k.joint_pos, k.joint_rot, A, B, cj, si, world)
+    b = scan_ex.distances(k.joint_pos, k.joint_rot, A, B, cj, si, world)
+    np.testing.assert_allclose(a, b, atol=2 * GJK_TOLERANCE)
+    assert np.isfinite(a).all() and (a < 0.05).any()  # some bodies are near the obstacles
