@@ -164,6 +164,8 @@ class SceneView:
     ):
         self.server = server
         self._on_drag, self._on_click, self._controls = on_drag, on_click, controls
+        #: The smallest gizmo [m] (:func:`gizmo_scale`); the server sets it per scene (app/camera.py).
+        self.gizmo_floor = GIZMO_FLOOR
         scene = server.scene
         scene.add_grid("/grid", width=8, height=6, cell_size=0.5, position=(1.5, 0.0, 0.0))
         sphere = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
@@ -365,7 +367,8 @@ class SceneView:
         under it in the obstacle's frame, and their callbacks."""
         scene = self.server.scene
         position, wxyz = gizmo_pose(o)
-        ctl = scene.add_transform_controls(f"/obstacles/{o.name}", scale=gizmo_scale(o), position=position, wxyz=wxyz)
+        scale = gizmo_scale(o, self.gizmo_floor)
+        ctl = scene.add_transform_controls(f"/obstacles/{o.name}", scale=scale, position=position, wxyz=wxyz)
         pivot = shape_pivot(o)
         offset = -pivot  # the shape's frame (the obstacle's) seen from the gizmo's
         shape: ShapeHandle
@@ -471,14 +474,19 @@ def set_props(handle: viser.SceneNodeHandle, **props: np.ndarray) -> None:
         impl.api._queue_scene_message(viser._messages.SceneNodeUpdateMessage(impl.name, updates))
 
 
-def gizmo_scale(o: Obstacle) -> float:
-    """Size of an obstacle's gizmo [m]: 2.5 times its half size, at least 0.5 (a mesh's or a
-    cloud's at most 1.5: a room-sized cloud's gizmo would hide the scene)."""
+#: The smallest gizmo [m] in the mobile manipulator's scenes (a small arm's scene takes less).
+GIZMO_FLOOR = 0.5
+
+
+def gizmo_scale(o: Obstacle, floor: float = GIZMO_FLOOR) -> float:
+    """Size of an obstacle's gizmo [m]: 2.5 times a primitive's half size, 1.25 times a mesh's or
+    a cloud's (a shelf's gizmo as wide as the shelf hid a small arm), at least ``floor``; a
+    mesh's or a cloud's at most 1.5 (a room-sized cloud's gizmo would hide the scene)."""
     if o.geometry is not None:
         v = np.asarray(o.geometry.vertices, float)
-        return float(np.clip(2.5 * np.max(v.max(axis=0) - v.min(axis=0)) / 2, 0.5, 1.5))
+        return float(np.clip(1.25 * np.max(v.max(axis=0) - v.min(axis=0)) / 2, floor, max(floor, 1.5)))
     size = o.radius if o.shape != "box" else float(np.max(o.size)) / 2
-    return max(0.5, 2.5 * size)
+    return max(floor, 2.5 * size)
 
 
 def _paint(shape: ShapeHandle, color: tuple[int, int, int]) -> None:

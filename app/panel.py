@@ -206,6 +206,9 @@ class Panel:
         self.display = display
         self._lock = threading.RLock()  # sync_to assigns values whose callbacks take it too
         self._history: deque[tuple[float, float, float]] = deque(maxlen=400)
+        # The end-effector task frame each (scene, robot) named, for a switch back to
+        # end_effector after another mode (which takes no frame: TaskSpec).
+        self._task_frames: dict[tuple[str, str], str | None] = {}
         gui = server.gui
         gui.configure_theme(control_width="medium")
         snap = latest()
@@ -473,7 +476,13 @@ class Panel:
             event.target.value = snap.scene.task.mode
             return
         c = self.inbox.snapshot()
-        scene = replace(snap.scene, task=replace(snap.scene.task, mode=mode), obstacles=c.obstacles, params=c.params)
+        # A frame belongs to end_effector mode alone: kept aside when leaving it, put back on return.
+        task = snap.scene.task
+        key = (snap.scene.name, snap.robot.name)
+        if task.mode == "end_effector":
+            self._task_frames[key] = task.frame
+        frame = self._task_frames.get(key, task.frame) if mode == "end_effector" else None
+        scene = replace(snap.scene, task=replace(task, mode=mode, frame=frame), obstacles=c.obstacles, params=c.params)
         self.inbox.request_build(f"task mode {mode}", lambda: build_setup(scene), keep_world=True)
 
     def _on_locked(self, event: viser.GuiEvent) -> None:

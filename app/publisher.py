@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 import viser
@@ -58,6 +59,8 @@ class Publisher:
         rate_hz: display rate [Hz].
         replay_panel: shows the step of a replay's snapshot (``snap.replay``, app/replay.py) in
             place of the live status; the live panel is then left alone (None: no replays).
+        on_new_scene: called with the first snapshot of each new scene or robot (the server
+            frames it for the browsers: app/camera.py); not for a new task mode or lock.
     """
 
     def __init__(
@@ -68,9 +71,11 @@ class Publisher:
         panel: Panel,
         rate_hz: float = 30.0,
         replay_panel: ReplayStatus | None = None,
+        on_new_scene: Callable[[LoopSnapshot], None] | None = None,
     ):
         self.server, self.loop, self.view, self.panel = server, loop, view, panel
         self.replay_panel = replay_panel
+        self.on_new_scene = on_new_scene
         self.period = 1.0 / rate_hz
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="Publisher", daemon=True)
@@ -94,6 +99,7 @@ class Publisher:
 
     def _run(self) -> None:
         generation = -1
+        shown: tuple[str, str] | None = None  # the (scene, robot) names last framed
         error_seq = 0
         world_version: int | None = None
         source = 0  # the replay shown (its ReplayFrame.ident), 0 for the live loop
@@ -112,6 +118,9 @@ class Publisher:
                 new_setup = snap.generation != generation  # a replay's generation is its -ident
                 if new_setup:
                     generation = snap.generation
+                    if (snap.scene.name, snap.robot.name) != shown and self.on_new_scene is not None:
+                        self.on_new_scene(snap)  # a task mode or a lock keeps the user's view
+                    shown = (snap.scene.name, snap.robot.name)
                     if live:
                         self.panel.sync_to(snap)
                 if (0 if snap.replay is None else snap.replay.ident) != source:

@@ -14,6 +14,7 @@ Tests use it in-process on port 0::
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -24,6 +25,7 @@ import viser
 
 from estrip_core import ResultReplay, RobotSpec, load_result, load_scene
 
+from .camera import DEFAULT_FRAMING, Framing, framing, gizmo_floor
 from .drawing import Display, SceneView
 from .inbox import Inbox
 from .logs import install_malformed_client_filter
@@ -73,6 +75,13 @@ class AppConfig:
     replay: str | Path | None = None
 
 
+def _place_camera(client: viser.ClientHandle, view: Framing) -> None:
+    """Point one browser's camera as ``view`` says (position first: viser moves the look-at
+    point with it, so the look-at is set after)."""
+    client.camera.position = view.position
+    client.camera.look_at = view.look_at
+
+
 class EstripApp:
     """The running app. ``start()`` returns once the server listens; it never waits for a browser."""
 
@@ -88,6 +97,9 @@ class EstripApp:
         self.feed: Feed | None = None
         self.replay_panel: ReplayPanel | None = None
         self.memory: MemoryKeeper | None = None
+        # The view a browser gets on connecting: the shipped scenes' until the first scene is
+        # shown, then that scene's (see _reframe).
+        self._framing = DEFAULT_FRAMING
 
     @property
     def port(self) -> int:
@@ -140,7 +152,13 @@ class EstripApp:
         view = self.view = SceneView(server, on_drag=feed.on_drag, on_click=panel.select, controls=feed.controls)
         self.replay_panel = ReplayPanel(server, feed, panel)
         publisher = self.publisher = Publisher(
-            server, feed, view, panel, rate_hz=self.config.display_hz, replay_panel=self.replay_panel
+            server,
+            feed,
+            view,
+            panel,
+            rate_hz=self.config.display_hz,
+            replay_panel=self.replay_panel,
+            on_new_scene=self._reframe,
         )
         self.watchdog = StalledClientWatchdog(server, self.config.stall_timeout_s).start()
         self.memory = MemoryKeeper(call=self._on_event_loop).start()
@@ -171,13 +189,29 @@ class EstripApp:
             self.publisher.display_changed(display)
 
     def _camera(self) -> None:
+        """Each browser that connects gets the current scene's view (app/camera.py)."""
         server = self.server
         assert server is not None
 
         @server.on_client_connect
         def _(client: viser.ClientHandle) -> None:
-            client.camera.position = (-1.4, -3.0, 2.6)
-            client.camera.look_at = (1.7, 0.5, 0.3)
+            _place_camera(client, self._framing)
+
+    def _reframe(self, snap: LoopSnapshot) -> None:
+        """A new scene or robot is shown: frame it, for later browsers and for those open now
+        (their cameras are written on viser's event loop, where their own camera messages are
+        applied, so that a position and its look-at go out together)."""
+        self._framing = framing(snap.scene, snap.robot)
+        if self.view is not None:  # gizmos to the scene's size (redrawn with the new setup)
+            self.view.gizmo_floor = gizmo_floor(self._framing)
+        server = self.server
+        if server is None:
+            return
+        for client in list(server.get_clients().values()):
+            try:
+                self._on_event_loop(functools.partial(_place_camera, client, self._framing))
+            except RuntimeError:
+                return  # the server is stopping
 
     def wait_ready(self, timeout: float = 10.0) -> bool:
         """Block until the loop has produced a state and the publisher drawn it (tests, main)."""

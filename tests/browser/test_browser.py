@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from estrip_app.camera import framing
 from estrip_app.server import AppConfig, EstripApp
-from estrip_core import shipped_results
+from estrip_core import load_robot, load_scene, shipped_results, shipped_scenes
 from estrip_core.obstacles import wxyz_to_matrix
 
 CHROMIUM = os.environ.get("ESTRIP_CHROMIUM", "/usr/bin/chromium")
@@ -65,8 +66,15 @@ def app():
     a.stop()
 
 
-#: The camera pose the app gives a new client (app/server.py): position, look-at point [m].
-START_CAMERA = ((-1.4, -3.0, 2.6), (1.7, 0.5, 0.3))
+def _start_camera() -> tuple[tuple[float, ...], tuple[float, ...]]:
+    scene = load_scene(shipped_scenes()["crossing"])
+    view = framing(scene, load_robot(scene.robot))
+    return view.position, view.look_at
+
+
+#: The camera pose the app gives a new client: the default crossing scene's framing
+#: (app/camera.py), position and look-at point [m].
+START_CAMERA = _start_camera()
 
 
 @pytest.fixture
