@@ -56,6 +56,17 @@ def _hull_model(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
             g.buildConvexHull(True, "Qt")
             g = g.convex
         out.addGeometryObject(pin.GeometryObject(geom.name, geom.parentJoint, geom.parentFrame, geom.placement, g))
+    return _with_pairs(out, pairs)
+
+
+def _with_pairs(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
+    """A model of ``gm``'s geometry objects (their geometries shared, not copied: a hull is
+    computed once) with the collision pairs ``pairs`` (P, 2) alone, in that order."""
+    out = pin.GeometryModel()
+    for geom in gm.geometryObjects:
+        out.addGeometryObject(
+            pin.GeometryObject(geom.name, geom.parentJoint, geom.parentFrame, geom.placement, geom.geometry)
+        )
     for a, b in pairs:
         out.addCollisionPair(pin.CollisionPair(int(a), int(b)))
     return out
@@ -201,7 +212,7 @@ class SelfCollision:
         self.pairs, self._rel, self._own = pairs[keep], rel[keep], own[keep]
         self._rel_joints = [self._rel_joints[k] for k in keep]
         self.count = len(keep)
-        self._hulls = _hull_model(gm, self.pairs)
+        self._hulls = _with_pairs(self._hulls, self.pairs)  # the hulls above, the kept pairs
         #: The collision model with every mesh replaced by its convex hull (primitives kept).
         self.hull_model = self._hulls
         # Each body's hull vertices in its joint's frame (none for a sphere, capsule or cylinder)
