@@ -15,6 +15,7 @@ import numpy as np
 
 from estrip_core import Robot
 from estrip_core.kinematics import BatchKinematics
+from estrip_core.plan import PlannedPath
 from estrip_core.scene import Scene
 from estrip_core.spines import world_ends
 
@@ -45,22 +46,11 @@ class Framing:
 DEFAULT_FRAMING = Framing(position=(-1.4, -3.0, 2.6), look_at=(1.7, 0.5, 0.3))
 
 
-def _along_path(path: np.ndarray, k: int) -> np.ndarray:
-    """k configurations evenly spaced (by joint-space arc length) along the piecewise-linear
-    path (K, nq), ends included, shape (k, nq)."""
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    if arc[-1] <= 0.0:
-        return path[:1].copy()
-    s = np.linspace(0.0, arc[-1], k)
-    return np.stack([np.interp(s, arc, path[:, j]) for j in range(path.shape[1])], axis=1)
-
-
 def framing(scene: Scene, robot: Robot) -> Framing:
     """The view of ``scene`` run by ``robot``: its capsules along the plan (sampled) and its
     obstacles' centres, their bounding box's centre as the target, the distance
     ``DISTANCE_PER_RADIUS`` times its half-diagonal (at least ``MIN_DISTANCE``)."""
-    Q = _along_path(np.asarray(scene.path, dtype=float), SAMPLES)
+    Q = PlannedPath(robot, scene.path).at(np.linspace(0.0, 1.0, SAMPLES))  # by arc length
     kin = BatchKinematics(robot, len(Q)).compute(Q, jacobians=False)
     A, B = world_ends(robot.spines, kin.joint_pos, kin.joint_rot)
     r = np.asarray(robot.spines.radius, dtype=float)[None, :, None]

@@ -287,34 +287,40 @@ def _core_lower_bound(V, graph, first, last, R1, t1, R2, t2, two, ob, tol):
     v = w
     lower = 0.0
     for _ in range(ITERATIONS):
-        vn = math.sqrt(dot(v, v))
-        if vn < 1e-12:
+        if dot(v, v) < 1e-24:
             return 0.0
         p, k1, k2 = _swept_support(V, graph, first, last, k1, k2, R1, t1, R2, t2, two, _scale(-1.0, v))
-        w = sub(p, _obstacle_support(ob, v))
-        bound = dot(v, w) / vn
-        if bound > lower:
-            lower = bound
-        if vn - lower <= tol:
-            break
-        v, n = _simplex_step(S, T, n, w)
-        if n == 4:
-            return 0.0
+        v, n, lower, done = _iteration(S, T, n, v, sub(p, _obstacle_support(ob, v)), lower, tol)
+        if done:
+            return lower
     return lower
 
 
 @jit
-def _simplex_step(S, T, n, w):
-    """Add support point w to the simplex S[:n] (n <= 3 points) and reduce it to the face
-    nearest the origin: (that nearest point, the face's size); size 4: the origin is inside."""
+def _iteration(S, T, n, v, w, lower, tol):
+    """One GJK iteration, given the support point w of the difference body along -v (v: the
+    iterate, nonzero): the separating-plane bound ``(v . w) / |v|`` raises ``lower``; then either
+    the gap ``|v| - lower`` is within ``tol`` (done: ``lower`` is the answer), or w joins the
+    simplex S[:n], which is reduced to the face nearest the origin (the next iterate), or the
+    simplex holds the origin (done: they touch, lower 0). Returns (v, n, lower, done)."""
+    vn = math.sqrt(dot(v, v))
+    bound = dot(v, w) / vn
+    if bound > lower:
+        lower = bound
+    if vn - lower <= tol:
+        return v, n, lower, True
     for x in range(3):
         S[n, x] = w[x]
     n += 1
     if n == 2:
-        return _closest_segment(S, n)
-    if n == 3:
-        return _closest_triangle(S)
-    return _closest_tetrahedron(S, T)
+        v, n = _closest_segment(S, n)
+    elif n == 3:
+        v, n = _closest_triangle(S)
+    else:
+        v, n = _closest_tetrahedron(S, T)
+        if n == 4:
+            return v, n, 0.0, True
+    return v, n, lower, False
 
 
 @jit
@@ -346,18 +352,12 @@ def body_pair_lower_bound(V, graph, a0, a1, Ra, ta, b0, b1, Rb, tb, tol):
     n = 1
     lower = 0.0
     for _ in range(ITERATIONS):
-        vn = math.sqrt(dot(v, v))
-        if vn < 1e-12:
+        if dot(v, v) < 1e-24:
             return 0.0
         w, ka, kb = _pair_support(V, graph, a0, a1, ka, Ra, ta, b0, b1, kb, Rb, tb, _scale(-1.0, v))
-        bound = dot(v, w) / vn
-        if bound > lower:
-            lower = bound
-        if vn - lower <= tol:
-            break
-        v, n = _simplex_step(S, T, n, w)
-        if n == 4:
-            return 0.0
+        v, n, lower, done = _iteration(S, T, n, v, w, lower, tol)
+        if done:
+            return lower
     return lower
 
 
