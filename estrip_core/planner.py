@@ -41,6 +41,17 @@ EDGE_DEPTH = 4
 #: Samples drawn per iteration.
 BATCH = 24
 
+#: Most configurations one certificate call of the search may reach, inserted midpoints included
+#: (its motions are certified in groups small enough: a motion of depth d becomes at most 2**d
+#: pieces). A call's working set is ~19 kB per configuration (mobile_ur5: kinematics with
+#: Jacobians, hulls, self-collision bounds, and their copy in the strip's order), and the app's
+#: resident memory keeps the high-water mark of its largest call (glibc reuses the pages, it
+#: does not return them): unbounded, a shortcut round of 49 motions reached 1071 configurations
+#: (+19.9 MB), and each record call raised a soak's RSS by 6-14 MB long after its warm-up.
+#: The answers are the same in groups (each motion's certificate depends on its own
+#: configurations and anchors alone).
+CERTIFY_CONFIGS = 512
+
 #: Steps of a connection attempt from the other tree toward a new node.
 CONNECT_STEPS = 6
 
@@ -312,13 +323,40 @@ class RRTConnect:
         return self.certifier.clearance(Q, self.world, self.params.replan_margin)
 
     def _certify_chains(self, chains: list[np.ndarray], anchors: Anchors, depth: int = EDGE_DEPTH):
-        """Certify many chains of motions in one call. ``chains[k]`` (m_k + 1, nq) starts at a
-        known configuration whose anchors are row k of ``anchors``.
+        """Certify many chains of motions, in as few calls as :data:`CERTIFY_CONFIGS` allows.
+        ``chains[k]`` (m_k + 1, nq) starts at a known configuration whose anchors are row k of
+        ``anchors``.
 
         Returns, per chain: how many of its motions, from the start, are certified, and for
         each certified motion the configurations after its start (midpoints, then its end);
-        and the certificate's anchors with, per chain, the row of each motion's end.
+        and the certificates' anchors with, per chain, the row of each motion's end.
         """
+        pieces = 2**depth  # the most configurations a motion becomes, its end included
+        groups: list[list[int]] = [[]]
+        size = 0
+        for k, chain in enumerate(chains):
+            cost = 1 + (len(chain) - 1) * pieces
+            if groups[-1] and size + cost > CERTIFY_CONFIGS:
+                groups.append([])
+                size = 0
+            groups[-1].append(k)
+            size += cost
+        out: list[tuple[int, list[tuple[np.ndarray, int]]]] = [(0, [])] * len(chains)
+        aq, ad = [], []
+        offset = 0  # rows of the anchors of the groups before
+        for group in groups:
+            results, got = self._certify_group([chains[k] for k in group], anchors.take(np.array(group)), depth)
+            for k, (reached, motions) in zip(group, results, strict=True):
+                out[k] = (reached, [(Q, row + offset) for Q, row in motions])
+            aq.append(got.q)
+            ad.append(got.d)
+            offset += len(got.d)
+        if len(groups) == 1:
+            return out, Anchors(aq[0], ad[0])
+        return out, Anchors(np.concatenate(aq), np.concatenate(ad))
+
+    def _certify_group(self, chains: list[np.ndarray], anchors: Anchors, depth: int):
+        """:meth:`_certify_chains` in one certificate call (``anchors``: one row per chain)."""
         Q = np.concatenate(chains)
         lengths = np.array([len(c) for c in chains])
         starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
@@ -341,7 +379,7 @@ class RRTConnect:
             out.append(
                 (
                     reached,
-                    [(cert.Q[a + 1 : b + 1], b) for a, b in zip(pos[:reached], pos[1 : reached + 1], strict=True)],
+                    [(cert.Q[a + 1 : b + 1], int(b)) for a, b in zip(pos[:reached], pos[1 : reached + 1], strict=True)],
                 )
             )
         return out, cert.self_distance.anchors

@@ -6,6 +6,7 @@ import pinocchio as pin
 import pytest
 
 from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_scene, run_scene, shipped_scenes
+from estrip_core import planner as planner_module
 from estrip_core.certificate import Certifier
 from estrip_core.planner import EDGE_DEPTH, FAILED, FOUND, PLANNING, RRTConnect, _Tree
 from estrip_core.selfcollision import Anchors
@@ -187,6 +188,50 @@ def test_connection_walk_certifies_past_the_first_motion_only_where_it_is_free(m
             for a, b in zip(np.vstack([at, segment])[:-1], segment, strict=True):
                 assert not judge.segment_collides(a, b, samples=int(np.ceil(np.linalg.norm(b - a) / 0.01)) + 1)
             at = segment[-1]
+
+
+def test_chains_are_certified_in_bounded_calls_with_the_answers_of_one_call(mobile_ur5, monkeypatch):
+    """A search certifies its motions in calls of at most CERTIFY_CONFIGS configurations (its
+    transient memory is bounded; the app's RSS keeps the largest call's), and the grouped calls
+    answer as one call does: the same certified prefixes, the same configurations, anchors
+    whose rows hold the same distances."""
+    q0 = mobile_ur5.q_nominal
+    world = ObstacleSet.from_obstacles([WALL])
+    goal = q0 + np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    planner = RRTConnect(Certifier(mobile_ur5), world, q0, goal, StripParams(replan_margin=0.01))
+    rng = np.random.default_rng(3)
+    chains = []
+    for _ in range(12):  # motions toward, along and through the wall, 1-3 per chain
+        Q = np.tile(q0, (int(rng.integers(2, 5)), 1))
+        Q[:, 0] = np.sort(rng.uniform(-0.6, 1.6, len(Q)))
+        Q[:, 4:] += rng.normal(0.0, 0.15, (len(Q), 5))
+        chains.append(Q)
+    sc = planner.certifier.self_collision
+    anchors = Anchors.none(len(chains), sc.count, sc._rel_joint.shape[1])
+    sizes: list[int] = []
+    certify = planner.certifier.certify
+
+    def counted(Q, *args, **kwargs):
+        cert = certify(Q, *args, **kwargs)
+        sizes.append(len(cert.Q))
+        return cert
+
+    monkeypatch.setattr(planner.certifier, "certify", counted)
+    monkeypatch.setattr(planner_module, "CERTIFY_CONFIGS", 10**6)
+    one, a_one = planner._certify_chains(chains, anchors)
+    assert len(sizes) == 1
+    cap = 40  # 2 motions of depth 4 (17 configurations each) and a start: a few chains a call
+    monkeypatch.setattr(planner_module, "CERTIFY_CONFIGS", cap)
+    sizes.clear()
+    grouped, a_grouped = planner._certify_chains(chains, anchors)
+    assert len(sizes) > 3 and max(sizes) <= cap, sizes
+    assert sum(r for r, _ in one) > 0 and sum(r for r, _ in one) < sum(len(c) - 1 for c in chains)
+    for (r1, m1), (r2, m2) in zip(one, grouped, strict=True):
+        assert r1 == r2
+        for (Q1, row1), (Q2, row2) in zip(m1, m2, strict=True):
+            np.testing.assert_array_equal(Q1, Q2)
+            np.testing.assert_allclose(a_grouped.d[row2], a_one.d[row1], atol=1e-5)
+            np.testing.assert_allclose(a_grouped.q[row2], a_one.q[row1], atol=1e-9)
 
 
 def test_a_handover_search_offers_its_first_path_before_shortening_it(mobile_ur5):
