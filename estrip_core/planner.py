@@ -341,6 +341,8 @@ class RRTConnect:
                 size = 0
             groups[-1].append(k)
             size += cost
+        if len(groups) == 1:  # the usual batch: one call, its answers as they are
+            return self._certify_group(chains, anchors, depth)
         out: list[tuple[int, list[tuple[np.ndarray, int]]]] = [(0, [])] * len(chains)
         aq, ad = [], []
         offset = 0  # rows of the anchors of the groups before
@@ -351,8 +353,6 @@ class RRTConnect:
             aq.append(got.q)
             ad.append(got.d)
             offset += len(got.d)
-        if len(groups) == 1:
-            return out, Anchors(aq[0], ad[0])
         return out, Anchors(np.concatenate(aq), np.concatenate(ad))
 
     def _certify_group(self, chains: list[np.ndarray], anchors: Anchors, depth: int):
