@@ -193,11 +193,15 @@ class ObstacleSet:
         """
         ends = np.where(self.kind == CAPSULE, self.radius + self.half_length, np.hypot(self.radius, self.half_length))
         out = np.linalg.norm(self.half, axis=1) + ends
-        for i in range(self.count):
-            g = self.geometry_of(i)
-            if g is not None:
-                out[i] = g.bound + (POINT_RADIUS_FACTOR * self.radius[i] if g.kind == "points" else 0.0)
+        for i, g in self._geometries:
+            out[i] = g.bound + (POINT_RADIUS_FACTOR * self.radius[i] if g.kind == "points" else 0.0)
         return out
+
+    @cached_property
+    def _geometries(self) -> tuple[tuple[int, Geometry], ...]:
+        """(index, geometry) of each obstacle with a mesh or point geometry: none in a world of
+        primitives, whose packing then loops over nothing."""
+        return tuple((i, g) for i, g in enumerate(self.geometry) if g is not None)
 
     @cached_property
     def packed(self) -> Packed:
@@ -218,18 +222,12 @@ class ObstacleSet:
         out[:, _HALF_LENGTH] = self.half_length
         out[:, _BOUND] = self.bounding_radius
         out[:, _KIND] = self.kind
-        geoms = tuple(g for g in (self.geometry_of(i) for i in range(M)) if g is not None)
-        nodes, prims, node0, prim0 = _concatenated(geoms)
-        k = 0
-        for i in range(M):
-            g = self.geometry_of(i)
-            if g is None:
-                continue
+        nodes, prims, node0, prim0 = _concatenated(tuple(g for _, g in self._geometries))
+        for k, (i, g) in enumerate(self._geometries):
             out[i, _HALF:_HALF_LENGTH] = node0[k], prim0[k], g.stride
             out[i, _HALF_LENGTH] = 0.0
             if g.kind == "points":
                 out[i, _RADIUS] = POINT_RADIUS_FACTOR * self.radius[i]
-            k += 1
         out.setflags(write=False)
         return out, nodes, prims
 

@@ -996,11 +996,14 @@ class ElasticStrip:
         a configuration that has moved less than ``INERTIA_TOLERANCE`` in every joint since its
         inertia was computed keeps it (A only shapes the deformation's dynamics, §2.6; the
         certificate does not depend on it, and a task's null space is exact for any A)."""
+        if self._M_cache is not None:
+            r0, Q0, M0 = self._M_cache
+            if len(r0) == len(r) and np.array_equal(r0, r) and np.abs(Q - Q0).max() <= INERTIA_TOLERANCE:
+                return M0  # the same rows, none moved far (most updates): nothing to gather
         fresh = np.ones(len(Q), dtype=bool)
         where = Q.copy()  # the configuration each row's inertia was computed at
         M = None
         if self._M_cache is not None:
-            r0, Q0, M0 = self._M_cache
             old = np.searchsorted(r0, r).clip(0, len(r0) - 1)
             same = (r0[old] == r) & (np.abs(Q - Q0[old]).max(axis=1) <= INERTIA_TOLERANCE)
             M = np.empty((len(Q), *M0.shape[1:]))
@@ -1010,6 +1013,7 @@ class ElasticStrip:
             M = self.certifier.kin.inertia(Q)
         elif fresh.any():
             M[fresh] = self.certifier.kin.inertia(Q[fresh])
+        M.setflags(write=False)  # shared by the updates that keep it
         self._M_cache = (r.copy(), where, M)
         return M
 
