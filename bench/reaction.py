@@ -8,7 +8,10 @@ more sphere that descends through the workspace by 1 cm per frame. The strip is 
 to frame and stepped until it is certified (at most ``--max-updates`` updates); a frame's
 *reaction* is the wall time of those updates. Reported per layout and overall:
 
-- reaction per frame, median / p90 [ms], and the updates per frame;
+- reaction per frame, median / p90 [ms], and the updates per frame; and against issue 13's
+  yardstick, one ``estrip bench`` panda 32 x 8 update, timed before and after each layout in
+  the same process (``reference_ms``; the closing ``summary`` line gives the medians over the
+  layouts of the reactions and of each layout's ratio to its own reference);
 - the strip's size (configurations) and insertions per second of strip time;
 - recovery: when the first strip (the straight plan, through the spheres) is certified, in updates
   and ms;
@@ -49,10 +52,39 @@ import pinocchio as pin
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from estrip_core import ElasticStrip, Obstacle, ObstacleSet, StripParams, load_robot  # noqa: E402
+from estrip_core.bench import Case, case_strip  # noqa: E402
 from tests.core.judge import Judge  # noqa: E402
 
 ROBOT = "panda"
 SPAN = 2.0  # joint-space distance between start and goal [rad]
+
+#: Issue 13's yardstick: the reaction is compared with one update of this ``estrip bench`` case.
+REFERENCE = Case(ROBOT, 32, 8)
+
+
+class Reference:
+    """One update of :data:`REFERENCE`, timed beside each layout rather than in another run: this
+    machine's speed swings by up to 2x from one minute to the next, and a ratio of two figures
+    measured minutes apart says more about the swing than about the strip."""
+
+    WARMUP = 50
+    WORLDS = 1000  # the bench's oscillating worlds, taken in turn (and again from the first)
+
+    def __init__(self, robot) -> None:
+        self.strip, _, self.worlds = case_strip(REFERENCE, self.WORLDS, robot=robot)
+        self.k = 0
+        self.median_ms(self.WARMUP)
+
+    def median_ms(self, updates: int) -> float:
+        """The median of ``updates`` timed updates [ms]."""
+        ms = np.empty(updates)
+        for n in range(updates):
+            world = self.worlds[self.k % len(self.worlds)]
+            self.k += 1
+            t0 = time.perf_counter()
+            self.strip.step(world)
+            ms[n] = 1e3 * (time.perf_counter() - t0)
+        return float(np.median(ms))
 
 
 @dataclass(frozen=True)
@@ -323,9 +355,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ompl-every", type=int, default=10, help="OMPL plans every k-th frame (0: not at all)")
     ap.add_argument("--swept-hulls", action="store_true", help="the strip certifies with swept hulls (opt-in)")
+    ap.add_argument("--reference-updates", type=int, default=200, help="timed updates of the reference case per layout")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args()
     robot = load_robot(ROBOT)
+    reference = Reference(robot)  # before the freeze below: it lives as long as the robot
     # As the app does (app/memory.py): what is alive once the robot is loaded is moved out of the
     # collector's sight, so that a full collection walks only what came later (measured here: one
     # 36 ms pause in 300 frames without it, none with it).
@@ -335,16 +369,42 @@ def main() -> None:
     rows = []
     for k in range(args.layouts):
         layout = make_layout(robot, rng)
-        row = {
-            "layout": k,
-            "estrip": run_estrip(robot, layout, args.frames, args.max_updates, args.check_every, args.swept_hulls),
-        }
+        before = reference.median_ms(args.reference_updates // 2)
+        est = run_estrip(robot, layout, args.frames, args.max_updates, args.check_every, args.swept_hulls)
+        ref = 0.5 * (before + reference.median_ms(args.reference_updates - args.reference_updates // 2))
+        row = {"layout": k, "estrip": est, "reference_ms": round(ref, 4)}
         if args.ompl_every:
             row["ompl"] = run_ompl(robot, layout, args.frames, args.ompl_every)
         print(json.dumps(row), flush=True)
         rows.append(row)
+    print(json.dumps({"summary": summary(rows)}), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+def summary(rows: list[dict]) -> dict:
+    """Issue 13's figures over the layouts: the medians of the layouts' reaction medians and p90s
+    [ms], and the same of each layout's ratio to the reference update timed beside it."""
+    timed = [r for r in rows if r["estrip"]["reaction_ms_median"] is not None]
+    if not timed:
+        return {"layouts": 0}
+    med = np.array([r["estrip"]["reaction_ms_median"] for r in timed])
+    p90 = np.array([r["estrip"]["reaction_ms_p90"] for r in timed])
+    ref = np.array([r["reference_ms"] for r in timed])
+    recovery = [r["estrip"]["recovery"]["ms"] for r in rows]
+    return {
+        "layouts": len(timed),
+        "reaction_ms_median": round(float(np.median(med)), 3),
+        "reaction_ms_p90": round(float(np.median(p90)), 3),
+        "reference_ms": round(float(np.median(ref)), 4),
+        "ratio_median": round(float(np.median(med / ref)), 2),
+        "ratio_p90": round(float(np.median(p90 / ref)), 2),
+        "recovery_ms_median": round(float(np.median(recovery)), 1),
+        "recovery_within_50_ms": int(sum(ms <= 50.0 for ms in recovery)),
+        "configs_mean": round(float(np.mean([r["estrip"]["configs_mean"] for r in rows])), 1),
+        "frames_uncertified": int(sum(r["estrip"]["frames_uncertified"] for r in rows)),
+        "colliding": f"{sum(r['estrip']['colliding'] for r in rows)} of {sum(r['estrip']['checked'] for r in rows)}",
+    }
 
 
 if __name__ == "__main__":

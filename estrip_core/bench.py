@@ -197,10 +197,14 @@ def _floor_ms(robot: Robot, Q: np.ndarray, obstacles: list[Obstacle], repeats: i
     return 1e3 * float(np.median(times))
 
 
-def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) -> dict:
-    """Time one case; returns the JSON row of ``estrip bench --json``."""
+def case_strip(
+    case: Case, worlds: int, seed: int = 0, robot: Robot | None = None
+) -> tuple[ElasticStrip, list[Obstacle], list[ObstacleSet]]:
+    """The strip of ``case``, its obstacles and ``worlds`` successive worlds of them (the same
+    for the same seed): what :func:`run_case` times, for a script that times it elsewhere
+    (``bench/reaction.py`` times the panda 32 x 8 update between its layouts)."""
     rng = np.random.default_rng(seed)
-    robot = load_robot(case.robot)
+    robot = robot if robot is not None else load_robot(case.robot)
     plan = default_plan(robot, sweep=0.8)
     params = StripParams(min_configs=case.n_configs, max_configs=2 * case.n_configs)
     strip = ElasticStrip(robot, plan, case.n_configs, params, task=case.mode)
@@ -208,7 +212,13 @@ def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) ->
         obstacles = _clutter(robot, plan, case.n_obstacles, rng)
     else:
         obstacles = _obstacles(robot, plan, case.n_obstacles, rng, case.points)
-    worlds = _worlds(obstacles, warmup + updates, rng)
+    return strip, obstacles, _worlds(obstacles, worlds, rng)
+
+
+def run_case(case: Case, updates: int = 300, warmup: int = 50, seed: int = 0) -> dict:
+    """Time one case; returns the JSON row of ``estrip bench --json``."""
+    strip, obstacles, worlds = case_strip(case, warmup + updates, seed)
+    robot = strip.robot
     for w in worlds[:warmup]:
         strip.step(w)
     ms = np.empty(updates)

@@ -63,6 +63,29 @@ def test_reaction_benchmark_runs_and_every_checked_frame_is_certified_and_free(t
     assert est["frames_uncertified"] == 0 and est["checked"] == 4 and est["colliding"] == 0
     assert est["frames_ends_colliding"] == 0
     assert est["reaction_ms_median"] > 0 and est["configs_max"] >= 24
+    # Issue 13's yardstick, timed in the same run beside the layout, and the closing summary.
+    assert row["reference_ms"] > 0
+    summary = json.loads(run.stdout.strip().splitlines()[-1])["summary"]
+    assert summary["layouts"] == 1 and summary["reference_ms"] == row["reference_ms"]
+    assert summary["ratio_median"] == round(est["reaction_ms_median"] / row["reference_ms"], 2)
+
+
+def test_reaction_summary_takes_each_layouts_ratio_to_its_own_reference():
+    """The summary's ratios are the medians of per-layout ratios (each layout against the
+    reference update timed beside it), not a ratio of medians taken minutes apart; layouts
+    without a timed frame count in the recovery only."""
+    from bench.reaction import summary
+
+    def row(median, p90, ref, recovery):
+        est = {"reaction_ms_median": median, "reaction_ms_p90": p90, "recovery": {"ms": recovery}}
+        est |= {"configs_mean": 30.0, "frames_uncertified": 0, "colliding": 0, "checked": 2}
+        return {"estrip": est, "reference_ms": ref}
+
+    rows = [row(2.0, 4.0, 1.0, 40.0), row(3.0, 9.0, 2.0, 60.0), row(10.0, 30.0, 1.0, 45.0), row(None, None, 1.0, 70.0)]
+    s = summary(rows)
+    assert s["layouts"] == 3 and s["ratio_median"] == 2.0 and s["ratio_p90"] == 4.5  # of (2, 1.5, 10) and (4, 4.5, 30)
+    assert s["reaction_ms_median"] == 3.0 and s["reference_ms"] == 1.0
+    assert s["recovery_ms_median"] == 52.5 and s["recovery_within_50_ms"] == 2 and s["colliding"] == "0 of 8"
 
 
 def test_reaction_benchmark_sets_apart_the_frames_whose_start_collides(panda):
