@@ -438,13 +438,21 @@ def segment_pair(rows, nodes, prims, m, a, ab, cutoff, iterations):
 
 
 @jit
-def _segment_kernel(Pa, Pb, obs, cutoff, iterations, dist, closest, normal, t_out, point):
-    """Fill the (N, M) outputs of :func:`segment_distances` (segment n's cutoff: ``cutoff[n % C]``)."""
+def _segment_kernel(Pa, Pb, obs, cutoff, iterations, known, dist, closest, normal, t_out, point):
+    """Fill the (N, M) outputs of :func:`segment_distances` (segment n's cutoff: ``cutoff[n % C]``;
+    a segment whose ``known`` bound exceeds it is not resolved against any obstacle)."""
     rows, nodes, prims = obs
     C = cutoff.shape[0]
     for n in range(Pa.shape[0]):
         a = row(Pa, n)
         ab = sub(row(Pb, n), a)
+        if known[n] > cutoff[n % C]:  # beyond the cutoff from every obstacle: the bound
+            for m in range(rows.shape[0]):
+                dist[n, m], t_out[n, m] = known[n], 0.5
+                for i in range(3):
+                    normal[n, m, i] = 1.0 if i == 0 else 0.0
+                    closest[n, m, i] = point[n, m, i] = a[i] + 0.5 * ab[i]
+            continue
         for m in range(rows.shape[0]):
             d, t, nrm, cl, p = segment_pair(rows, nodes, prims, m, a, ab, cutoff[n % C], iterations)
             dist[n, m], t_out[n, m] = d, t
@@ -521,6 +529,7 @@ def segment_distances(
     obs: ObstacleSet,
     cutoff: float | np.ndarray | None = None,
     iterations: int = SEGMENT_ITERATIONS,
+    known: np.ndarray | None = None,
 ) -> Distances:
     """Signed distance of each segment [Pa, Pb] to each obstacle, with the closest points.
 
@@ -533,6 +542,11 @@ def segment_distances(
             points and normal are the bounding sphere's. Pairs within ``cutoff`` are exact
             (meshes and point clouds: within their tolerance).
         iterations: golden-section iterations for cylinders.
+        known: a lower bound on each segment's distance to every obstacle [m], shape (N,) (NaN:
+            none), e.g. from a bubble (:meth:`hulls.ProtectiveHulls.clearance_bound`). A segment
+            whose bound exceeds its cutoff is beyond it for every obstacle and is not resolved:
+            its ``distance`` to each is that bound, its normal and points are nominal (+x, the
+            segment's midpoint). Nothing within a cutoff is ever skipped this way.
     """
     Pa, Pb = _points(Pa), _points(Pb)
     N, M = len(Pa), obs.count
@@ -541,7 +555,8 @@ def segment_distances(
     limit = np.array(np.inf if cutoff is None else cutoff, dtype=np.float64, ndmin=1)
     if N % len(limit):
         raise ValueError(f"{len(limit)} cutoffs do not repeat over {N} segments")
-    _segment_kernel(Pa, Pb, obs.packed, limit, int(iterations), dist, closest, normal, t, point)
+    bound = np.full(N, np.nan) if known is None else np.array(np.broadcast_to(known, (N,)), dtype=np.float64)
+    _segment_kernel(Pa, Pb, obs.packed, limit, int(iterations), bound, dist, closest, normal, t, point)
     return Distances(dist, closest, normal, t, point)
 
 
@@ -567,7 +582,12 @@ class SpineDistances:
 
 
 def spine_distances(
-    A: np.ndarray, B: np.ndarray, radius: np.ndarray, obs: ObstacleSet, margin: float = np.inf
+    A: np.ndarray,
+    B: np.ndarray,
+    radius: np.ndarray,
+    obs: ObstacleSet,
+    margin: float = np.inf,
+    known: np.ndarray | None = None,
 ) -> SpineDistances:
     """Capsule clearance of every spine [A, B] (radius ``radius``) to every obstacle (paper §2.3).
 
@@ -579,11 +599,20 @@ def spine_distances(
             radius for every spine (a mobile base's 0.29 m against a wrist's 0.06 m), point-cloud
             distances of the thin spines searched 0.23 m farther than any force needs (the
             point_cloud scene's spine distances 0.29 -> 0.08 ms with every cutoff at the thin one's).
+        known: a lower bound on each capsule's clearance to every obstacle [m], shape (n, S) (NaN:
+            none). A capsule whose bound exceeds the margin is resolved against no obstacle: its
+            clearance to each is that bound, its normal and point nominal (no force reads them
+            beyond the margin). With the bound of the bubble at each spine's centre, which the
+            certificate has computed anyway (:meth:`hulls.ProtectiveHulls.clearance_bound`),
+            this skips most capsules of a strip clear of obstacles (97 % of mobile_ur5 32 x 8's in
+            ``estrip bench``, 29-61 % in its clutter cases).
     """
     n, S = A.shape[:2]
     M = obs.count
-    cutoff = margin + np.asarray(radius, dtype=np.float64) if S else margin  # (S,), repeated over the configurations
-    seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), obs, cutoff=cutoff)
-    clearance = seg.distance.reshape(n, S, M) - np.asarray(radius)[None, :, None]
+    radius = np.asarray(radius, dtype=np.float64)
+    cutoff = margin + radius if S else margin  # (S,), repeated over the configurations
+    seg_known = None if known is None else (np.asarray(known, dtype=np.float64) + radius[None, :]).reshape(-1)
+    seg = segment_distances(A.reshape(-1, 3), B.reshape(-1, 3), obs, cutoff=cutoff, known=seg_known)
+    clearance = seg.distance.reshape(n, S, M) - radius[None, :, None]
     assert seg.point is not None  # a segment query always gives its closest points
     return SpineDistances(clearance, seg.normal.reshape(n, S, M, 3), seg.point.reshape(n, S, M, 3))

@@ -328,6 +328,15 @@ class ProtectiveHulls:
         c = self._cap[rows]
         return c.min(axis=2) if c.shape[2] else np.full(c.shape[:2], np.inf)
 
+    def clearance_bound(self) -> np.ndarray:
+        """A lower bound on each spine capsule's clearance to every obstacle [m], shape (n, S),
+        from its level-0 bubble (NaN where that was not computed): the bubble is centred on the
+        spine's midpoint, every point of the capsule lies within ``l/2 + r`` of it, and rho is
+        1-Lipschitz (a mesh's or cloud's radius a lower bound already), so the capsule's
+        distance to every obstacle is at least ``rho - l/2 - r``. Free to read: a certificate
+        computes that bubble for every configuration it tests against primitives."""
+        return self._store[: self.n, :, 0] - 0.5 * self.length[None, :] - self.r[None, :]
+
     @staticmethod
     def _tau(L: int) -> np.ndarray:
         return (np.arange(2**L) + 0.5) / 2**L

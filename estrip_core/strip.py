@@ -576,7 +576,7 @@ class ElasticStrip:
             return length(cert.Q), np.inf
         caps = self._capsules(cert, world, p)
         if caps is None:
-            caps = spine_distances(cert.A, cert.B, self._radius, world, p.d0)
+            caps = spine_distances(cert.A, cert.B, self._radius, world, p.d0, self._known(cert, world))
         d = caps.clearance.min(axis=2)  # (n, S)
         return route_cost(cert.Q, d, p.d0), float(d.min())
 
@@ -588,6 +588,14 @@ class ElasticStrip:
         if margin is None or margin < p.d0 or cert.hulls.obstacles is not world:
             return None
         return cert.hulls.capsules()
+
+    @staticmethod
+    def _known(cert: Certificate, world: ObstacleSet) -> np.ndarray | None:
+        """Lower bounds on ``cert``'s spine capsules' clearances in ``world`` from the bubbles its
+        certificate computed (:meth:`ProtectiveHulls.clearance_bound`), (n, S) [m]; None when
+        its hulls are of another world. Forces and route costs need exact distances only up
+        to d0 (a cost clips at d0), so capsules known to be farther are not resolved."""
+        return cert.hulls.clearance_bound() if cert.hulls.obstacles is world else None
 
     def _worth(self, kind: str, cert: Certificate, active: float, p: StripParams) -> bool:
         """Whether a candidate of this kind could pay at all (cheap: ``active`` is the strip's
@@ -908,6 +916,7 @@ class ElasticStrip:
             self_terms=cert.self_distance.capsule,
             ends=(cert.A, cert.B),
             capsules=self._capsules(cert, world, p),
+            known=self._known(cert, world),
         )
         valid = cert.valid
         self._valid = valid
@@ -962,6 +971,7 @@ class ElasticStrip:
         self_terms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
         ends: tuple[np.ndarray, np.ndarray] | None = None,
         capsules: SpineDistances | None = None,
+        known: np.ndarray | None = None,
     ) -> _Evaluation:
         """Kinematics, inertia, obstacle and self distances of strip Q in ``world``.
 
@@ -969,7 +979,8 @@ class ElasticStrip:
         an evaluation of the same Q in another world, whose Q-only terms are kept. Either saves
         a kinematics pass per update. ``self_terms``: Q's capsule self-distances, likewise, and
         ``ends`` its spine ends, and ``capsules`` its spine capsules' distances in ``world``,
-        exact up to d0 at least (the certificate's).
+        exact up to d0 at least (the certificate's); else ``known``, lower bounds on them
+        (n, S) (:meth:`_known`): a capsule known to be beyond d0 is not resolved.
         """
         batch = self.certifier.kin
         if reuse is not None:
@@ -988,7 +999,7 @@ class ElasticStrip:
         if world.count == 0:
             return _Evaluation(Q, world, p.d0, kin, None, None, None, self_d, self_pa, self_pb)
         # Forces need exact distances only inside d0; farther pairs get a cheap lower bound.
-        d = capsules if capsules is not None else spine_distances(A, B, self._radius, world, p.d0)
+        d = capsules if capsules is not None else spine_distances(A, B, self._radius, world, p.d0, known)
         return _Evaluation(Q, world, p.d0, kin, d.clearance, d.normal, d.point, self_d, self_pa, self_pb)
 
     def _inertia(self, Q: np.ndarray, r: np.ndarray) -> np.ndarray:
