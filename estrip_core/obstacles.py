@@ -191,8 +191,9 @@ class ObstacleSet:
         each shape are 0, so one expression covers them all. A mesh: its farthest vertex; a
         point cloud: its farthest point plus the points' kept-clear radius.
         """
-        ends = np.where(self.kind == CAPSULE, self.radius + self.half_length, np.hypot(self.radius, self.half_length))
-        out = np.linalg.norm(self.half, axis=1) + ends
+        r, l, h = self.radius, self.half_length, self.half
+        ends = np.where(self.kind == CAPSULE, r + l, np.sqrt(r * r + l * l))
+        out = np.sqrt(h[:, 0] * h[:, 0] + h[:, 1] * h[:, 1] + h[:, 2] * h[:, 2]) + ends  # (np.linalg.norm: 3 us more)
         for i, g in self._geometries:
             out[i] = g.bound + (POINT_RADIUS_FACTOR * self.radius[i] if g.kind == "points" else 0.0)
         return out

@@ -162,6 +162,32 @@ def _world_ends_kernel(joint_pos, joint_rot, joint, a, b, A, B):
                     B[c, s, x] += joint_rot[c, j, x, y] * b[s, y]
 
 
+@jit
+def _world_points_kernel(joint_pos, joint_rot, joint, local, P):
+    for c in range(joint_pos.shape[0]):
+        for k in range(joint.shape[0]):
+            j = joint[k]
+            for x in range(3):
+                P[c, k, x] = joint_pos[c, j, x]
+                for y in range(3):
+                    P[c, k, x] += joint_rot[c, j, x, y] * local[k, y]
+
+
+def world_points(joint_pos: np.ndarray, joint_rot: np.ndarray, joint: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Points fixed to joint frames, in the world for n configurations, shape (n, K, 3) [m].
+
+    Args:
+        joint_pos, joint_rot: joint frame origins (n, njoints, 3) and rotations (n, njoints, 3, 3).
+        joint: each point's joint, shape (K,) int64; local: its position in that frame [m], (K, 3).
+    """
+    P = np.empty((len(joint_pos), len(joint), 3))
+    _world_points_kernel(
+        np.ascontiguousarray(joint_pos, dtype=np.float64), np.ascontiguousarray(joint_rot, dtype=np.float64),
+        joint, local, P,
+    )  # fmt: skip
+    return P
+
+
 def world_ends(spines: Spines, joint_pos: np.ndarray, joint_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Spine ends in the world for n configurations, shape (n, S, 3) each [m].
 

@@ -51,6 +51,7 @@ from .routes import (
     shortest_chain,
 )
 from .selfcollision import SelfCollision
+from .spines import world_points
 from .status import PlannerStatus, RouteOrigin, SearchStatus, Status
 from .supervisor import ReplanSupervisor
 from .task import TASK_REFERENCE_FIELDS, Task, TaskReference, make_servo
@@ -289,7 +290,8 @@ class ElasticStrip:
         self._spine_joint = sp.joint
         self._radius = sp.radius
         self._extra_joint, self._extra_local = _rotation_witnesses(robot)
-        self._control_joint = np.concatenate([np.arange(1, model.njoints), self._extra_joint])
+        self._control_joint = np.concatenate([np.arange(1, model.njoints), self._extra_joint]).astype(np.int64)
+        self._control_local = np.concatenate([np.zeros((model.njoints - 1, 3)), self._extra_local])  # origins: 0
         self._lower, self._upper = robot.lower, robot.upper
         self.servo = make_servo(robot, self.task, self.plan, self.locked)
         self.supervisor = ReplanSupervisor(self._search)
@@ -958,8 +960,7 @@ class ElasticStrip:
     def _control_points(self, kin: KinematicsBatch) -> np.ndarray:
         """Control points of §2.5: joint frame origins, plus witnesses of rotations that move
         no origin (see :func:`_rotation_witnesses`), shape (n, njoints - 1 + E, 3)."""
-        extra = (kin.joint_rot[:, self._extra_joint] @ self._extra_local[..., None])[..., 0]
-        return np.concatenate([kin.joint_pos[:, 1:], extra + kin.joint_pos[:, self._extra_joint]], axis=1)
+        return world_points(kin.joint_pos, kin.joint_rot, self._control_joint, self._control_local)
 
     def _evaluate(
         self,
