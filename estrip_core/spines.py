@@ -150,19 +150,6 @@ def build_spines(collision_model: pin.GeometryModel) -> Spines:
 
 
 @jit
-def _world_ends_kernel(joint_pos, joint_rot, joint, a, b, A, B):
-    for c in range(joint_pos.shape[0]):
-        for s in range(joint.shape[0]):
-            j = joint[s]
-            for x in range(3):
-                A[c, s, x] = joint_pos[c, j, x]
-                B[c, s, x] = joint_pos[c, j, x]
-                for y in range(3):
-                    A[c, s, x] += joint_rot[c, j, x, y] * a[s, y]
-                    B[c, s, x] += joint_rot[c, j, x, y] * b[s, y]
-
-
-@jit
 def _world_points_kernel(joint_pos, joint_rot, joint, local, P):
     for c in range(joint_pos.shape[0]):
         for k in range(joint.shape[0]):
@@ -196,14 +183,10 @@ def world_ends(spines: Spines, joint_pos: np.ndarray, joint_rot: np.ndarray) -> 
             shape (n, njoints, 3, 3) (a :class:`~estrip_core.kinematics.KinematicsBatch`'s).
     """
     n, S = len(joint_pos), spines.count
+    pos = np.ascontiguousarray(joint_pos, dtype=np.float64)
+    rot = np.ascontiguousarray(joint_rot, dtype=np.float64)
+    joint = np.ascontiguousarray(spines.joint, dtype=np.int64)
     A, B = np.empty((n, S, 3)), np.empty((n, S, 3))
-    _world_ends_kernel(
-        np.ascontiguousarray(joint_pos, dtype=np.float64),
-        np.ascontiguousarray(joint_rot, dtype=np.float64),
-        np.ascontiguousarray(spines.joint, dtype=np.int64),
-        np.ascontiguousarray(spines.a, dtype=np.float64),
-        np.ascontiguousarray(spines.b, dtype=np.float64),
-        A,
-        B,
-    )
+    _world_points_kernel(pos, rot, joint, np.ascontiguousarray(spines.a, dtype=np.float64), A)
+    _world_points_kernel(pos, rot, joint, np.ascontiguousarray(spines.b, dtype=np.float64), B)
     return A, B
