@@ -141,8 +141,11 @@ ROUTE_EVERY = 4
 #: Largest joint offset [m or rad] of a strip still "on" its plan route (no return to the plan is tried).
 ON_PLAN = 0.01
 
-#: Updates before a configuration whose removal failed is tried again.
+#: Updates before a configuration whose removal failed is tried again; doubled after each
+#: further failure in a row, up to ``REMOVAL_RETRY * 2**REMOVAL_BACKOFF`` updates.
 REMOVAL_RETRY = 8
+#: Doublings of the wait after failed removals in a row (8 -> 16 -> 32 -> 64 updates).
+REMOVAL_BACKOFF = 3
 
 #: Rounds of putting back the configurations around failing pairs (a partial deformation).
 PARTIAL_ROUNDS = 2
@@ -337,6 +340,8 @@ class ElasticStrip:
         self.route = route
         self._Q, self._r = Q, r
         self._removable = np.full(len(Q), -(10**9))  # the update from which each may be removed
+        self._failed = np.zeros(len(Q), dtype=np.int64)  # its failed removal tests in a row
+        self._removal_world: tuple[str, ...] = ()  # the obstacles' names when those failed
         self._updates = 0
         self._eval: _Evaluation | None = None
         self._cert: Certificate | None = cert  # the last adopted certificate (its exact distances anchor the next)
@@ -767,6 +772,7 @@ class ElasticStrip:
         """Keep only the configurations ``keep`` (increasing indices)."""
         self._Q, self._r = self._Q[keep], self._r[keep]
         self._removable, self._trust = self._removable[keep], self._trust[keep]
+        self._failed = self._failed[keep]
         self._eval, self._connected = None, None
 
     def spine_ends(self) -> tuple[np.ndarray, np.ndarray]:
@@ -1036,7 +1042,13 @@ class ElasticStrip:
         Configurations inserted less than ``p.removal_delay`` updates ago stay, so that a pair
         at the edge of connectedness does not make the strip insert and remove every update.
         One whose removal failed is tried again ``REMOVAL_RETRY`` updates later, not every
-        update (in clutter most fail, and the test of a pair twice as long is the costly one).
+        update (in clutter most fail, and the test of a pair twice as long is the costly one),
+        and twice as late after each further failure in a row, up to ``REMOVAL_BACKOFF``
+        doublings: the configurations inserted where an obstacle stays near the strip (a shelf
+        the arm sweeps past) are needed for as long as it stays, and testing each of them every
+        eighth update cost a tenth of so101_shelf's updates. When the obstacle leaves, they go
+        within ``REMOVAL_RETRY * 2**REMOVAL_BACKOFF`` updates; when the world's obstacles change
+        (one added or taken away), every configuration kept so is tried again at once.
         Removal is local (the merged pair is certified), so it runs on invalid strips too and
         keeps the configurations inserted around a blocked spot from piling up.
         """
@@ -1044,9 +1056,14 @@ class ElasticStrip:
         old = np.searchsorted(self._r, cert.u).clip(0, len(self._r) - 1)  # both increasing
         same = self._r[old] == cert.u
         removable = np.where(same, self._removable[old], self._updates + p.removal_delay)
+        failed = np.where(same, self._failed[old], 0)
         self._trust = np.where(same, self._trust[old], 1.0)  # a midpoint starts trusted
         n = len(cert.Q)
-        self._removable = removable
+        if cert.hulls.obstacles.names != self._removal_world:  # other obstacles: retry those kept
+            self._removal_world = cert.hulls.obstacles.names
+            removable = np.where(failed > 0, np.minimum(removable, self._updates), removable)
+            failed = np.zeros_like(failed)
+        self._removable, self._failed = removable, failed
         floor = max(p.min_configs, 2)
         if n <= floor:
             return cert, 0
@@ -1054,7 +1071,9 @@ class ElasticStrip:
         if len(mid) == 0:
             return cert, 0
         ok = self.certifier.connected(cert, mid - 1, mid + 1, p.removal_margin)
-        removable[mid[~ok]] = self._updates + REMOVAL_RETRY
+        kept = mid[~ok]
+        removable[kept] = self._updates + (REMOVAL_RETRY << np.minimum(failed[kept], REMOVAL_BACKOFF))
+        failed[kept] += 1
         chosen: list[int] = []
         for k in mid[ok]:  # a greedy non-adjacent set: each new pair (k-1, k+1) was certified
             if len(chosen) >= n - floor:
@@ -1066,7 +1085,7 @@ class ElasticStrip:
         keep = np.ones(n, dtype=bool)
         keep[chosen] = False
         idx = np.flatnonzero(keep)
-        self._removable = removable[idx]
+        self._removable, self._failed = removable[idx], failed[idx]
         self._trust = self._trust[idx]
         # A new pair (k-1, k+1) was certified above; every other pair keeps its answer.
         adjacent = np.diff(idx) == 1

@@ -247,3 +247,31 @@ def test_recertifying_the_configurations_put_back_answers_as_a_fresh_certificate
         outcomes.update(bool(c) for c in got.connected[touched])
         base = got
     assert outcomes == {True, False}, "the changes must both connect and disconnect pairs"
+
+
+def test_a_needed_configuration_is_tested_for_removal_less_and_less_often(mobile_ur5):
+    """A configuration whose removal keeps failing (an obstacle stays beside the strip) is tested
+    REMOVAL_RETRY updates later, then twice as late after each failure in a row, up to
+    REMOVAL_BACKOFF doublings; once the obstacle has gone the strip is back to its size."""
+    from estrip_core.strip import REMOVAL_BACKOFF, REMOVAL_RETRY
+
+    params = StripParams(min_configs=4)
+    strip = ElasticStrip(mobile_ur5, PLAN, 4, params)
+    ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
+    tested: dict[float, list[int]] = {}
+    connected = strip.certifier.connected
+
+    def recording(cert, i, j, margin=0.0):
+        if margin == params.removal_margin and len(i) and np.all(j - i == 2):  # a removal test
+            for k in i + 1:
+                tested.setdefault(float(cert.u[k]), []).append(strip._updates)
+        return connected(cert, i, j, margin)
+
+    strip.certifier.connected = recording
+    sizes = [strip.step(ObstacleSet.from_obstacles([ball] if k < 300 else [])).n_configs for k in range(340)]
+    waits = [REMOVAL_RETRY << min(f, REMOVAL_BACKOFF) for f in range(6)]  # 8, 16, 32, 64, 64, 64
+    kept = [np.diff(t).tolist() for t in tested.values() if len(t) >= 7]
+    assert kept, f"no configuration was kept by the ball: {tested}"
+    for gaps in kept:
+        assert gaps[:6] == waits, gaps
+    assert max(sizes[:300]) > 4 and sizes[-1] == 4
