@@ -328,7 +328,8 @@ class Certifier:
         # the certificates an update discards would cost more than the bubbles they spare
         # (clutter_panda 1.2-1.4 -> 1.4-1.6 ms an update with them, point_cloud 1.6 -> 1.2).
         caps = params.d0 if capsules and bool(np.any(world.kind >= MESH)) else None
-        hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL, caps)
+        known = _carried(prior, u, A, B, world) if caps is not None else None
+        hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL, caps, known)
         self_d = self.self_collision.distances(Q, A, B, anchors if anchors is not None else _inherit(prior, Q, u))
         is_edge = np.ones(len(Q) - 1, dtype=bool) if edges is None else np.asarray(edges, dtype=bool).copy()
         i = np.flatnonzero(is_edge)
@@ -474,6 +475,22 @@ class _Rows:
             getattr(self, name)[n : n + k] = value
         self.n = n + k
         return np.arange(n, n + k)
+
+
+def _carried(
+    prior: Certificate | None, u: np.ndarray, A: np.ndarray, B: np.ndarray, world: ObstacleSet
+) -> np.ndarray | None:
+    """Lower bounds on the capsule clearances of configurations at parameters ``u`` (n,) with
+    spine ends ``A``, ``B`` (n, S, 3) in ``world``, carried over from ``prior``'s capsule
+    distances (:meth:`hulls.ProtectiveHulls.carried_bound`), shape (n, S); NaN where ``prior``
+    has no configuration of the same parameter. None when it keeps no capsule distances or its
+    world holds other obstacles."""
+    if prior is None or prior.hulls.capsule_margin is None or len(prior.u) == 0:
+        return None
+    drift = world.drift_from(prior.hulls.obstacles)
+    if drift is None:
+        return None
+    return prior.hulls.carried_bound(prior.u, u, A, B, drift)
 
 
 def _inherit(prior: Certificate | None, Q: np.ndarray, u: np.ndarray) -> Anchors | None:

@@ -560,6 +560,30 @@ def segment_distances(
     return Distances(dist, closest, normal, t, point)
 
 
+@jit
+def _nearest_kernel(c, out):
+    for i in range(c.shape[0]):
+        for s in range(c.shape[1]):
+            m = math.inf
+            for k in range(c.shape[2]):
+                v = c[i, s, k]
+                if math.isnan(v):  # as np.min: a NaN clearance passes no test
+                    m = v
+                    break
+                m = min(m, v)
+            out[i, s] = m
+
+
+def nearest_obstacle(clearance: np.ndarray) -> np.ndarray:
+    """Each capsule's smallest clearance over the obstacles [m], shape (n, S), of ``clearance``
+    (n, S, M); +inf where M is 0. ``clearance.min(axis=2)`` in one compiled pass: numpy's
+    reduction over a short last axis costs ~10 us for 44 x 6 x 2 entries, and it ran in every
+    capsule test. NaN where any of a capsule's clearances is NaN, as in ``np.min``."""
+    out = np.empty(clearance.shape[:2])
+    _nearest_kernel(np.ascontiguousarray(clearance, dtype=np.float64), out)
+    return out
+
+
 @dataclass(frozen=True)
 class SpineDistances:
     """Clearance of the spine capsules of n configurations to each of M obstacles.

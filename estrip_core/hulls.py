@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import CLEARANCE_TOLERANCE, SpineDistances, clearance, spine_distances
+from .distance import CLEARANCE_TOLERANCE, SpineDistances, clearance, nearest_obstacle, spine_distances
 from .jit import jit
 from .obstacles import ObstacleSet
 from .vec3 import at, axpy, sub
@@ -177,8 +177,33 @@ def _bubbles_kernel(A, B, obs, max_level, store, level, centre, radius, config, 
                     b += 1
 
 
+@jit
+def _carried_kernel(pu, pA, pB, pcap, pdone, u, A, B, drift, out):
+    """:meth:`ProtectiveHulls.carried_bound`: out[c, s] from the row of parameter u[c]."""
+    n0 = pu.shape[0]
+    for c in range(u.shape[0]):
+        k = min(np.searchsorted(pu, u[c]), n0 - 1) if n0 else 0
+        ok = n0 > 0 and pu[k] == u[c] and pdone[k]
+        for s in range(A.shape[1]):
+            if not ok:
+                out[c, s] = np.nan
+                continue
+            da = db = 0.0
+            for x in range(3):
+                da += (A[c, s, x] - pA[k, s, x]) ** 2
+                db += (B[c, s, x] - pB[k, s, x]) ** 2
+            best = math.inf
+            for m in range(pcap.shape[2]):
+                v = pcap[k, s, m] - drift[m]
+                if math.isnan(v):  # no bound from a NaN (nor from a NaN drift)
+                    best = v
+                    break
+                best = min(best, v)
+            out[c, s] = best - math.sqrt(max(da, db))
+
+
 #: The per-configuration arrays of the capsule distances (:meth:`ProtectiveHulls.capsules`).
-_CAPSULE_ROWS = ("_cap", "_cap_normal", "_cap_point", "_cap_done")
+_CAPSULE_ROWS = ("_cap", "_cap_min", "_cap_normal", "_cap_point", "_cap_done", "_cap_known")
 #: What stands for them in hulls that keep none (read-only: nothing may write there).
 _NONE, _NONE_BOOL = np.zeros(0), np.zeros(0, dtype=bool)
 _NONE.setflags(write=False)
@@ -216,6 +241,7 @@ class ProtectiveHulls:
         obstacles: ObstacleSet,
         max_level: int = MAX_LEVEL,
         capsule_margin: float | None = None,
+        capsule_known: np.ndarray | None = None,
     ):
         self._A, self._B = np.array(A, dtype=np.float64), np.array(B, dtype=np.float64)
         self.r = np.ascontiguousarray(radius, dtype=np.float64)
@@ -230,14 +256,19 @@ class ProtectiveHulls:
         self._exact = np.full((n, S), np.nan)
         self.capsule_margin = capsule_margin
         if capsule_margin is None:  # none kept (and nothing allocated: hulls are made every update)
-            self._cap = self._cap_normal = self._cap_point = _NONE
+            self._cap = self._cap_min = self._cap_normal = self._cap_point = self._cap_known = _NONE
             self._cap_done = _NONE_BOOL
             return
         M = obstacles.count
         self._cap = np.full((n, S, M), np.nan)  # capsule clearances [m] (NaN row: not computed)
+        self._cap_min = np.full((n, S), np.nan)  # their minimum over the obstacles [m]
         self._cap_normal = np.zeros((n, S, M, 3))
         self._cap_point = np.zeros((n, S, M, 3))
         self._cap_done = np.zeros(n, dtype=bool)
+        # A lower bound on each capsule's clearance known beforehand (NaN: none): one beyond the
+        # margin resolves no obstacle (:func:`distance.spine_distances`, ``known``).
+        known = np.full((n, S), np.nan) if capsule_known is None else capsule_known
+        self._cap_known = np.array(known, dtype=np.float64)
 
     @property
     def A(self) -> np.ndarray:
@@ -271,6 +302,7 @@ class ProtectiveHulls:
         self._exact[n : n + k] = np.nan
         if self.capsule_margin is not None:
             self._cap_done[n : n + k] = False
+            self._cap_known[n : n + k] = np.nan
         self.n = n + k
         return np.arange(n, n + k)
 
@@ -295,6 +327,7 @@ class ProtectiveHulls:
         out._exact[rows] = np.nan
         if self.capsule_margin is not None:
             out._cap_done[rows] = False
+            out._cap_known[rows] = np.nan
         return out
 
     @property
@@ -309,8 +342,12 @@ class ProtectiveHulls:
         if len(todo) == 0:
             return
         if self.obstacles.count:
-            d = spine_distances(self.A[todo], self.B[todo], self.r, self.obstacles, self.capsule_margin)
+            known = self._cap_known[todo]
+            d = spine_distances(self.A[todo], self.B[todo], self.r, self.obstacles, self.capsule_margin, known)
             self._cap[todo], self._cap_normal[todo], self._cap_point[todo] = d.clearance, d.normal, d.point
+            self._cap_min[todo] = nearest_obstacle(d.clearance)
+        else:
+            self._cap_min[todo] = np.inf
         self._cap_done[todo] = True
 
     def capsules(self) -> SpineDistances:
@@ -325,8 +362,34 @@ class ProtectiveHulls:
         (k, S): +inf without obstacles; a lower bound on its body's (the capsule encloses it)."""
         rows = np.asarray(rows, dtype=np.int64)
         self._compute_capsules(rows)
-        c = self._cap[rows]
-        return c.min(axis=2) if c.shape[2] else np.full(c.shape[:2], np.inf)
+        return self._cap_min[rows]
+
+    def carried_bound(
+        self, params: np.ndarray, u: np.ndarray, A: np.ndarray, B: np.ndarray, drift: np.ndarray
+    ) -> np.ndarray:
+        """A lower bound [m] on the capsule clearances of configurations at path parameters ``u``
+        (k,) with spine ends ``A``, ``B`` (k, S, 3), from these hulls' configurations of the same
+        parameter (``params`` (n,), theirs, increasing) in a world whose obstacles each moved by
+        at most ``drift`` (M,) [m] since (:meth:`obstacles.ObstacleSet.drift_from`), shape (k, S);
+        NaN where no configuration here has that parameter or its capsule distances.
+
+        Each point of a moved spine is within ``max(|dA|, |dB|)`` of the point at the same
+        fraction of the old one, the radius is the same, and every point of an obstacle is within
+        its drift of where it was: a clearance falls by at most their sum. From one update to the
+        next the spines move by millimetres, so a capsule that was well beyond the margin is
+        known to be beyond it without a query (against a mesh or a point cloud, a hierarchy
+        descent per capsule and obstacle). Sound whichever row a parameter matches: the bound
+        is that row's clearance less how far its spines actually moved. One compiled pass (the
+        same in numpy took 70 us an update on so101_shelf, as much as it spared).
+        """
+        assert self.capsule_margin is not None, "these hulls keep no capsule distances"
+        out = np.empty(A.shape[:2])
+        _carried_kernel(
+            np.ascontiguousarray(params, dtype=np.float64), self.A, self.B, self._cap[: self.n],
+            self._cap_done[: self.n], np.ascontiguousarray(u, dtype=np.float64), A, B,
+            np.ascontiguousarray(drift, dtype=np.float64), out,
+        )  # fmt: skip
+        return out
 
     def clearance_bound(self) -> np.ndarray:
         """A lower bound on each spine capsule's clearance to every obstacle [m], shape (n, S),

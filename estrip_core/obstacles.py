@@ -281,21 +281,41 @@ class ObstacleSet:
                 v.setflags(write=False)
         return ObstacleSet(**arrays)
 
-    def same_as(self, other: ObstacleSet | None) -> bool:
-        """True when ``other`` describes exactly the same world (for caching)."""
+    def drift_from(self, other: ObstacleSet) -> np.ndarray | None:
+        """How far [m] any point of each obstacle may be from where it was in ``other``, shape (M,);
+        None when ``other`` is not the same obstacles at other poses (:meth:`_same_bodies`).
+
+        A point at ``x`` in an obstacle's frame (``|x| <= b``, the bounding radius) moves by
+        ``|dc + dR x| <= |dc| + |dR|_F b``; so every distance to the obstacle changed by at most
+        that, and a clearance known in ``other`` less it is a lower bound in this world.
+        """
         if other is self:
-            return True
-        if other is None or other.names != self.names:
+            return np.zeros(self.count)
+        if not self._same_bodies(other):
+            return None
+        dc, dR = self.centre - other.centre, (self.rot - other.rot).reshape(self.count, 9)
+        return np.sqrt(np.einsum("ij,ij->i", dc, dc)) + np.sqrt(np.einsum("ij,ij->i", dR, dR)) * self.bounding_radius
+
+    def _same_bodies(self, other: ObstacleSet) -> bool:
+        """The same obstacles, wherever they are: names, shapes, dimensions and geometries."""
+        if other.names != self.names:
             return False
         if any(other.geometry_of(i) is not self.geometry_of(i) for i in range(self.count)):
             return False
         return bool(
-            np.array_equal(other.centre, self.centre)
-            and np.array_equal(other.rot, self.rot)
+            np.array_equal(other.kind, self.kind)
             and np.array_equal(other.radius, self.radius)
             and np.array_equal(other.half, self.half)
             and np.array_equal(other.half_length, self.half_length)
         )
+
+    def same_as(self, other: ObstacleSet | None) -> bool:
+        """True when ``other`` describes exactly the same world (for caching)."""
+        if other is self:
+            return True
+        if other is None or not self._same_bodies(other):
+            return False
+        return bool(np.array_equal(other.centre, self.centre) and np.array_equal(other.rot, self.rot))
 
 
 _EMPTY_NODES = np.zeros((0, NODE_COLUMNS))

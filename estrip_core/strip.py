@@ -30,7 +30,7 @@ import pinocchio as pin
 from . import forces
 from . import planner as planning
 from .certificate import Certificate, Certifier
-from .distance import SpineDistances, spine_distances
+from .distance import SpineDistances, nearest_obstacle, spine_distances
 from .errors import SceneError
 from .hulls import Bubbles, LazyBubbles
 from .joints import locked_mask
@@ -537,7 +537,7 @@ class ElasticStrip:
             ev = self._eval
             span = length(cert.Q)
             if ev is not None and ev.clearance is not None and len(ev.Q) > 1:
-                span = max(span, route_cost(ev.Q, ev.clearance.min(axis=2), ev.d0))
+                span = max(span, route_cost(ev.Q, nearest_obstacle(ev.clearance), ev.d0))
         # In turn; a background search only when no other kind is due this update.
         kinds = ("plan", "shortcut", *(f"path{k}" for k in range(len(self._paths))))
         order = [kinds[(self._turn + k) % len(kinds)] for k in range(len(kinds))] + ["explore"]
@@ -584,7 +584,7 @@ class ElasticStrip:
         caps = self._capsules(cert, world, p)
         if caps is None:
             caps = spine_distances(cert.A, cert.B, self._radius, world, p.d0, self._known(cert, world))
-        d = caps.clearance.min(axis=2)  # (n, S)
+        d = nearest_obstacle(caps.clearance)  # (n, S)
         return route_cost(cert.Q, d, p.d0), float(d.min())
 
     @staticmethod

@@ -344,3 +344,18 @@ def test_segment_box_distance_of_a_hierarchy_node_is_the_exact_distance():
         else:
             met += 1
     assert met > 20
+
+
+@pytest.mark.parametrize("shape", [(44, 6, 2), (3, 4, 1), (5, 2, 0), (7, 3, 9)])
+def test_nearest_obstacle_is_numpys_minimum_nan_included(shape):
+    """The capsules' nearest clearance equals ``min(axis=2)``, +inf without obstacles, and a NaN
+    clearance makes the capsule's NaN (so that no capsule test passes on it)."""
+    from estrip_core.distance import nearest_obstacle
+
+    c = np.random.default_rng(1).normal(size=shape)
+    if c.size:
+        c[0, 0, -1], c[1, 1, 0] = np.nan, np.inf
+    expected = c.min(axis=2) if shape[2] else np.full(shape[:2], np.inf)
+    np.testing.assert_array_equal(nearest_obstacle(c), expected)
+    if c.size:
+        assert np.isnan(nearest_obstacle(c)[0, 0])
