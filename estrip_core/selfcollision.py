@@ -56,7 +56,7 @@ def _hull_model(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
             g.buildConvexHull(True, "Qt")
             g = g.convex
         out.addGeometryObject(pin.GeometryObject(geom.name, geom.parentJoint, geom.parentFrame, geom.placement, g))
-    return _with_pairs(out, pairs)
+    return _add_pairs(out, pairs)
 
 
 def _with_pairs(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
@@ -67,9 +67,14 @@ def _with_pairs(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
         out.addGeometryObject(
             pin.GeometryObject(geom.name, geom.parentJoint, geom.parentFrame, geom.placement, geom.geometry)
         )
+    return _add_pairs(out, pairs)
+
+
+def _add_pairs(gm: pin.GeometryModel, pairs: np.ndarray) -> pin.GeometryModel:
+    """``gm`` (a model of no pairs) with the collision pairs ``pairs`` (P, 2), in that order."""
     for a, b in pairs:
-        out.addCollisionPair(pin.CollisionPair(int(a), int(b)))
-    return out
+        gm.addCollisionPair(pin.CollisionPair(int(a), int(b)))
+    return gm
 
 
 @jit
