@@ -199,7 +199,10 @@ def _carried_kernel(pu, pA, pB, pcap, pdone, u, A, B, drift, out):
                     best = v
                     break
                 best = min(best, v)
-            out[c, s] = best - math.sqrt(max(da, db))
+            move = da if da > db else db
+            if math.isnan(da) or math.isnan(db):  # a NaN end moved by any amount: no bound
+                move = np.nan
+            out[c, s] = best - math.sqrt(move)
 
 
 #: The per-configuration arrays of the capsule distances (:meth:`ProtectiveHulls.capsules`).
@@ -383,6 +386,7 @@ class ProtectiveHulls:
         same in numpy took 70 us an update on so101_shelf, as much as it spared).
         """
         assert self.capsule_margin is not None, "these hulls keep no capsule distances"
+        assert len(params) == self.n, "one path parameter per configuration of these hulls"
         out = np.empty(A.shape[:2])
         _carried_kernel(
             np.ascontiguousarray(params, dtype=np.float64), self.A, self.B, self._cap[: self.n],

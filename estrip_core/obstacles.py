@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+import weakref
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
@@ -291,23 +292,32 @@ class ObstacleSet:
         """
         if other is self:
             return np.zeros(self.count)
-        if not self._same_bodies(other):
-            return None
-        dc, dR = self.centre - other.centre, (self.rot - other.rot).reshape(self.count, 9)
-        return np.sqrt(np.einsum("ij,ij->i", dc, dc)) + np.sqrt(np.einsum("ij,ij->i", dR, dR)) * self.bounding_radius
+        memo = self.__dict__.get("_drift")  # (weak reference to other, its drift): asked for in
+        if memo is not None and memo[0]() is other:  # each certificate and by the task servo
+            return memo[1]
+        drift = None
+        if self._same_bodies(other):
+            dc, dR = self.centre - other.centre, (self.rot - other.rot).reshape(self.count, 9)
+            turn = np.sqrt(np.einsum("ij,ij->i", dR, dR))
+            drift = np.sqrt(np.einsum("ij,ij->i", dc, dc)) + turn * self.packed[0][:, _BOUND]  # bounding radii
+            drift.setflags(write=False)
+        # Weakly: a world holding the one before it would keep every earlier world alive.
+        self.__dict__["_drift"] = (weakref.ref(other), drift)
+        return drift
 
     def _same_bodies(self, other: ObstacleSet) -> bool:
         """The same obstacles, wherever they are: names, shapes, dimensions and geometries."""
         if other.names != self.names:
             return False
-        if any(other.geometry_of(i) is not self.geometry_of(i) for i in range(self.count)):
+        mine, theirs = self._geometries, other._geometries
+        if len(mine) != len(theirs) or any(i != j or g is not h for (i, g), (j, h) in zip(mine, theirs, strict=True)):
             return False
-        return bool(
-            np.array_equal(other.kind, self.kind)
-            and np.array_equal(other.radius, self.radius)
-            and np.array_equal(other.half, self.half)
-            and np.array_equal(other.half_length, self.half_length)
-        )
+        return bool(np.array_equal(other._dimensions, self._dimensions))
+
+    @cached_property
+    def _dimensions(self) -> np.ndarray:
+        """Each obstacle's shape and dimensions, (M, 6): kind, radius, half extents, half length."""
+        return np.column_stack([self.kind, self.radius, self.half, self.half_length])
 
     def same_as(self, other: ObstacleSet | None) -> bool:
         """True when ``other`` describes exactly the same world (for caching)."""

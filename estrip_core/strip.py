@@ -342,6 +342,7 @@ class ElasticStrip:
         self._removable = np.full(len(Q), -(10**9))  # the update from which each may be removed
         self._failed = np.zeros(len(Q), dtype=np.int64)  # its failed removal tests in a row
         self._removal_world: tuple[str, ...] = ()  # the obstacles' names when those failed
+        self._removal_reset = -REMOVAL_RETRY  # the update of the last retry for other obstacles
         self._updates = 0
         self._eval: _Evaluation | None = None
         self._cert: Certificate | None = cert  # the last adopted certificate (its exact distances anchor the next)
@@ -1048,7 +1049,9 @@ class ElasticStrip:
         the arm sweeps past) are needed for as long as it stays, and testing each of them every
         eighth update cost a tenth of so101_shelf's updates. When the obstacle leaves, they go
         within ``REMOVAL_RETRY * 2**REMOVAL_BACKOFF`` updates; when the world's obstacles change
-        (one added or taken away), every configuration kept so is tried again at once.
+        (one added or taken away), every configuration kept so is tried again at once, at most
+        once every ``REMOVAL_RETRY`` updates (a feed whose obstacles come and go every update
+        tests no more often than the fixed wait did).
         Removal is local (the merged pair is certified), so it runs on invalid strips too and
         keeps the configurations inserted around a blocked spot from piling up.
         """
@@ -1059,8 +1062,9 @@ class ElasticStrip:
         failed = np.where(same, self._failed[old], 0)
         self._trust = np.where(same, self._trust[old], 1.0)  # a midpoint starts trusted
         n = len(cert.Q)
-        if cert.hulls.obstacles.names != self._removal_world:  # other obstacles: retry those kept
-            self._removal_world = cert.hulls.obstacles.names
+        names = cert.hulls.obstacles.names
+        if names != self._removal_world and self._updates >= self._removal_reset + REMOVAL_RETRY:
+            self._removal_world, self._removal_reset = names, self._updates  # other obstacles: retry those kept
             removable = np.where(failed > 0, np.minimum(removable, self._updates), removable)
             failed = np.zeros_like(failed)
         self._removable, self._failed = removable, failed
@@ -1074,6 +1078,7 @@ class ElasticStrip:
         kept = mid[~ok]
         removable[kept] = self._updates + (REMOVAL_RETRY << np.minimum(failed[kept], REMOVAL_BACKOFF))
         failed[kept] += 1
+        failed[mid[ok]] = 0  # removable now (kept only where a neighbour went): no longer in a row
         chosen: list[int] = []
         for k in mid[ok]:  # a greedy non-adjacent set: each new pair (k-1, k+1) was certified
             if len(chosen) >= n - floor:

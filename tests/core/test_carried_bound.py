@@ -5,8 +5,8 @@ distances, exact up to d0, as a hierarchy query per capsule and obstacle. From o
 next a configuration's spines move by millimetres: its previous clearances, less how far its
 spines and the obstacles moved (:meth:`ObstacleSet.drift_from`,
 :meth:`ProtectiveHulls.carried_bound`), bound the new ones from below, and a capsule known to be
-beyond d0 is not queried. Nothing within d0 may change: the forces and the capsule test read
-those pairs."""
+beyond d0 is not queried. No capsule whose true clearance is within d0 may be skipped: the
+forces and the capsule test read those."""
 
 import dataclasses
 
@@ -97,8 +97,9 @@ def test_the_drift_bounds_how_far_every_point_of_an_obstacle_moved():
 @pytest.mark.parametrize("name", ["workshop", "point_cloud", "so101_shelf"])
 def test_carried_clearances_are_lower_bounds_and_change_nothing_within_d0(name):
     """Stepped with every mesh and cloud moving and turning a little each update, the adopted
-    certificate's capsule clearances stay lower bounds on the exact ones and equal, bit for bit,
-    the ones computed afresh up to d0; most capsules are carried (the test is not vacuous)."""
+    certificate's carried capsule clearances stay below the exact ones and beyond d0, the
+    queried ones equal a fresh query bit for bit, and most capsules are carried (the test is
+    not vacuous)."""
     scene = load_scene(shipped_scenes()[name])
     strip = scene.make_strip()
     rng = np.random.default_rng(5)
@@ -117,11 +118,14 @@ def test_carried_clearances_are_lower_bounds_and_change_nothing_within_d0(name):
             c, s = np.nonzero(carry)
             true = _true_clearance(cert.A[c, s], cert.B[c, s], strip._radius[s], world, obstacles)
             assert (kept.clearance[c, s].min(axis=1) <= true + 1e-9).all()
+        # The capsules queried are as a fresh query has them, bit for bit; the carried ones are
+        # beyond d0 (and below the truth, above). A fresh query of a carried capsule may say
+        # d0 or less: mesh and cloud distances are lower bounds within SEGMENT_TOLERANCE.
         fresh = spine_distances(cert.A, cert.B, strip._radius, world, d0)
-        within = fresh.clearance <= d0
-        np.testing.assert_array_equal(kept.clearance <= d0, within)
+        queried = ~carry
         for a, b in ((kept.clearance, fresh.clearance), (kept.normal, fresh.normal), (kept.point, fresh.point)):
-            np.testing.assert_array_equal(a[within], b[within])
+            np.testing.assert_array_equal(a[queried], b[queried])
+        assert (kept.clearance[carry] > d0).all()
         carried += int(carry.sum())
         total += cert.hulls._cap_known.size
     assert carried > 0.3 * total, f"{carried} of {total} capsules carried"
@@ -166,3 +170,58 @@ def test_the_carried_bound_holds_for_spines_and_obstacles_moved_far():
     assert np.isnan(hulls.carried_bound(u, other, A2, B2, drift)[3]).all()
     near = true < 0.3
     assert near.sum() > 10  # the test looks at capsules near the table and the shelf
+
+
+def test_the_drift_is_kept_for_the_last_world_only_and_holds_it_weakly():
+    """Asked again for the same earlier world (each certificate of an update asks), the drift is
+    the one computed; and a world does not keep the one it drifted from alive (a chain of
+    worlds, one per update, would grow for days)."""
+    import gc
+    import weakref
+
+    scene = load_scene(shipped_scenes()["workshop"])
+    rng = np.random.default_rng(4)
+    a = ObstacleSet.from_obstacles(scene.obstacles)
+    b = ObstacleSet.from_obstacles([_turned(o, rng, 0.01) for o in scene.obstacles])
+    first = b.drift_from(a)
+    assert b.drift_from(a) is first and not first.flags.writeable
+    c = ObstacleSet.from_obstacles([_turned(o, rng, 0.2) for o in scene.obstacles])
+    assert (b.drift_from(c) > first).any()  # another world: computed afresh
+    gone = weakref.ref(c)
+    del c
+    gc.collect()
+    assert gone() is None
+
+
+def test_rows_moved_appended_or_never_computed_carry_nothing():
+    """Only a configuration's own capsule distances carry: rows whose spines were replaced
+    (``moved``, as recertify does), appended rows (their arrays uninitialised) and rows never
+    computed give no bound, and neither does a NaN spine end."""
+    from estrip_core.hulls import ProtectiveHulls
+
+    scene = load_scene(shipped_scenes()["workshop"])
+    strip = scene.make_strip()
+    world = ObstacleSet.from_obstacles(scene.obstacles)
+    certifier = strip.certifier
+    Q = strip.configurations
+    A, B = certifier.spine_ends(certifier.kin.compute(Q, jacobians=False))
+    n, S = A.shape[:2]
+    u = np.linspace(0.0, 1.0, n)
+    far = np.full((n, S), 50.0)  # known beyond any margin: a row that kept it would skip every query
+    hulls = ProtectiveHulls(A, B, strip._radius, world, capsule_margin=0.3, capsule_known=far)
+    hulls.capsule_clearance(np.arange(n // 2))  # the first half computed (from the known bound)
+    zero = np.zeros(world.count)
+    bound = hulls.carried_bound(u, u, A, B, zero)
+    np.testing.assert_array_equal(bound[: n // 2], far[: n // 2])
+    assert np.isnan(bound[n // 2 :]).all()
+    for k in range(2):  # a NaN start, then a NaN end
+        ends = [A.copy(), B.copy()]
+        ends[k][0, 0, 1] = np.nan
+        assert np.isnan(hulls.carried_bound(u, u, ends[0], ends[1], zero)[0, 0])
+    hulls.capsules()
+    fresh = spine_distances(A, B, strip._radius, world, 0.3)
+    moved = hulls.moved(np.array([1]), A[1:2], B[1:2])
+    assert np.isnan(moved.carried_bound(u, u, A, B, zero)[1]).all()  # its old distances are stale
+    np.testing.assert_array_equal(moved.capsules().clearance[1], fresh.clearance[1])  # queried again
+    rows = hulls.append(A[:3], B[:3])
+    np.testing.assert_array_equal(hulls.capsules().clearance[rows], fresh.clearance[:3])

@@ -249,6 +249,22 @@ def test_recertifying_the_configurations_put_back_answers_as_a_fresh_certificate
     assert outcomes == {True, False}, "the changes must both connect and disconnect pairs"
 
 
+def _removal_tests(strip: ElasticStrip) -> dict[float, list[int]]:
+    """The updates at which each configuration (by path parameter) is tested for removal, filled
+    as the strip steps (a removal test certifies pairs (k-1, k+1) at ``removal_margin``)."""
+    tested: dict[float, list[int]] = {}
+    connected = strip.certifier.connected
+
+    def recording(cert, i, j, margin=0.0):
+        if margin == strip.params.removal_margin and len(i) and np.all(j - i == 2):
+            for k in i + 1:
+                tested.setdefault(float(cert.u[k]), []).append(strip._updates)
+        return connected(cert, i, j, margin)
+
+    strip.certifier.connected = recording
+    return tested
+
+
 def test_a_needed_configuration_is_tested_for_removal_less_and_less_often(mobile_ur5):
     """A configuration whose removal keeps failing (an obstacle stays beside the strip) is tested
     REMOVAL_RETRY updates later, then twice as late after each failure in a row, up to
@@ -258,16 +274,7 @@ def test_a_needed_configuration_is_tested_for_removal_less_and_less_often(mobile
     params = StripParams(min_configs=4)
     strip = ElasticStrip(mobile_ur5, PLAN, 4, params)
     ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
-    tested: dict[float, list[int]] = {}
-    connected = strip.certifier.connected
-
-    def recording(cert, i, j, margin=0.0):
-        if margin == params.removal_margin and len(i) and np.all(j - i == 2):  # a removal test
-            for k in i + 1:
-                tested.setdefault(float(cert.u[k]), []).append(strip._updates)
-        return connected(cert, i, j, margin)
-
-    strip.certifier.connected = recording
+    tested = _removal_tests(strip)
     sizes = [strip.step(ObstacleSet.from_obstacles([ball] if k < 300 else [])).n_configs for k in range(340)]
     waits = [REMOVAL_RETRY << min(f, REMOVAL_BACKOFF) for f in range(6)]  # 8, 16, 32, 64, 64, 64
     kept = [np.diff(t).tolist() for t in tested.values() if len(t) >= 7]
@@ -275,3 +282,40 @@ def test_a_needed_configuration_is_tested_for_removal_less_and_less_often(mobile
     for gaps in kept:
         assert gaps[:6] == waits, gaps
     assert max(sizes[:300]) > 4 and sizes[-1] == 4
+
+
+def _strip_beside_a_ball(robot) -> tuple[ElasticStrip, Obstacle, Obstacle]:
+    """A 4-configuration strip, the ball that makes it insert, and a small sphere 4 m away."""
+    strip = ElasticStrip(robot, PLAN, 4, StripParams(min_configs=4))
+    ball = Obstacle(name="ball", shape="sphere", radius=0.15, position=np.array([1.5, 0.6, 0.6]))
+    far = Obstacle(name="far", shape="sphere", radius=0.05, position=np.array([1.5, 5.0, 0.6]))
+    return strip, ball, far
+
+
+def test_obstacles_coming_and_going_every_update_retry_removals_no_more_than_every_retry_wait(mobile_ur5):
+    """A world whose obstacles differ every update (a feed in which one flickers) retries the
+    configurations kept by the ball at most once every REMOVAL_RETRY updates, not every update."""
+    from estrip_core.strip import REMOVAL_RETRY
+
+    strip, ball, far = _strip_beside_a_ball(mobile_ur5)
+    tested = _removal_tests(strip)
+    for k in range(200):
+        strip.step(ObstacleSet.from_obstacles([ball] if k % 2 else [ball, far]))
+    kept = [t for t in tested.values() if len(t) >= 3]
+    assert kept, tested
+    for t in kept:  # every update would be 200 tests; the fixed wait's 25, its own failures as many
+        assert len(t) <= 2 * 200 // REMOVAL_RETRY + 2, t
+
+
+def test_an_obstacle_added_retries_at_once_the_configurations_kept_waiting(mobile_ur5):
+    strip, ball, other = _strip_beside_a_ball(mobile_ur5)
+    tested = _removal_tests(strip)
+    for _ in range(100):
+        strip.step(ObstacleSet.from_obstacles([ball]))
+    change = strip._updates + 1
+    for _ in range(10):
+        strip.step(ObstacleSet.from_obstacles([ball, other]))
+    waiting = [t for t in tested.values() if len(t) >= 4]  # in the longest wait when the obstacle came
+    assert waiting, tested
+    for t in waiting:
+        assert change in t, (change, t)
