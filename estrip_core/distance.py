@@ -560,18 +560,24 @@ def segment_distances(
     return Distances(dist, closest, normal, t, point)
 
 
+@jit_inline
+def nearest_less(c, i, s, shift):
+    """``min over m of c[i, s, m] - shift[m]`` (+inf for no m), NaN where any term is NaN, as
+    ``np.min``: a NaN clearance passes no test. Inlined into its compiled callers."""
+    m = math.inf
+    for k in range(c.shape[2]):
+        v = c[i, s, k] - shift[k]
+        if math.isnan(v):
+            return v
+        m = min(m, v)
+    return m
+
+
 @jit
-def _nearest_kernel(c, out):
+def _nearest_kernel(c, shift, out):
     for i in range(c.shape[0]):
         for s in range(c.shape[1]):
-            m = math.inf
-            for k in range(c.shape[2]):
-                v = c[i, s, k]
-                if math.isnan(v):  # as np.min: a NaN clearance passes no test
-                    m = v
-                    break
-                m = min(m, v)
-            out[i, s] = m
+            out[i, s] = nearest_less(c, i, s, shift)
 
 
 def nearest_obstacle(clearance: np.ndarray) -> np.ndarray:
@@ -580,7 +586,7 @@ def nearest_obstacle(clearance: np.ndarray) -> np.ndarray:
     reduction over a short last axis costs ~10 us for 44 x 6 x 2 entries, and it ran in every
     capsule test. NaN where any of a capsule's clearances is NaN, as in ``np.min``."""
     out = np.empty(clearance.shape[:2])
-    _nearest_kernel(np.ascontiguousarray(clearance, dtype=np.float64), out)
+    _nearest_kernel(np.ascontiguousarray(clearance, dtype=np.float64), np.zeros(clearance.shape[2]), out)
     return out
 
 

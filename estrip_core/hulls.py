@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import CLEARANCE_TOLERANCE, SpineDistances, clearance, nearest_obstacle, spine_distances
+from .distance import CLEARANCE_TOLERANCE, SpineDistances, clearance, nearest_less, nearest_obstacle, spine_distances
 from .jit import jit
 from .obstacles import ObstacleSet
 from .vec3 import at, axpy, sub
@@ -192,17 +192,9 @@ def _carried_kernel(pu, pA, pB, pcap, pdone, u, A, B, drift, out):
             for x in range(3):
                 da += (A[c, s, x] - pA[k, s, x]) ** 2
                 db += (B[c, s, x] - pB[k, s, x]) ** 2
-            best = math.inf
-            for m in range(pcap.shape[2]):
-                v = pcap[k, s, m] - drift[m]
-                if math.isnan(v):  # no bound from a NaN (nor from a NaN drift)
-                    best = v
-                    break
-                best = min(best, v)
-            move = da if da > db else db
-            if math.isnan(da) or math.isnan(db):  # a NaN end moved by any amount: no bound
-                move = np.nan
-            out[c, s] = best - math.sqrt(move)
+            # No bound from a NaN clearance or drift, nor for a NaN end (max would drop it).
+            move = math.sqrt(max(da, db)) if not math.isnan(da + db) else np.nan
+            out[c, s] = nearest_less(pcap, k, s, drift) - move
 
 
 #: The per-configuration arrays of the capsule distances (:meth:`ProtectiveHulls.capsules`).

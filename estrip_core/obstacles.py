@@ -292,8 +292,8 @@ class ObstacleSet:
         """
         if other is self:
             return np.zeros(self.count)
-        memo = self.__dict__.get("_drift")  # (weak reference to other, its drift): asked for in
-        if memo is not None and memo[0]() is other:  # each certificate and by the task servo
+        memo = self.__dict__.get("_drift")  # (weak reference to other, its drift): every
+        if memo is not None and memo[0]() is other:  # certificate of an update asks for it
             return memo[1]
         drift = None
         if self._same_bodies(other):
