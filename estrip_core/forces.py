@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from .cholesky import factor, solve_vector
 from .jit import jit, jit_inline
 
 #: Below this total [m], a joint frame does not move along the planned path; its spring is
@@ -291,31 +292,13 @@ def joint_displacement(M: np.ndarray, K: np.ndarray, torque: np.ndarray, step: f
 @jit
 def _cholesky_solve(A, b):
     """Solve A x = b for each symmetric positive-definite A (n, k, k), in place (x into b, A
-    overwritten by its Cholesky factor). Returns False, leaving the rest undone, at the first
-    matrix that is not positive definite."""
-    k = A.shape[1]
+    overwritten by its Cholesky factor; :mod:`estrip_core.cholesky`). Returns False, leaving
+    the rest undone, at the first matrix that is not positive definite."""
+    dinv = np.empty(A.shape[1])
     for c in range(A.shape[0]):
-        for i in range(k):  # A = L L^T, L in the lower triangle
-            for j in range(i + 1):
-                s = A[c, i, j]
-                for m in range(j):
-                    s -= A[c, i, m] * A[c, j, m]
-                if i == j:
-                    if not s > 0.0:
-                        return False
-                    A[c, i, i] = math.sqrt(s)
-                else:
-                    A[c, i, j] = s / A[c, j, j]
-        for i in range(k):  # L y = b
-            s = b[c, i]
-            for m in range(i):
-                s -= A[c, i, m] * b[c, m]
-            b[c, i] = s / A[c, i, i]
-        for i in range(k - 1, -1, -1):  # L^T x = y
-            s = b[c, i]
-            for m in range(i + 1, k):
-                s -= A[c, m, i] * b[c, m]
-            b[c, i] = s / A[c, i, i]
+        if not factor(A[c], A[c], dinv):
+            return False
+        solve_vector(A[c], dinv, b[c])
     return True
 
 

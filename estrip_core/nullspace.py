@@ -10,16 +10,17 @@ arithmetic per configuration in one compiled loop:
 
 1. the held joints are taken out of the mechanism (their Jacobian columns zero, their inertia
    rows and columns replaced by the identity's), as the numpy path does;
-2. ``X = A^-1 J^T`` by Cholesky (A is symmetric positive definite: a ``crba`` inertia);
-3. ``G = J X`` (the inverse task-space inertia, m x m), symmetrised, and ``Lambda`` applied to
-   the task-space residual: by Cholesky where G is provably well conditioned (the damping
-   would change the result by less than ``DAMPING_TOLERANCE``, relative; see
-   :func:`_well_conditioned_solve`), otherwise diagonalised by cyclic Jacobi rotations (exact
-   to rounding for m <= 6; numba's ``eigh`` needs SciPy's LAPACK, which is not a dependency),
-   each eigenvalue ``s`` replaced by ``s / (s^2 + lambda^2)`` with ``lambda = damping *
-   s_max``: ``Lambda`` as in the numpy path;
-4. ``dq = dq0 + Jbar (e - J dq0)`` with ``Jbar = X Lambda``, which is ``N dq0 + Jbar e``
-   without forming N.
+2. ``A = L L^T`` by Cholesky (A is symmetric positive definite: a ``crba`` inertia) and
+   ``Y = L^-1 J^T``, all m columns in one substitution (:mod:`estrip_core.cholesky`);
+3. ``G = J A^-1 J^T = Y^T Y`` (the inverse task-space inertia, m x m, symmetric as computed),
+   and ``Lambda`` applied to the task-space residual: by Cholesky where G is provably well
+   conditioned (the damping would change the result by less than ``DAMPING_TOLERANCE``,
+   relative; see :func:`_well_conditioned_solve`), otherwise diagonalised by cyclic Jacobi
+   rotations (exact to rounding for m <= 6; numba's ``eigh`` needs SciPy's LAPACK, which is not
+   a dependency), each eigenvalue ``s`` replaced by ``s / (s^2 + lambda^2)`` with ``lambda =
+   damping * s_max``: ``Lambda`` as in the numpy path;
+4. ``dq = dq0 + Jbar (e - J dq0)`` with ``Jbar = A^-1 J^T Lambda``, applied as ``L^-T (Y
+   (Lambda r))``: one back substitution, and neither N nor Jbar formed.
 
 Where an inertia is not positive definite (a NaN in, a singular matrix), the kernel says so and
 the caller takes the numpy path, which decides with LU as before.
@@ -31,6 +32,7 @@ import math
 
 import numpy as np
 
+from .cholesky import backward_vector, factor, forward, solve_vector
 from .jit import jit
 
 #: Jacobi sweeps at most (a 6 x 6 symmetric matrix converges in 5-8).
@@ -92,42 +94,7 @@ def _jacobi_eigen(G, V):
 
 
 @jit
-def _cholesky(M, L):
-    """``M = L L^T`` for the symmetric M (k, k), read from its lower triangle, into the lower
-    triangle of L (k, k). Returns False where M is not positive definite (a NaN included)."""
-    k = M.shape[0]
-    for i in range(k):
-        for j in range(i + 1):
-            s = M[i, j]
-            for m in range(j):
-                s -= L[i, m] * L[j, m]
-            if i == j:
-                if not s > 0.0:
-                    return False
-                L[i, i] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    return True
-
-
-@jit
-def _cholesky_substitute(L, b):
-    """``b <- (L L^T)^-1 b`` in place for a factor L (k, k) of :func:`_cholesky` and b (k,)."""
-    k = L.shape[0]
-    for i in range(k):  # L y = b
-        s = b[i]
-        for m in range(i):
-            s -= L[i, m] * b[m]
-        b[i] = s / L[i, i]
-    for i in range(k - 1, -1, -1):  # L^T x = y
-        s = b[i]
-        for m in range(i + 1, k):
-            s -= L[m, i] * b[m]
-        b[i] = s / L[i, i]
-
-
-@jit
-def _well_conditioned_solve(G, r, L, work, damping):
+def _well_conditioned_solve(G, r, L, dinv, W, damping):
     """``r <- G^-1 r`` by Cholesky where that is ``Lambda r`` to a relative ``DAMPING_TOLERANCE``.
 
     With ``G = L L^T``, ``s_max <= trace G`` and ``1 / s_min <= trace G^-1 = ||L^-1||_F^2``, so
@@ -136,23 +103,23 @@ def _well_conditioned_solve(G, r, L, work, damping):
     ``lambda = damping * s_max``: off by at most ``(damping * kappa)^2``, which is below the
     tolerance when ``kappa <= sqrt(DAMPING_TOLERANCE) / damping``. Returns False (r untouched)
     where G is not positive definite or not that well conditioned: Jacobi decides there.
-    L (m, m) and work (m,) are scratch."""
+    L, W (m, m) and dinv (m,) are scratch."""
     m = G.shape[0]
-    if not _cholesky(G, L):
+    if not factor(G, L, dinv):
         return False
     trace = 0.0
-    trace_inv = 0.0  # ||L^-1||_F^2, column by column of L^-1 (work holds one column)
-    for col in range(m):
-        trace += G[col, col]
-        for i in range(m):
-            s = 1.0 if i == col else 0.0
-            for k in range(col, i):
-                s -= L[i, k] * work[k]
-            work[i] = s / L[i, i] if i >= col else 0.0
-            trace_inv += work[i] * work[i]
+    for i in range(m):
+        trace += G[i, i]
+        for j in range(m):
+            W[i, j] = 1.0 if i == j else 0.0
+    forward(L, dinv, W)  # W = L^-1 (lower triangular; the zeros above stay zero)
+    trace_inv = 0.0
+    for i in range(m):
+        for j in range(i + 1):
+            trace_inv += W[i, j] * W[i, j]
     if not trace * trace_inv * damping <= math.sqrt(DAMPING_TOLERANCE):
         return False
-    _cholesky_substitute(L, r)
+    solve_vector(L, dinv, r)
     return True
 
 
@@ -161,49 +128,44 @@ def _null_space_step_kernel(J, A, held, dq0, e, damping, out):
     """See the module docstring; ``out`` (n, nv). Returns False at the first configuration whose
     inertia is not positive definite (``out`` then incomplete)."""
     n, m, nv = J.shape
-    Jh = np.empty((m, nv))
     Ah = np.empty((nv, nv))
-    L = np.empty((nv, nv))
-    Xt = np.empty((m, nv))  # X^T = (A^-1 Jh^T)^T, one row per task direction
+    dinv = np.empty(nv)
+    Y = np.empty((nv, m))  # Jh^T, then L^-1 Jh^T (A = L L^T)
     G = np.empty((m, m))
     V = np.empty((m, m))
     Lg = np.empty((m, m))
+    W = np.empty((m, m))
+    ginv = np.empty(m)
     inv = np.empty(m)
     r = np.empty(m)
     y = np.empty(m)
+    z = np.empty(nv)
     for c in range(n):
-        for i in range(m):
-            for k in range(nv):
-                Jh[i, k] = 0.0 if held[c, k] else J[c, i, k]
-        for i in range(nv):  # the decoupled inertia (lower triangle: all _cholesky reads)
+        for k in range(nv):
+            for i in range(m):
+                Y[k, i] = 0.0 if held[c, k] else J[c, i, k]
+        for i in range(nv):  # the decoupled inertia (lower triangle: all factor reads)
             for j in range(i + 1):
                 if held[c, i] or held[c, j]:
                     Ah[i, j] = 1.0 if i == j else 0.0
                 else:
                     Ah[i, j] = A[c, i, j]
-        if not _cholesky(Ah, L):
+        if not factor(Ah, Ah, dinv):
             return False
-        for i in range(m):  # X[:, i] = A^-1 Jh[i, :]^T
-            for k in range(nv):
-                Xt[i, k] = Jh[i, k]
-            _cholesky_substitute(L, Xt[i])
-        for i in range(m):  # G = Jh X, then symmetrised as the numpy path does
-            for j in range(m):
-                s = 0.0
-                for k in range(nv):
-                    s += Jh[i, k] * Xt[j, k]
-                G[i, j] = s
-        for i in range(m):
-            for j in range(i + 1, m):
-                g = 0.5 * (G[i, j] + G[j, i])
-                G[i, j] = g
-                G[j, i] = g
         for i in range(m):  # r = e - Jh dq0
             s = e[c, i]
             for k in range(nv):
-                s -= Jh[i, k] * dq0[c, k]
+                s -= Y[k, i] * dq0[c, k]
             r[i] = s
-        if not _well_conditioned_solve(G, r, Lg, y, damping):  # else r = G^-1 r already
+        forward(Ah, dinv, Y)
+        for i in range(m):  # G = Jh A^-1 Jh^T = Y^T Y: symmetric as computed
+            for j in range(i, m):
+                s = 0.0
+                for k in range(nv):
+                    s += Y[k, i] * Y[k, j]
+                G[i, j] = s
+                G[j, i] = s
+        if not _well_conditioned_solve(G, r, Lg, ginv, W, damping):  # else r = G^-1 r already
             _jacobi_eigen(G, V)
             s_max = 0.0
             for i in range(m):
@@ -222,11 +184,14 @@ def _null_space_step_kernel(J, A, held, dq0, e, damping, out):
                 for j in range(m):
                     s += V[i, j] * y[j]
                 r[i] = s
-        for k in range(nv):  # dq = dq0 + X (Lambda r)
-            s = dq0[c, k]
+        for k in range(nv):  # X (Lambda r) = A^-1 Jh^T (Lambda r) = L^-T (Y (Lambda r))
+            s = 0.0
             for i in range(m):
-                s += Xt[i, k] * r[i]
-            out[c, k] = s
+                s += Y[k, i] * r[i]
+            z[k] = s
+        backward_vector(Ah, dinv, z)
+        for k in range(nv):  # dq = dq0 + X (Lambda r)
+            out[c, k] = dq0[c, k] + z[k]
     return True
 
 
