@@ -132,3 +132,37 @@ def test_fused_frame_terms_equal_the_numpy_functions(name, request):
         kin.joint_pos, bad, kin.J, support[task.joint], task.joint, task.local_pos, task.local_rot, ref_pos, ref_rot
     )
     assert np.isnan(e_nan[0, 3:]).all()
+
+
+def test_cholesky_factor_and_substitutions_equal_numpy():
+    from estrip_core.cholesky import backward_vector, factor, forward, forward_vector, solve_vector
+
+    rng = np.random.default_rng(8)
+    for k in (1, 3, 6, 9):
+        B = rng.normal(size=(k, k))
+        M = B @ B.T + 0.1 * np.eye(k)
+        L, dinv = np.zeros((k, k)), np.empty(k)
+        assert factor(M, L, dinv)
+        want = np.linalg.cholesky(M)
+        np.testing.assert_allclose(np.tril(L), want, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(dinv, 1.0 / np.diag(want), rtol=1e-14)
+        rhs = rng.normal(size=(k, 4))
+        Y = rhs.copy()
+        forward(L, dinv, Y)
+        np.testing.assert_allclose(Y, np.linalg.solve(want, rhs), rtol=1e-10, atol=1e-12)
+        b = rhs[:, 0].copy()
+        forward_vector(L, dinv, b)
+        np.testing.assert_allclose(b, Y[:, 0], rtol=1e-14, atol=1e-15)
+        backward_vector(L, dinv, b)
+        np.testing.assert_allclose(b, np.linalg.solve(M, rhs[:, 0]), rtol=1e-9, atol=1e-12)
+        x = rhs[:, 1].copy()
+        solve_vector(L, dinv, x)
+        np.testing.assert_allclose(x, np.linalg.solve(M, rhs[:, 1]), rtol=1e-9, atol=1e-12)
+        inplace = M.copy()  # the factor may overwrite the matrix it reads
+        assert factor(inplace, inplace, dinv)
+        np.testing.assert_allclose(np.tril(inplace), want, rtol=1e-12, atol=1e-12)
+        bad = M.copy()
+        bad[k - 1, k - 1] = -1.0  # not positive definite
+        assert not factor(bad, L, dinv)
+        bad[k - 1, k - 1] = np.nan
+        assert not factor(bad, L, dinv)
