@@ -23,7 +23,7 @@ from .distance import spine_distances
 from .exact import ExactClearance
 from .hulls import MAX_LEVEL, ProtectiveHulls, grown
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, joint_kinds, support_matrix
-from .obstacles import MESH, ObstacleSet
+from .obstacles import ObstacleSet
 from .params import StripParams
 from .robot import Robot
 from .selfcollision import Anchors, SelfCollision, SelfDistances
@@ -327,7 +327,7 @@ class Certifier:
         # query (~0.6 us); against primitives it costs tens of ns, and the capsule distances of
         # the certificates an update discards would cost more than the bubbles they spare
         # (clutter_panda 1.2-1.4 -> 1.4-1.6 ms an update with them, point_cloud 1.6 -> 1.2).
-        caps = params.d0 if capsules and bool(np.any(world.kind >= MESH)) else None
+        caps = params.d0 if capsules and world.has_geometry else None
         known = _carried(prior, u, A, B, world) if caps is not None else None
         hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL, caps, known)
         self_d = self.self_collision.distances(Q, A, B, anchors if anchors is not None else _inherit(prior, Q, u))

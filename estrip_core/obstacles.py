@@ -21,6 +21,7 @@ import numpy as np
 
 from .bvh import NODE_COLUMNS
 from .errors import SceneError
+from .jit import jit
 from .meshes import Geometry
 
 SHAPES = ("sphere", "box", "capsule", "cylinder", "mesh", "points")
@@ -189,15 +190,16 @@ class ObstacleSet:
         """Radius of the smallest centred sphere containing each obstacle [m], shape (M,).
 
         Sphere r, box |half|, capsule r + l/2, cylinder hypot(r, l/2); the unused dimensions of
-        each shape are 0, so one expression covers them all. A mesh: its farthest vertex; a
-        point cloud: its farthest point plus the points' kept-clear radius.
+        each shape are 0, so one expression covers them all (:func:`_pack_rows`). A mesh: its
+        farthest vertex; a point cloud: its farthest point plus the points' kept-clear radius.
         """
-        r, l, h = self.radius, self.half_length, self.half
-        ends = np.where(self.kind == CAPSULE, r + l, np.sqrt(r * r + l * l))
-        out = np.sqrt(h[:, 0] * h[:, 0] + h[:, 1] * h[:, 1] + h[:, 2] * h[:, 2]) + ends  # (np.linalg.norm: 3 us more)
-        for i, g in self._geometries:
-            out[i] = g.bound + (POINT_RADIUS_FACTOR * self.radius[i] if g.kind == "points" else 0.0)
-        return out
+        return self.packed[0][:, _BOUND].copy()
+
+    @property
+    def has_geometry(self) -> bool:
+        """Whether any obstacle is a mesh or a point cloud (whose distances are hierarchy
+        queries, dearer than a primitive's)."""
+        return bool(self._geometries)
 
     @cached_property
     def _geometries(self) -> tuple[tuple[int, Geometry], ...]:
@@ -215,19 +217,19 @@ class ObstacleSet:
         mesh and point cloud (:mod:`estrip_core.bvh`), shared with the obstacles' geometry when
         there is one (no copy per pose) and concatenated once per combination otherwise.
         """
-        M = self.count
-        out = np.zeros((M, PACKED_COLUMNS))
-        out[:, _CENTRE:_ROT] = self.centre
-        out[:, _ROT:_RADIUS] = self.rot.reshape(M, 9)
-        out[:, _RADIUS] = self.radius
-        out[:, _HALF:_HALF_LENGTH] = self.half
-        out[:, _HALF_LENGTH] = self.half_length
-        out[:, _BOUND] = self.bounding_radius
-        out[:, _KIND] = self.kind
+        out = np.empty((self.count, PACKED_COLUMNS))
+        f64 = np.float64
+        _pack_rows(
+            np.ascontiguousarray(self.centre, dtype=f64), np.ascontiguousarray(self.rot, dtype=f64),
+            np.ascontiguousarray(self.radius, dtype=f64), np.ascontiguousarray(self.half, dtype=f64),
+            np.ascontiguousarray(self.half_length, dtype=f64), np.ascontiguousarray(self.kind, dtype=np.int64),
+            out,
+        )  # fmt: skip
         nodes, prims, node0, prim0 = _concatenated(tuple(g for _, g in self._geometries))
         for k, (i, g) in enumerate(self._geometries):
             out[i, _HALF:_HALF_LENGTH] = node0[k], prim0[k], g.stride
             out[i, _HALF_LENGTH] = 0.0
+            out[i, _BOUND] = g.bound + (POINT_RADIUS_FACTOR * self.radius[i] if g.kind == "points" else 0.0)
             if g.kind == "points":
                 out[i, _RADIUS] = POINT_RADIUS_FACTOR * self.radius[i]
         out.setflags(write=False)
@@ -332,6 +334,26 @@ _EMPTY_NODES = np.zeros((0, NODE_COLUMNS))
 _EMPTY_PRIMS = np.zeros((0, 3))
 for _a in (_EMPTY_NODES, _EMPTY_PRIMS):
     _a.setflags(write=False)
+
+
+@jit
+def _pack_rows(centre, rot, radius, half, half_length, kind, out):
+    """The primitives' columns of :attr:`ObstacleSet.packed` rows, out (M, PACKED_COLUMNS), with
+    each bounding radius (:attr:`ObstacleSet.bounding_radius`): one compiled pass instead of
+    ~20 small array operations (~12 us a world, and a moving obstacle makes a world an update)."""
+    for i in range(out.shape[0]):
+        for k in range(3):
+            out[i, _CENTRE + k] = centre[i, k]
+            out[i, _HALF + k] = half[i, k]
+            for j in range(3):
+                out[i, _ROT + 3 * k + j] = rot[i, k, j]
+        r, l = radius[i], half_length[i]
+        h0, h1, h2 = half[i, 0], half[i, 1], half[i, 2]
+        ends = r + l if kind[i] == CAPSULE else math.sqrt(r * r + l * l)
+        out[i, _RADIUS] = r
+        out[i, _HALF_LENGTH] = l
+        out[i, _BOUND] = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2) + ends
+        out[i, _KIND] = kind[i]
 
 
 @functools.lru_cache(maxsize=8)

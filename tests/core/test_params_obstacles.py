@@ -115,3 +115,37 @@ def test_moved_replaces_the_whole_pose_and_keeps_the_shape():
     np.testing.assert_allclose(o.position, 0.0)  # the original is untouched
     with pytest.raises(SceneError, match="position"):
         o.moved(np.array([np.nan, 0.0, 0.0]))
+
+
+def test_packed_rows_hold_each_obstacle_and_a_sphere_that_contains_it():
+    """The compiled packing writes every column of every primitive, and each bounding radius
+    contains its shape (checked on its farthest points) and is reached by one of them."""
+    rng = np.random.default_rng(3)
+    obstacles = [
+        Obstacle(name="s", shape="sphere", radius=0.12, position=rng.normal(size=3)),
+        Obstacle(name="b", shape="box", size=np.array([0.1, 0.3, 0.2]), position=rng.normal(size=3)),
+        Obstacle(name="c", shape="capsule", radius=0.05, length=0.4, position=rng.normal(size=3)),
+        Obstacle(name="y", shape="cylinder", radius=0.07, length=0.3, position=rng.normal(size=3)),
+    ]
+    obstacles = [o.moved(o.position, rng.normal(size=4)) for o in obstacles]
+    world = ObstacleSet.from_obstacles(obstacles)
+    rows = world.packed[0]
+    assert rows.shape == (4, 19) and np.isfinite(rows).all()
+    np.testing.assert_array_equal(rows[:, 0:3], world.centre)
+    np.testing.assert_array_equal(rows[:, 3:12], world.rot.reshape(4, 9))
+    np.testing.assert_array_equal(rows[:, 12], world.radius)
+    np.testing.assert_array_equal(rows[:, 13:16], world.half)
+    np.testing.assert_array_equal(rows[:, 16], world.half_length)
+    np.testing.assert_array_equal(rows[:, 18], world.kind)
+    # Farthest points of each shape from its centre, in its frame.
+    box = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * world.half[1]
+    far = [
+        np.array([[0.12, 0.0, 0.0]]),
+        box,
+        np.array([[0.0, 0.0, 0.2 + 0.05], [0.0, 0.0, -0.25]]),
+        np.array([[0.07 * math.cos(a), 0.07 * math.sin(a), h] for a in np.linspace(0, 6.3, 64) for h in (-0.15, 0.15)]),
+    ]
+    for i, pts in enumerate(far):
+        reach = np.linalg.norm(pts, axis=1).max()
+        assert world.bounding_radius[i] == pytest.approx(reach, rel=1e-9)
+        assert rows[i, 17] == world.bounding_radius[i]
