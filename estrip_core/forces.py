@@ -307,10 +307,22 @@ def _cholesky_solve(A, b):
 
 @jit
 def _contraction_rows_kernel(J, support, P, joint, d, k_c, torque, K):
-    """:func:`contraction_force` and :func:`add_contraction` in one pass (F formed per point)."""
-    g = np.empty(J.shape[2])
+    """:func:`contraction_force` and :func:`add_contraction` in one pass (F formed per point).
+
+    A point's three rows (the world axes, one stiffness k_c) add ``k_c Jp^T Jp`` to K, with Jp
+    its (3, nv) point Jacobian; that is summed over the points of a configuration on the joints
+    that move each point (the others' columns are zero) and in the lower triangle only, then
+    added to K mirrored: a third of the multiplications of three rank-one updates each over
+    all nv x nv entries (the torque is added row by row, as :func:`_add_row` does)."""
+    nv = J.shape[2]
+    G = np.empty((3, nv))
+    Kc = np.empty((nv, nv))  # this configuration's sum of Jp^T Jp, lower triangle
+    moving = np.empty(nv, np.int64)
     n = P.shape[0]
     for c in range(1, n - 1):  # the held ends feel no internal force
+        for k in range(nv):
+            for m in range(k + 1):
+                Kc[k, m] = 0.0
         for r in range(P.shape[1]):
             total = d[c - 1, r] + d[c, r]
             ratio = d[c - 1, r] / total if total > _STILL else 0.5
@@ -318,9 +330,37 @@ def _contraction_rows_kernel(J, support, P, joint, d, k_c, torque, K):
             f1 = k_c * (ratio * (P[c + 1, r, 1] - P[c - 1, r, 1]) - (P[c, r, 1] - P[c - 1, r, 1]))
             f2 = k_c * (ratio * (P[c + 1, r, 2] - P[c - 1, r, 2]) - (P[c, r, 2] - P[c - 1, r, 2]))
             p0, p1, p2, j = P[c, r, 0], P[c, r, 1], P[c, r, 2], joint[r]
-            _add_row(J, support, c, j, p0, p1, p2, 1.0, 0.0, 0.0, f0, k_c, g, torque, K)
-            _add_row(J, support, c, j, p0, p1, p2, 0.0, 1.0, 0.0, f1, k_c, g, torque, K)
-            _add_row(J, support, c, j, p0, p1, p2, 0.0, 0.0, 1.0, f2, k_c, g, torque, K)
+            count = 0
+            for k in range(nv):
+                if support[j, k] != 0.0:
+                    moving[count] = k
+                    count += 1
+            for t in range(count):  # the rows u = x, y, z: u . J_v + (p x u) . J_w
+                k = moving[t]
+                G[0, k] = J[c, 0, k] + p2 * J[c, 4, k] - p1 * J[c, 5, k]
+                G[1, k] = J[c, 1, k] - p2 * J[c, 3, k] + p0 * J[c, 5, k]
+                G[2, k] = J[c, 2, k] + p1 * J[c, 3, k] - p0 * J[c, 4, k]
+            for t in range(count):
+                k = moving[t]
+                torque[c, k] += f0 * G[0, k]
+            for t in range(count):
+                k = moving[t]
+                torque[c, k] += f1 * G[1, k]
+            for t in range(count):
+                k = moving[t]
+                torque[c, k] += f2 * G[2, k]
+            for t in range(count):
+                k = moving[t]
+                g0, g1, g2 = G[0, k], G[1, k], G[2, k]
+                for v in range(t + 1):
+                    m = moving[v]
+                    Kc[k, m] += g0 * G[0, m] + g1 * G[1, m] + g2 * G[2, m]
+        for k in range(nv):
+            K[c, k, k] += k_c * Kc[k, k]
+            for m in range(k):
+                w = k_c * Kc[k, m]
+                K[c, k, m] += w
+                K[c, m, k] += w
 
 
 def add_contraction_forces(torque, K, J, support, P, joint, d, k_c: float) -> None:
