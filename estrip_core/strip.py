@@ -375,7 +375,7 @@ class ElasticStrip:
         keep = np.zeros(len(r), dtype=bool)
         if cache is not None and cache[0] is self.route:
             r0 = cache[3]
-            old = np.searchsorted(r0, r).clip(0, len(r0) - 1)  # both increasing
+            old = np.minimum(np.searchsorted(r0, r), len(r0) - 1)  # both increasing
             keep = r0[old] == r
         if not keep.any():
             rows = self._reference_rows(r)
@@ -1023,7 +1023,7 @@ class ElasticStrip:
         where = Q.copy()  # the configuration each row's inertia was computed at
         M = None
         if self._M_cache is not None:
-            old = np.searchsorted(r0, r).clip(0, len(r0) - 1)
+            old = np.minimum(np.searchsorted(r0, r), len(r0) - 1)
             same = (r0[old] == r) & (np.abs(Q - Q0[old]).max(axis=1) <= INERTIA_TOLERANCE)
             M = np.empty((len(Q), *M0.shape[1:]))
             M[same], where[same] = M0[old[same]], Q0[old[same]]
@@ -1056,7 +1056,7 @@ class ElasticStrip:
         keeps the configurations inserted around a blocked spot from piling up.
         """
         self._updates += 1
-        old = np.searchsorted(self._r, cert.u).clip(0, len(self._r) - 1)  # both increasing
+        old = np.minimum(np.searchsorted(self._r, cert.u), len(self._r) - 1)  # both increasing
         same = self._r[old] == cert.u
         removable = np.where(same, self._removable[old], self._updates + p.removal_delay)
         failed = np.where(same, self._failed[old], 0)
