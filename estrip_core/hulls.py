@@ -111,14 +111,16 @@ def _hopeless(rho_i, rho_j, slack, h, need0, h_min):
 
 
 @jit
-def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, store, level, settled, certified):
+def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, store, level, settled, certified, ok_pair):
     """Condition (2) for every pair (i[p], j[p]) and spine, coarsest level first.
 
     ``certified[p, s]``: the level that certified spine s of pair p, -1 where none did, and
-    ``max_level + 1`` where ``settled[p, s]`` said another test had (no bubble computed).
+    ``max_level + 1`` where ``settled[p, s]`` said another test had (no bubble computed);
+    ``ok_pair[p]``: whether every spine of pair p was certified.
     """
     for p in range(i.shape[0]):
         ci, cj = i[p], j[p]
+        ok_pair[p] = True
         for s in range(A.shape[1]):
             certified[p, s] = -1
             if settled[p, s]:
@@ -155,6 +157,8 @@ def _connected_kernel(A, B, r, length, obs, i, j, delta, margin, max_level, stor
                     break
                 if hopeless:
                     break
+            if certified[p, s] < 0:
+                ok_pair[p] = False
 
 
 @jit
@@ -436,6 +440,7 @@ class ProtectiveHulls:
         j = np.ascontiguousarray(j, dtype=np.int64)
         P, S = delta.shape
         level = np.empty((P, S), dtype=np.int64)
+        ok = np.empty(P, dtype=np.bool_)
         _connected_kernel(
             self.A,
             self.B,
@@ -451,8 +456,9 @@ class ProtectiveHulls:
             self._level,
             np.zeros((P, S), dtype=np.bool_) if settled is None else np.ascontiguousarray(settled, dtype=np.bool_),
             level,
+            ok,
         )
-        return np.all(level >= 0, axis=1), level
+        return ok, level
 
     def lazy_bubbles(self) -> LazyBubbles:
         """:meth:`bubbles` as these hulls stand now, computed only when first read."""

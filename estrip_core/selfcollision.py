@@ -112,6 +112,27 @@ def _pair_exact_kernel(V, graph, offsets, body_joint, pairs, joint_pos, joint_ro
 
 
 @jit
+def _first_order_kernel(Q, i, j, rel, d, margin, L, ok):
+    """The chain-length test of :meth:`SelfDistances.connected` in one pass: ``L[p, k] =
+    sum_v |Q[j[p], v] - Q[i[p], v]| rel[k, v]`` (:meth:`SelfCollision.relative_motion`) and
+    ``ok[p, k] = d[i[p], k] + d[j[p], k] - 2 margin > L[p, k]``, for motions p and pairs k.
+    Returns how many entries failed."""
+    failed = 0
+    for p in range(i.shape[0]):
+        a, b = i[p], j[p]
+        for k in range(rel.shape[0]):
+            s = 0.0
+            for v in range(rel.shape[1]):
+                s += abs(Q[b, v] - Q[a, v]) * rel[k, v]
+            L[p, k] = s
+            good = d[a, k] + d[b, k] - 2.0 * margin > s
+            ok[p, k] = good
+            if not good:
+                failed += 1
+    return failed
+
+
+@jit
 def _anchored_bound(Q, rel_joint, rel, anchor_q, anchor_d, out):
     """``out = max(out, anchor_d - rel . |q - anchor_q|)`` over the relative joints of each pair,
     for every configuration and pair (anchor_d = -inf: no anchor)."""
@@ -308,6 +329,30 @@ class SelfCollision:
     def relative_motion(self, dQ: np.ndarray) -> np.ndarray:
         """Bound on how far the two bodies of each pair move relative to each other, (P', P) [m]."""
         return np.abs(dQ) @ self._rel.T
+
+    def first_order(
+        self, Q: np.ndarray, i: np.ndarray, j: np.ndarray, d: np.ndarray, margin: float
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """The chain-length test of the motions Q[i] -> Q[j] with the pairs' distances d (n, P)
+        [m]: the bounds L (:meth:`relative_motion`), shape (len(i), P) [m], whether
+        ``d_i + d_j - 2 margin > L`` for each, (len(i), P) bool, and how many did not; one
+        compiled pass."""
+        i = np.ascontiguousarray(i, dtype=np.int64)
+        j = np.ascontiguousarray(j, dtype=np.int64)
+        L = np.empty((len(i), len(self.pairs)))
+        ok = np.empty((len(i), len(self.pairs)), dtype=np.bool_)
+        f64 = np.float64
+        failed = _first_order_kernel(
+            np.ascontiguousarray(Q, dtype=f64),
+            i,
+            j,
+            self._rel,
+            np.ascontiguousarray(d, dtype=f64),
+            float(margin),
+            L,
+            ok,
+        )
+        return L, ok, int(failed)
 
     def relative_motion_at(
         self, Q: np.ndarray, J: np.ndarray, X: np.ndarray, ci: np.ndarray, cj: np.ndarray, pk: np.ndarray
@@ -530,8 +575,9 @@ class SelfDistances:
         """
         if self.d.shape[1] == 0:
             return np.ones(len(i), dtype=bool)
-        L = self._owner.relative_motion(self.Q[j] - self.Q[i])
-        ok = self.d[i] + self.d[j] - 2.0 * margin > L
+        L, ok, failed = self._owner.first_order(self.Q, i, j, self.d, margin)
+        if failed == 0:
+            return np.ones(len(i), dtype=bool)
         bad_k, bad_p = np.nonzero(~ok)
         if len(bad_k) and J is not None and X is not None:
             L[bad_k, bad_p] = self._owner.relative_motion_at(self.Q, J, X, i[bad_k], j[bad_k], bad_p)
@@ -540,4 +586,4 @@ class SelfDistances:
         if len(bad_k):
             self._refine(np.concatenate([i[bad_k], j[bad_k]]), np.concatenate([bad_p, bad_p]), placements)
             ok[bad_k, bad_p] = self.d[i[bad_k], bad_p] + self.d[j[bad_k], bad_p] - 2.0 * margin > L[bad_k, bad_p]
-        return ok.all(axis=1)
+        return np.all(ok, axis=1)

@@ -201,3 +201,24 @@ def test_the_compiled_pair_distances_are_coals_lower_bounds(name):
     np.testing.assert_array_equal(compiled[curved[pi]], coal[curved[pi]])
     if name != "panda_collision":
         assert not curved.any() and (coal <= 0.0).any()  # the overlap branch is exercised too
+
+
+@pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
+def test_the_compiled_first_order_test_is_the_chain_length_bound(name):
+    """first_order's bounds are relative_motion's, and its answers and count the test
+    d_i + d_j - 2 margin > L, on motions that pass and fail."""
+    robot = load_robot(name)
+    sc = SelfCollision(robot)
+    rng = np.random.default_rng(4)
+    lo, hi = np.maximum(robot.lower, -3.0), np.minimum(robot.upper, 3.0)
+    Q = rng.uniform(lo, hi, (12, robot.nq))
+    d = rng.uniform(-0.05, 0.6, (12, sc.count))
+    i, j = np.arange(11), np.arange(1, 12)
+    for margin in (0.0, 0.02):
+        L, ok, failed = sc.first_order(Q, i, j, d, margin)
+        want_L = sc.relative_motion(Q[j] - Q[i])
+        np.testing.assert_allclose(L, want_L, rtol=1e-12, atol=1e-15)
+        want = d[i] + d[j] - 2.0 * margin > want_L
+        near = np.abs(d[i] + d[j] - 2.0 * margin - want_L) < 1e-9  # rounding may decide there
+        np.testing.assert_array_equal(ok[~near], want[~near])
+        assert failed == int((~ok).sum()) and 0 < failed < ok.size
