@@ -223,6 +223,75 @@ def null_space_step(
     return out if ok else None
 
 
+# -- the servo's blend and its limit pass --------------------------------------------------------
+
+
+@jit
+def _blend_and_press_kernel(w, dq_task, dQ, Q, lower, upper, held, dq, pressed):
+    """``dq = w dq_task + (1 - w) dQ`` per configuration, and ``pressed``: the joints that step
+    would push onto or past a limit; returns how many of them are not ``held`` already."""
+    new = 0
+    for c in range(dq.shape[0]):
+        a = w[c]
+        for k in range(dq.shape[1]):
+            d = a * dq_task[c, k] + (1.0 - a) * dQ[c, k]
+            dq[c, k] = d
+            q = Q[c, k] + d
+            p = (q <= lower[k] and d < 0.0) or (q >= upper[k] and d > 0.0)
+            pressed[c, k] = p
+            if p and not held[c, k]:
+                new += 1
+    return new
+
+
+def blend_and_press(
+    w: np.ndarray,
+    dq_task: np.ndarray,
+    dQ: np.ndarray,
+    Q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    held: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The servo's displacement ``w dq_task + (1 - w) dQ`` (n, nv) for weights w (n,), the joints
+    it presses against a limit (n, nv) bool, and how many of those are not ``held`` yet."""
+    f64 = np.float64
+    dq = np.empty(dQ.shape)
+    pressed = np.empty(dQ.shape, dtype=np.bool_)
+    new = _blend_and_press_kernel(
+        np.ascontiguousarray(w, dtype=f64), np.ascontiguousarray(dq_task, dtype=f64),
+        np.ascontiguousarray(dQ, dtype=f64), np.ascontiguousarray(Q, dtype=f64),
+        np.ascontiguousarray(lower, dtype=f64), np.ascontiguousarray(upper, dtype=f64),
+        np.ascontiguousarray(held, dtype=np.bool_), dq, pressed,
+    )  # fmt: skip
+    return dq, pressed, int(new)
+
+
+@jit
+def _hold_and_cap_kernel(dq, held, max_step):
+    for c in range(dq.shape[0]):
+        peak = 0.0
+        for k in range(dq.shape[1]):
+            if held[c, k]:
+                dq[c, k] = 0.0
+            a = abs(dq[c, k])
+            if math.isnan(a) or math.isnan(peak):
+                peak = math.nan
+            elif a > peak:
+                peak = a
+        scale = math.nan if math.isnan(peak) else min(1.0, max_step / max(peak, 1e-300))
+        for k in range(dq.shape[1]):
+            dq[c, k] *= scale
+
+
+def hold_and_cap(dq: np.ndarray, held: np.ndarray, max_step: float) -> np.ndarray:
+    """``dq`` (n, nv) in place with the ``held`` joints zeroed, each configuration's step
+    scaled (direction kept) so that no joint moves more than ``max_step`` [rad or m], as
+    ``dq * min(1, max_step / max|dq|)`` (a NaN step stays NaN)."""
+    _hold_and_cap_kernel(dq, np.ascontiguousarray(held, dtype=np.bool_), float(max_step))
+    return dq
+
+
 # -- the end-effector task's Jacobian and error, fused ----------------------------------------------
 
 #: Below this sin(theta) the rotation vector's scale uses its series (as ``task.log3``).

@@ -20,10 +20,10 @@ from typing import Any, Literal, get_args
 import numpy as np
 import pinocchio as pin
 
-from .distance import spine_distances
+from .distance import nearest_clearance
 from .errors import SceneError, shown
 from .kinematics import BatchKinematics, KinematicsBatch, support_matrix
-from .nullspace import frame_terms, null_space_step
+from .nullspace import blend_and_press, frame_terms, hold_and_cap, null_space_step
 from .obstacles import ObstacleSet
 from .params import StripParams
 from .plan import PlannedPath, monotone, nearest_parameters
@@ -321,13 +321,18 @@ class Suspension:
         self.u = np.array(u, dtype=float)
         self.weight = np.ones(len(self.u))  # servo weight per configuration, in [0, 1]
         self.off = np.zeros(len(self.u), dtype=bool)  # suspended
+        self._on = True  # nothing suspended, every weight 1 (most updates): reads interpolate nothing
 
     def weights(self, u: np.ndarray) -> np.ndarray:
         """Servo weights at parameters ``u``, shape (len(u),)."""
+        if self._on:
+            return np.ones(len(u))
         return np.interp(u, self.u, self.weight)
 
     def suspended(self, u: np.ndarray) -> np.ndarray:
         """Suspended at parameters ``u``, shape (len(u),) bool."""
+        if self._on:
+            return np.zeros(len(u), dtype=bool)
         return np.interp(u, self.u, self.off.astype(float)) > 0.5
 
     def held_off(
@@ -337,7 +342,7 @@ class Suspension:
         hystereses hold them (their task bodies' planned pose is clear by ``task_suspend``, their
         own clearance above ``task_yield``, but one of the two short of ``task_resume``, which an
         obstacle resting beside the strip may never give)."""
-        if actual is None:
+        if actual is None or self._on:
             return np.zeros(len(u), dtype=bool)
         short = (planned < params.task_resume) | (actual < params.task_resume)
         return self.suspended(u) & (planned >= params.task_suspend) & (actual >= params.task_yield) & short
@@ -375,6 +380,7 @@ class Suspension:
             off |= actual < params.task_yield
         w = np.where(off, 0.0, np.minimum(1.0, w + params.task_ramp))
         self.u, self.weight, self.off = np.array(u, dtype=float), w, off
+        self._on = not off.any() and bool(np.all(w == 1.0))
         return w
 
 
@@ -531,7 +537,7 @@ class _NullSpaceServo(TaskServo):
         n = len(ref.q)
         if world.count == 0 or self._bodies.count == 0:
             return np.full(n, np.inf)
-        return spine_distances(ref.body_a, ref.body_b, self._bodies.radius, world, params.task_resume).nearest()
+        return nearest_clearance(ref.body_a, ref.body_b, self._bodies.radius, world, params.task_resume)
 
     def task_consistent(self, kin, Q, u, ref, dQ, world, clearance, params):
         """Eq. (6)'s split through the dynamic model, with the locked joints out of it; a joint
@@ -543,18 +549,17 @@ class _NullSpaceServo(TaskServo):
         w = self.suspension.update(u, planned, clearance, params, resumable)
         dQ = dQ.copy()
         dQ[:, self.locked] = 0.0
-        held = np.broadcast_to(self.locked, Q.shape).copy()
+        held = np.empty(Q.shape, dtype=bool)
+        held[:] = self.locked
+        e_task = params.k_task * e
         for _ in range(2):  # the second pass re-solves with the joints the first pressed on a limit
-            dq_task = self._null_space_step(Jt, kin.M, held, dQ, params.k_task * e)
-            dq = w[:, None] * dq_task + (1.0 - w[:, None]) * dQ
-            pressed = ((Q + dq <= self.lower) & (dq < 0)) | ((Q + dq >= self.upper) & (dq > 0))
-            if not (pressed & ~held).any():
+            dq_task = self._null_space_step(Jt, kin.M, held, dQ, e_task)
+            dq, pressed, new = blend_and_press(w, dq_task, dQ, Q, self.lower, self.upper, held)
+            if new == 0:
                 break
             held |= pressed
             dQ[pressed] = 0.0
-        dq[held] = 0.0
-        peak = np.abs(dq).max(axis=-1, keepdims=True)
-        return dq * np.minimum(1.0, params.max_step / np.maximum(peak, 1e-300))
+        return hold_and_cap(dq, held, params.max_step)
 
     def _resumable(self, Q, u, planned, world, clearance, params) -> np.ndarray | None:
         """The configurations held off by the hystereses only (:meth:`Suspension.held_off`)
@@ -579,7 +584,7 @@ class _NullSpaceServo(TaskServo):
         kin = self._aux.compute(P, jacobians=False)
         A, B = world_ends(self.robot.spines, kin.joint_pos, kin.joint_rot)
         need = params.task_yield + (params.task_resume - params.task_suspend)
-        clear = spine_distances(A, B, self.robot.spines.radius, world, need).nearest()
+        clear = nearest_clearance(A, B, self.robot.spines.radius, world, need)
         out = np.zeros(len(Q), dtype=bool)
         out[idx] = (clear >= need) & (e_pos <= params.task_tolerance)
         return out

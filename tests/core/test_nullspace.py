@@ -166,3 +166,34 @@ def test_cholesky_factor_and_substitutions_equal_numpy():
         assert not factor(bad, L, dinv)
         bad[k - 1, k - 1] = np.nan
         assert not factor(bad, L, dinv)
+
+
+def test_the_servo_blend_and_cap_equal_their_numpy_statement():
+    from estrip_core.nullspace import blend_and_press, hold_and_cap
+
+    rng = np.random.default_rng(9)
+    n, nv = 20, 9
+    lower, upper = -np.ones(nv), np.ones(nv)
+    Q = rng.uniform(-1.0, 1.0, (n, nv))
+    Q[0, 2], Q[1, 3] = -1.0, 0.999  # at a limit, and just below one
+    w = rng.uniform(0.0, 1.0, n)
+    w[:3] = 1.0
+    dq_task, dQ = rng.normal(size=(n, nv)) * 0.05, rng.normal(size=(n, nv)) * 0.05
+    dq_task[0, 2], dq_task[1, 3] = -0.01, 0.01  # pushed onto the limit
+    held = rng.random((n, nv)) < 0.2
+    dq, pressed, new = blend_and_press(w, dq_task, dQ, Q, lower, upper, held)
+    want = w[:, None] * dq_task + (1.0 - w[:, None]) * dQ
+    np.testing.assert_allclose(dq, want, rtol=1e-15, atol=1e-18)
+    want_pressed = ((Q + want <= lower) & (want < 0)) | ((Q + want >= upper) & (want > 0))
+    np.testing.assert_array_equal(pressed, want_pressed)
+    assert pressed[0, 2] and pressed[1, 3] and new == int((want_pressed & ~held).sum()) > 0
+    dq[5, 4] = np.nan  # a NaN step stays NaN, as numpy's max and minimum propagate it
+    dq[6] *= 40.0  # well beyond max_step
+    expect = dq.copy()
+    expect[held] = 0.0
+    peak = np.abs(expect).max(axis=-1, keepdims=True)
+    expect = expect * np.minimum(1.0, 0.02 / np.maximum(peak, 1e-300))
+    got = hold_and_cap(dq, held, 0.02)
+    np.testing.assert_allclose(got, expect, rtol=1e-15, atol=0.0)  # NaN in the same places
+    assert np.all(np.isnan(got[5])) and np.nanmax(np.abs(got[6])) == pytest.approx(0.02)
+    assert np.all(got[held & ~np.isnan(got)] == 0.0)
