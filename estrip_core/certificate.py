@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import spine_distances
+from .distance import nearest_clearance
 from .exact import ExactClearance
 from .hulls import MAX_LEVEL, ProtectiveHulls, grown
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, joint_kinds, support_matrix
@@ -150,7 +150,7 @@ class Certifier:
         if world.count == 0:
             return np.full(len(Q), np.inf)
         A, B = self.spine_ends(self.kin.compute(Q, jacobians=False))
-        return spine_distances(A, B, self.radius, world, margin).nearest()
+        return nearest_clearance(A, B, self.radius, world, margin)
 
     def configurations_free(self, Q: np.ndarray, world: ObstacleSet, margin: float = 0.0) -> tuple[np.ndarray, Anchors]:
         """Is each configuration of Q (n, nq) free by itself, its bodies ``margin`` [m] or more
@@ -167,7 +167,7 @@ class Certifier:
         self_d = self.self_collision.distances(Q, A, B)
         free = np.ones(len(Q), dtype=bool)
         if world.count:
-            free = spine_distances(A, B, self.radius, world, margin).nearest() > margin
+            free = nearest_clearance(A, B, self.radius, world, margin) > margin
             rest = np.flatnonzero(~free)
             if len(rest):
                 hulls = ProtectiveHulls(A[rest], B[rest], self.radius, world, MAX_LEVEL)

@@ -50,7 +50,7 @@ from .obstacles import (
     SPHERE,
     ObstacleSet,
 )
-from .vec3 import axpy, clip01, dot, row, sub, unit
+from .vec3 import at, axpy, clip01, dot, row, sub, unit
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section iterations: the bracket shrinks to 0.618**40 ~ 4e-9 of the segment length.
@@ -558,6 +558,43 @@ def segment_distances(
     bound = np.full(N, np.nan) if known is None else np.array(np.broadcast_to(known, (N,)), dtype=np.float64)
     _segment_kernel(Pa, Pb, obs.packed, limit, int(iterations), bound, dist, closest, normal, t, point)
     return Distances(dist, closest, normal, t, point)
+
+
+@jit
+def _nearest_clearance_kernel(A, B, radius, obs, margin, iterations, out):
+    """out[c]: the smallest capsule clearance of configuration c (+inf without spines or
+    obstacles, NaN where any is NaN), each pair as :func:`_segment_kernel` resolves it."""
+    rows, nodes, prims = obs
+    for c in range(A.shape[0]):
+        best = math.inf
+        for s in range(A.shape[1]):
+            a = at(A, c, s)
+            ab = sub(at(B, c, s), a)
+            cut = margin + radius[s]
+            for m in range(rows.shape[0]):
+                d = segment_pair(rows, nodes, prims, m, a, ab, cut, iterations)[0] - radius[s]
+                if math.isnan(d) or math.isnan(best):
+                    best = math.nan
+                elif d < best:
+                    best = d
+        out[c] = best
+
+
+def nearest_clearance(
+    A: np.ndarray, B: np.ndarray, radius: np.ndarray, obs: ObstacleSet, margin: float = np.inf
+) -> np.ndarray:
+    """Each configuration's smallest spine-capsule clearance [m], shape (n,), for spines A, B
+    (n, S, 3) of radii ``radius`` (S,): ``spine_distances(A, B, radius, obs, margin).nearest()``
+    in one compiled pass, without the (n, S, M) distances, normals and points that only the
+    forces read (exact up to ``margin``, a lower bound above it beyond; +inf without obstacles)."""
+    n = A.shape[0]
+    out = np.empty(n)
+    f64 = np.float64
+    _nearest_clearance_kernel(
+        np.ascontiguousarray(A, dtype=f64), np.ascontiguousarray(B, dtype=f64),
+        np.ascontiguousarray(radius, dtype=f64), obs.packed, float(margin), SEGMENT_ITERATIONS, out,
+    )  # fmt: skip
+    return out
 
 
 @jit_inline

@@ -7,6 +7,7 @@ import pytest
 from estrip_core import Obstacle, ObstacleSet
 from estrip_core.closest import segment_box_distance
 from estrip_core.distance import (
+    nearest_clearance,
     point_clearance,
     point_distances,
     segment_distances,
@@ -359,3 +360,25 @@ def test_nearest_obstacle_is_numpys_minimum_nan_included(shape):
     np.testing.assert_array_equal(nearest_obstacle(c), expected)
     if c.size:
         assert np.isnan(nearest_obstacle(c)[0, 0])
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.3, np.inf])
+def test_nearest_clearance_is_the_spine_distances_minimum(margin):
+    """The compiled minimum equals spine_distances(...).nearest() bit for bit (within the margin
+    exact, beyond it the same lower bound), NaN where an obstacle is NaN, +inf with nothing."""
+    rng = np.random.default_rng(21)
+    world = ObstacleSet.from_obstacles(_random_obstacles(rng, 12))
+    A = rng.uniform(-2.5, 2.5, (50, 4, 3))
+    B = A + rng.normal(size=(50, 4, 3)) * 0.4
+    radius = np.array([0.05, 0.1, 0.0, 0.2])
+    want = spine_distances(A, B, radius, world, margin).nearest()
+    got = nearest_clearance(A, B, radius, world, margin)
+    np.testing.assert_array_equal(got, want)
+    assert np.sum(want < 0.3) > 5 and np.sum(want > 0.3) > 5  # near and far configurations both
+    arrays = {k: np.array(getattr(world, k), dtype=float) for k in ("centre", "rot", "radius", "half", "half_length")}
+    arrays["centre"][3] = np.nan
+    bad = ObstacleSet(world.names, world.kind, **arrays)
+    assert np.isnan(nearest_clearance(A, B, radius, bad, margin)).all()
+    empty = ObstacleSet.from_obstacles([])
+    assert np.all(np.isinf(nearest_clearance(A, B, radius, empty, margin)))
+    assert np.all(np.isinf(nearest_clearance(A[:, :0], B[:, :0], radius[:0], world, margin)))
