@@ -130,6 +130,7 @@ class Certifier:
         self.kin = BatchKinematics(robot, capacity=max(capacity, PREPARED))
         self._mid_kin = BatchKinematics(robot, capacity=PREPARED)  # inserted midpoints
         self.radius = sp.radius
+        self._length = np.linalg.norm(sp.b - sp.a, axis=1)  # (S,) [m], each spine's length
         self.motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.self_collision = SelfCollision(robot)
         self.exact = ExactClearance(robot, self.self_collision.hull_model, self.self_collision.hull_bodies)
@@ -170,7 +171,7 @@ class Certifier:
             free = nearest_clearance(A, B, self.radius, world, margin) > margin
             rest = np.flatnonzero(~free)
             if len(rest):
-                hulls = ProtectiveHulls(A[rest], B[rest], self.radius, world, MAX_LEVEL)
+                hulls = ProtectiveHulls(A[rest], B[rest], self.radius, world, MAX_LEVEL, length=self._length)
                 sub = KinematicsBatch(kin.joint_pos[rest], kin.joint_rot[rest], None, None)
                 free[rest] = self._obstacle_free(sub, hulls, np.arange(len(rest)), margin)
         k = np.flatnonzero(free)  # self-collision only where the obstacles leave the configuration free
@@ -329,7 +330,7 @@ class Certifier:
         # (clutter_panda 1.2-1.4 -> 1.4-1.6 ms an update with them, point_cloud 1.6 -> 1.2).
         caps = params.d0 if capsules and world.has_geometry else None
         known = _carried(prior, u, A, B, world) if caps is not None else None
-        hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL, caps, known)
+        hulls = ProtectiveHulls(A, B, self.radius, world, MAX_LEVEL, caps, known, self._length)
         self_d = self.self_collision.distances(Q, A, B, anchors if anchors is not None else _inherit(prior, Q, u))
         is_edge = np.ones(len(Q) - 1, dtype=bool) if edges is None else np.asarray(edges, dtype=bool).copy()
         i = np.flatnonzero(is_edge)
@@ -498,7 +499,7 @@ def _inherit(prior: Certificate | None, Q: np.ndarray, u: np.ndarray) -> Anchors
     those of the same parameter, else the nearer (in joint space) of the two around it."""
     if prior is None or len(prior.u) == 0:
         return None
-    if len(prior.u) == len(u) and np.array_equal(prior.u, u):  # the same configurations, moved a little
+    if prior.u is u or (len(prior.u) == len(u) and np.array_equal(prior.u, u)):  # the same, moved a little
         a = prior.self_distance.anchors
         return Anchors(a.q.copy(), a.d.copy())
     pu = prior.u

@@ -241,12 +241,15 @@ class ProtectiveHulls:
         max_level: int = MAX_LEVEL,
         capsule_margin: float | None = None,
         capsule_known: np.ndarray | None = None,
+        length: np.ndarray | None = None,
     ):
         self._A, self._B = np.array(A, dtype=np.float64), np.array(B, dtype=np.float64)
         self.r = np.ascontiguousarray(radius, dtype=np.float64)
         self.obstacles = obstacles
         self.max_level = max_level
-        self.length = np.linalg.norm(self._B[0] - self._A[0], axis=-1)  # (S,), rigid: the same in every configuration
+        # (S,) [m], rigid: the same in every configuration (a certifier gives its robot's, read
+        # once, instead of a norm per hull set)
+        self.length = np.linalg.norm(self._B[0] - self._A[0], axis=-1) if length is None else length
         n, S = A.shape[:2]
         self.n = n
         # Bubble radii of every level, level L in columns _offset(L) .. _offset(L + 1) - 1 (NaN: not computed).
@@ -307,7 +310,9 @@ class ProtectiveHulls:
 
     def take(self, idx: np.ndarray) -> ProtectiveHulls:
         """The hulls of configurations ``idx`` only, with every bubble already computed."""
-        out = ProtectiveHulls(self.A[idx], self.B[idx], self.r, self.obstacles, self.max_level, self.capsule_margin)
+        out = ProtectiveHulls(
+            self.A[idx], self.B[idx], self.r, self.obstacles, self.max_level, self.capsule_margin, length=self.length
+        )
         out._store = self._store[: self.n][idx]
         out._level = self.level[idx]
         out._exact = self.exact[idx]

@@ -916,7 +916,9 @@ class ElasticStrip:
     ) -> StripState:
         """Adopt ``cert``'s strip, evaluate it for the next update's forces, and say how it stands."""
         self._Q, self._r, self._cert, self._connected = cert.Q, cert.u, cert, cert.connected
-        kin = cert.kin if cert.kin.M is not None else replace(cert.kin, M=self._inertia(cert.Q, cert.u))
+        kin = cert.kin
+        if kin.M is None:  # (dataclasses.replace costs ~5 us)
+            kin = KinematicsBatch(kin.joint_pos, kin.joint_rot, kin.J, self._inertia(cert.Q, cert.u))
         self._eval = self._evaluate(
             self._Q,
             world,
