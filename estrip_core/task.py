@@ -22,6 +22,7 @@ import pinocchio as pin
 
 from .distance import nearest_clearance
 from .errors import SceneError, shown
+from .jit import jit
 from .kinematics import BatchKinematics, KinematicsBatch, support_matrix
 from .nullspace import blend_and_press, frame_terms, hold_and_cap, null_space_step
 from .obstacles import ObstacleSet
@@ -307,6 +308,24 @@ class TaskReport:
     suspended: np.ndarray
 
 
+@jit
+def _suspension_kernel(was_off, w_prev, planned, actual, resumable, suspend, resume, yield_, ramp, w, off):
+    """:meth:`Suspension.update`'s rule per configuration (``actual`` +inf without obstacles,
+    ``resumable`` all False when none is tried): a configuration stays off while it was off and
+    either clearance is short of ``resume`` (unless resumable), goes off when its planned
+    clearance is below ``suspend`` or its own below ``yield_``; its weight is 0 while off and
+    ramps back by ``ramp`` up to 1. Returns whether every configuration is on at weight 1."""
+    on = True
+    for c in range(w.shape[0]):
+        still = was_off[c] and (planned[c] < resume or actual[c] < resume) and not resumable[c]
+        o = planned[c] < suspend or still or actual[c] < yield_
+        off[c] = o
+        w[c] = 0.0 if o else min(1.0, w_prev[c] + ramp)
+        if o or not w[c] == 1.0:
+            on = False
+    return on
+
+
 class Suspension:
     """Which configurations have their task suspended, with hysteresis, along the path parameter.
 
@@ -368,19 +387,17 @@ class Suspension:
                 hystereses only, their projection onto the task was found clear
                 (:meth:`_NullSpaceServo._resumable`).
         """
-        was_off = self.suspended(u)
-        w = self.weights(u)
-        still = was_off & (planned < params.task_resume)
-        if actual is not None:
-            still |= was_off & (actual < params.task_resume)
-        if resumable is not None:
-            still &= ~resumable
-        off = (planned < params.task_suspend) | still
-        if actual is not None:
-            off |= actual < params.task_yield
-        w = np.where(off, 0.0, np.minimum(1.0, w + params.task_ramp))
+        n = len(u)
+        w, off = np.empty(n), np.empty(n, dtype=bool)
+        on = _suspension_kernel(
+            self.suspended(u), self.weights(u), np.ascontiguousarray(planned, dtype=np.float64),
+            np.full(n, np.inf) if actual is None else np.ascontiguousarray(actual, dtype=np.float64),
+            np.zeros(n, dtype=bool) if resumable is None else np.ascontiguousarray(resumable, dtype=bool),
+            float(params.task_suspend), float(params.task_resume), float(params.task_yield),
+            float(params.task_ramp), w, off,
+        )  # fmt: skip
         self.u, self.weight, self.off = np.array(u, dtype=float), w, off
-        self._on = not off.any() and bool(np.all(w == 1.0))
+        self._on = bool(on)
         return w
 
 
@@ -405,6 +422,7 @@ class TaskServo:
     def __init__(self, robot: Robot, task: Task, plan: PlannedPath, locked: np.ndarray | None = None):
         self.robot, self.task, self.plan = robot, task, plan
         self.locked = np.zeros(robot.nq, dtype=bool) if locked is None else np.asarray(locked, dtype=bool)
+        self._any_locked = bool(self.locked.any())
         self.lower, self.upper = robot.lower, robot.upper
         self._dense: tuple[np.ndarray, np.ndarray] | None = None  # (u, features of the plan there)
         model = robot.model
@@ -515,7 +533,8 @@ class _NullSpaceServo(TaskServo):
 
     def errors(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Position [m] and orientation [rad] error norms of task errors ``e`` (n, m), each (n,)."""
-        return np.linalg.norm(e[:, :3], axis=1), np.linalg.norm(e[:, 3:], axis=1)
+        # sqrt of the sum of squares, as np.linalg.norm computes it, without its dispatch (~5 us)
+        return np.sqrt(np.sum(e[:, :3] * e[:, :3], axis=1)), np.sqrt(np.sum(e[:, 3:] * e[:, 3:], axis=1))
 
     def reference(self, q_plan: np.ndarray, kin_plan: KinematicsBatch | None) -> TaskReference:
         assert kin_plan is not None  # a servo that keeps a task is given its plan's kinematics
@@ -548,7 +567,8 @@ class _NullSpaceServo(TaskServo):
         resumable = self._resumable(Q, u, planned, world, clearance, params)
         w = self.suspension.update(u, planned, clearance, params, resumable)
         dQ = dQ.copy()
-        dQ[:, self.locked] = 0.0
+        if self._any_locked:
+            dQ[:, self.locked] = 0.0
         held = np.empty(Q.shape, dtype=bool)
         held[:] = self.locked
         e_task = params.k_task * e

@@ -155,3 +155,44 @@ def test_projection_onto_the_task_reaches_the_planned_frame_and_holds_locked_joi
         pin.framesForwardKinematics(model, data, q)
         assert np.linalg.norm(data.oMf[fid].translation - ref.translation) < 1e-6
         assert np.linalg.norm(pin.log3(ref.rotation.T @ data.oMf[fid].rotation)) < 1e-5
+
+
+def test_suspension_update_is_its_rule_per_configuration():
+    """Suspension.update (compiled) against the rule written with arrays, over random sequences
+    of clearances, with and without obstacles and resumable configurations; and its reads
+    without interpolation while everything is on equal the interpolated ones."""
+    from estrip_core.params import StripParams
+
+    p = StripParams()
+    rng = np.random.default_rng(6)
+    u = np.linspace(0.0, 1.0, 12)
+    s = tasks.Suspension(u)
+    w_prev, off_prev = np.ones(12), np.zeros(12, dtype=bool)
+    went_off = came_back = 0
+    for step in range(200):
+        planned = rng.uniform(0.0, 2.0 * p.task_resume, 12)
+        actual = None if step % 7 == 0 else rng.uniform(0.0, 2.0 * p.task_resume, 12)
+        resumable = None if step % 3 else rng.random(12) < 0.5
+        still = off_prev & (planned < p.task_resume)
+        if actual is not None:
+            still |= off_prev & (actual < p.task_resume)
+        if resumable is not None:
+            still &= ~resumable
+        off = (planned < p.task_suspend) | still
+        if actual is not None:
+            off |= actual < p.task_yield
+        want = np.where(off, 0.0, np.minimum(1.0, w_prev + p.task_ramp))
+        got = s.update(u, planned, actual, p, resumable)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(s.suspended(u), off)
+        went_off += int((off & ~off_prev).sum())
+        came_back += int((~off & off_prev).sum())
+        w_prev, off_prev = want, off
+    assert went_off > 20 and came_back > 20
+    s.update(u, np.full(12, 1.0), np.full(12, 1.0), p)  # everything clear: ramps back to 1
+    for _ in range(int(np.ceil(1.0 / p.task_ramp)) + 1):
+        s.update(u, np.full(12, 1.0), np.full(12, 1.0), p)
+    v = np.linspace(0.0, 1.0, 31)
+    assert s._on
+    np.testing.assert_array_equal(s.weights(v), np.interp(v, s.u, s.weight))
+    np.testing.assert_array_equal(s.suspended(v), np.interp(v, s.u, s.off.astype(float)) > 0.5)
