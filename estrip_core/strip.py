@@ -23,6 +23,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 import pinocchio as pin
@@ -225,7 +226,7 @@ class _Reference:
     posture: np.ndarray  # (n, nq) where the posture potential pulls (§2.7), before the task's posture
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Evaluation:
     """Kinematics, Jacobians, inertia and spine distances of one strip in one world (internal)."""
 
@@ -240,14 +241,20 @@ class _Evaluation:
     self_pa: np.ndarray  # (n, P, 3) closest points on the first spine of each pair
     self_pb: np.ndarray  # (n, P, 3) ... and on the second
 
-    @property
+    # Cached (an evaluation is never changed once made): the report, the candidate routes and
+    # the task servo each read them in every update.
+    @cached_property
     def min_clearance(self) -> float:
         return float(self.clearance.min()) if self.clearance is not None and self.clearance.size else float("inf")
 
-    @property
+    @cached_property
     def nearest(self) -> np.ndarray | None:
         """Each configuration's smallest spine clearance [m], shape (n,), or None without obstacles."""
-        return None if self.clearance is None else self.clearance.min(axis=(1, 2))
+        if self.clearance is None:
+            return None
+        out = self.clearance.min(axis=(1, 2))
+        out.setflags(write=False)  # shared by its readers
+        return out
 
 
 class ElasticStrip:
