@@ -1,7 +1,7 @@
 """Small symmetric positive-definite solves, compiled: the Cholesky factor and its substitutions.
 
 The servo (:mod:`estrip_core.nullspace`) and the implicit force step
-(:func:`estrip_core.forces.implicit_step`) solve a 9 x 9 joint-space inertia and a 6 x 6 task
+(:func:`estrip_core.forces.potentials_and_step`) solve a 9 x 9 joint-space inertia and a 6 x 6 task
 inertia per configuration, tens of times an update. At that size the arithmetic is cheap and
 what costs is latency: a division takes ~15 cycles and each substitution is one dependent chain.
 So the factor keeps the reciprocals of its diagonal (one division per row, every other one a

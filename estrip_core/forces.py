@@ -340,14 +340,8 @@ def _contraction_rows_kernel(J, support, P, joint, d, k_c, torque, K):
                 G[0, k] = J[c, 0, k] + p2 * J[c, 4, k] - p1 * J[c, 5, k]
                 G[1, k] = J[c, 1, k] - p2 * J[c, 3, k] + p0 * J[c, 5, k]
                 G[2, k] = J[c, 2, k] + p1 * J[c, 3, k] - p0 * J[c, 4, k]
-            for t in range(count):
-                k = moving[t]
                 torque[c, k] += f0 * G[0, k]
-            for t in range(count):
-                k = moving[t]
                 torque[c, k] += f1 * G[1, k]
-            for t in range(count):
-                k = moving[t]
                 torque[c, k] += f2 * G[2, k]
             for t in range(count):
                 k = moving[t]
@@ -415,15 +409,28 @@ def _potentials_and_step(Q, lower, upper, k_l, margin, Q_des, k_p, k_t, M, K, to
 
 @jit
 def _cap(dq, max_step):
-    """Scale each configuration's displacement (n, nv) so that no joint moves more than max_step."""
+    """Scale each configuration's displacement (n, nv) so that no joint moves more than max_step:
+    ``dq * min(1, max_step / max|dq|)`` as :func:`joint_displacement` has it, a row with a NaN
+    all NaN (``np.max`` and ``np.minimum`` propagate it)."""
     for c in range(dq.shape[0]):
         peak = 0.0
         for k in range(dq.shape[1]):
-            peak = max(peak, abs(dq[c, k]))
-        if peak > max_step:
+            a = abs(dq[c, k])
+            if math.isnan(a) or math.isnan(peak):
+                peak = math.nan
+            elif a > peak:
+                peak = a
+        if not peak <= max_step:  # beyond it, or NaN
             scale = max_step / peak
             for k in range(dq.shape[1]):
                 dq[c, k] *= scale
+
+
+def cap_steps(dq: np.ndarray, max_step: float) -> np.ndarray:
+    """``dq`` (n, nv) scaled in place, each configuration's step as a whole (direction kept), so
+    that no joint moves more than ``max_step`` [rad or m] (:func:`_cap`); returns it."""
+    _cap(dq, float(max_step))
+    return dq
 
 
 def potentials_and_step(

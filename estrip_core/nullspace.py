@@ -33,6 +33,7 @@ import math
 import numpy as np
 
 from .cholesky import backward_vector, factor, forward, solve_vector
+from .forces import cap_steps
 from .jit import jit
 
 #: Jacobi sweeps at most (a 6 x 6 symmetric matrix converges in 5-8).
@@ -267,29 +268,13 @@ def blend_and_press(
     return dq, pressed, int(new)
 
 
-@jit
-def _hold_and_cap_kernel(dq, held, max_step):
-    for c in range(dq.shape[0]):
-        peak = 0.0
-        for k in range(dq.shape[1]):
-            if held[c, k]:
-                dq[c, k] = 0.0
-            a = abs(dq[c, k])
-            if math.isnan(a) or math.isnan(peak):
-                peak = math.nan
-            elif a > peak:
-                peak = a
-        scale = math.nan if math.isnan(peak) else min(1.0, max_step / max(peak, 1e-300))
-        for k in range(dq.shape[1]):
-            dq[c, k] *= scale
-
-
 def hold_and_cap(dq: np.ndarray, held: np.ndarray, max_step: float) -> np.ndarray:
     """``dq`` (n, nv) in place with the ``held`` joints zeroed, each configuration's step
     scaled (direction kept) so that no joint moves more than ``max_step`` [rad or m], as
-    ``dq * min(1, max_step / max|dq|)`` (a NaN step stays NaN)."""
-    _hold_and_cap_kernel(dq, np.ascontiguousarray(held, dtype=np.bool_), float(max_step))
-    return dq
+    ``dq * min(1, max_step / max|dq|)`` (a NaN step stays NaN; :func:`forces.cap_steps`, the
+    implicit step's own cap)."""
+    dq[held] = 0.0
+    return cap_steps(dq, max_step)
 
 
 # -- the end-effector task's Jacobian and error, fused ----------------------------------------------
