@@ -30,8 +30,9 @@ obstacles than the strip is (or than d0), and the plan is returned to only once 
 every obstacle's influence: "back on the plan when the plan is free".
 
 The checks cost time, so they run off the hot path: each update earns ``route_share`` of its
-own duration as credit, and a candidate is certified only when the credit covers it (shortcuts
-and cost comparisons, which are cheap, run whenever a gain is possible at all).
+own duration as credit, a candidate is checked only when the credit is out of debt, and its check
+is paid for afterwards (the cheap tests of whether a kind could pay at all run whenever a gain
+is possible).
 """
 
 from __future__ import annotations
@@ -148,15 +149,20 @@ def shortest_chain(n: int, i: np.ndarray, j: np.ndarray, ok: np.ndarray, Q: np.n
     return np.asarray(path[::-1], dtype=np.int64)
 
 
-#: The most credit that accumulates [s]: a check is never postponed for longer than it takes to earn this.
+#: The most credit that accumulates, and the most debt [s]: after any one check, the next waits
+#: at most the time it takes to earn this.
 CREDIT_CAP = 0.02
 
 
 class RouteCredit:
     """The time the candidate checks may take: ``share`` of the strip's own update time.
 
-    Each kind of check is expected to cost what it cost last time (at most :data:`CREDIT_CAP`),
-    and runs when the credit covers that.
+    A check runs when the credit is not in debt and pays what it took afterwards, so the checks
+    take ``share`` of the time over any long run. A check is not made to wait until the credit
+    covers what its kind cost last time: that cost is no forecast (the first check of a kind
+    loads its compiled kernels, ten times what it costs later; a blocked candidate costs more
+    than a clear one), and saving up for it held a strip off a clear plan for 3 s of scene time
+    (sweep_stop: the plan's first check took 10 ms, its next 0.5 ms).
 
     Args:
         share: the fraction of the update time spent on candidates, in [0, 1).
@@ -165,18 +171,14 @@ class RouteCredit:
     def __init__(self, share: float):
         self.share = share
         self.credit = 0.0  # [s]
-        self.expected: dict[str, float] = {}  # duration of the last check of each kind [s]
 
     def earn(self, update_s: float) -> None:
         self.credit = min(self.credit + self.share * update_s, CREDIT_CAP)
 
-    def affordable(self, kind: str) -> bool:
-        return self.credit >= min(self.expected.get(kind, 0.0), CREDIT_CAP)
+    def affordable(self) -> bool:
+        return self.credit >= 0.0
 
-    def spend(self, kind: str, seconds: float) -> None:
-        """A check of ``kind`` took ``seconds``. One slow check (a kernel compiled on first use, a
-        pause of the machine) must not starve the next for long: the debt is bounded by
-        CREDIT_CAP, and the expectation at most doubles from one check to the next."""
+    def spend(self, seconds: float) -> None:
+        """A check took ``seconds``. One slow check (a kernel compiled on first use, a pause of
+        the machine) must not starve the next for long: the debt is bounded by CREDIT_CAP."""
         self.credit = max(self.credit - seconds, -CREDIT_CAP)
-        last = self.expected.get(kind)
-        self.expected[kind] = seconds if last is None else min(seconds, 2.0 * last)

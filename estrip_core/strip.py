@@ -550,8 +550,7 @@ class ElasticStrip:
         kinds = ("plan", "shortcut", *(f"path{k}" for k in range(len(self._paths))))
         order = [kinds[(self._turn + k) % len(kinds)] for k in range(len(kinds))] + ["explore"]
         for k, kind in enumerate(order):
-            family = "path" if kind.startswith("path") else kind
-            if not self._worth(kind, cert, span, p) or not self.credit.affordable(family):
+            if not self._worth(kind, cert, span, p) or not self.credit.affordable():
                 continue
             self._turn = (self._turn + min(k, len(kinds) - 1) + 1) % len(kinds)
             t0 = time.perf_counter()
@@ -575,7 +574,7 @@ class ElasticStrip:
                     pays = cheaper(cost, active, p.route_hysteresis, p.route_gain)
                 # (anything certified beats a strip that is not)
                 accept = pays and (found_clear >= least or not cert.valid)
-            self.credit.spend(family, time.perf_counter() - t0)
+            self.credit.spend(time.perf_counter() - t0)
             if found is not None and accept:
                 self.switches += 1
                 self._pushed = False
@@ -654,6 +653,7 @@ class ElasticStrip:
             return Route.of_plan(self.plan)
         knots = self.plan.knots
         after = knots > u0
+        after[-1] = True  # the goal, also where the robot's route maps it to the plan's end
         W = np.concatenate([q0[None], self.plan.waypoints[after]])
         u = np.concatenate([[u0], knots[after]])
         keep = np.concatenate([[True], np.any(np.diff(W, axis=0) != 0.0, axis=1)])

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from estrip_core import ObstacleSet, RouteOrigin, load_scene, run_scene, shipped_scenes
 from estrip_core.routes import CREDIT_CAP, RouteCredit, back_to_plan, cheaper, off_route, shortcut_pairs, shortest_chain
@@ -57,21 +58,60 @@ def test_the_shortest_chain_takes_certified_jumps_only():
 
 def test_the_credit_funds_checks_from_a_share_of_the_update_time_and_forgives_a_spike():
     credit = RouteCredit(0.05)
-    assert credit.affordable("plan")  # never checked: no expectation yet
-    credit.spend("plan", 0.001)
-    assert not credit.affordable("plan")  # in debt
-    for _ in range(41):
-        credit.earn(0.001)  # 41 updates of 1 ms earn 2.05 ms: the debt, and the 1 ms the next check takes
-    assert credit.affordable("plan")
-    credit.spend("plan", 5.0)  # one check took 5 s (a compile): the debt stays bounded ...
+    assert credit.affordable()  # nothing spent yet
+    credit.spend(0.001)
+    assert not credit.affordable()  # in debt
+    for _ in range(19):
+        credit.earn(0.001)  # 19 updates of 1 ms earn 0.95 ms: not yet the debt
+    assert not credit.affordable()
+    credit.earn(0.001)
+    credit.earn(0.001)
+    assert credit.affordable()  # repaid: a check runs, whatever its kind cost before
+    credit.spend(5.0)  # one check took 5 s (a compile): the debt stays bounded ...
     assert credit.credit == -CREDIT_CAP
-    assert credit.expected["plan"] == 0.002  # ... and the next check is expected to take at most twice the last
-    for _ in range(2 * int(CREDIT_CAP / (0.05 * 0.001)) + 1):
+    updates = 0
+    while not credit.affordable():
         credit.earn(0.001)
-    assert credit.affordable("plan")  # checks resume after 2 * CREDIT_CAP / share of update time
+        updates += 1
+    assert updates == pytest.approx(CREDIT_CAP / (0.05 * 0.001), abs=1)  # ... checks resume once it is repaid
     for _ in range(10_000):
         credit.earn(0.001)
     assert credit.credit == CREDIT_CAP  # nor does credit pile up
+
+
+@pytest.mark.parametrize("cost", [0.0001, 0.003, 0.015])
+def test_the_checks_take_the_share_of_the_time_over_a_long_run(cost):
+    """Checks of ``cost`` [s] whenever the credit allows, among 1 ms updates: what they take is
+    the share of the update time, within one check (the last one's debt)."""
+    share, update, updates = 0.05, 0.001, 20_000
+    credit, spent = RouteCredit(share), 0.0
+    for _ in range(updates):
+        credit.earn(update)
+        if credit.affordable():
+            credit.spend(cost)
+            spent += cost
+    assert share * update * updates - CREDIT_CAP <= spent <= share * update * updates + cost
+
+
+def test_the_plan_re_anchored_where_the_robot_s_route_maps_to_the_plan_s_end_still_reaches_the_goal(mobile_ur5):
+    """A planner's route whose configurations all project onto the plan's end (the robot is off
+    the plan, short of the goal): the re-anchored plan is the motion from the robot to the goal,
+    not a one-waypoint path (which raised in blocked_corridor, at the end of the run)."""
+    from types import SimpleNamespace
+
+    from estrip_core import ElasticStrip
+    from estrip_core.plan import PlannedPath, Route
+
+    start, goal = np.zeros(9), np.zeros(9)
+    goal[0] = 3.0
+    strip = ElasticStrip(mobile_ur5, np.stack([start, goal]), 8)
+    q = goal.copy()
+    q[1] = 0.6  # beside the goal
+    strip.route = Route(PlannedPath(mobile_ur5, np.stack([q, goal])), np.array([1.0, 1.0]), RouteOrigin.PLANNER)
+    route = strip._plan_route(SimpleNamespace(Q=np.stack([q, goal]), u=np.array([0.0, 1.0])))
+    np.testing.assert_array_equal(route.path.waypoints, np.stack([q, goal]))
+    np.testing.assert_array_equal(route.u, [1.0, 1.0])
+    assert route.origin == RouteOrigin.PLAN
 
 
 # -- the situations ----------------------------------------------------------------------------
