@@ -30,12 +30,13 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .distance import _obstacle, segment_distances
+from .distance import SEGMENT_ITERATIONS, _obstacle, segment_pair
 from .gjk import _farthest, body_obstacle_lower_bound
 from .jit import jit
 from .obstacles import _KIND, CYLINDER, ObstacleSet
 from .robot import Robot
 from .spines import geometry_points
+from .vec3 import at, sub
 
 #: GJK's tolerance [m]: a distance is reported at most this much below the true one; also what is
 #: subtracted from every result, so that rounding never turns it into more than a lower bound.
@@ -150,33 +151,44 @@ def _graph_agrees(V, adj_off, adj, axes, dirs):
 
 
 @jit
-def _exact_kernel(V, graph, offsets, body_joint, joint_pos, joint_rot, rows, ci, si, capsule, tol, out):
-    """out[k] = min over obstacles of the lower bound for body si[k] in configuration ci[k];
-    ``capsule`` (k, M): the capsule clearances (lower bounds too, the answer where GJK is not used)."""
+def _exact_kernel(V, graph, offsets, body_joint, joint_pos, joint_rot, A, B, radius, obs, ci, si, iterations, tol, out):
+    """out[k] = min over obstacles of the lower bound for body si[k] in configuration ci[k]:
+    each obstacle's capsule clearance (spine ends A, B (n, S, 3), radii (S,), each pair as
+    :func:`~estrip_core.distance.segment_distances` resolves it without a cutoff) and, for a
+    body with hull vertices, GJK's bound against each primitive obstacle that could be nearest.
+    In one pass: the capsule clearances computed apart took a quarter of the exact level's time
+    in clutter (their normals and points, never read, and five (k, M) arrays per call)."""
+    rows, nodes, prims = obs
+    M = rows.shape[0]
+    capsule = np.empty(M)
     for k in range(ci.shape[0]):
         c, s = ci[k], si[k]
+        a = at(A, c, s)
+        ab = sub(at(B, c, s), a)
+        for m in range(M):
+            capsule[m] = segment_pair(rows, nodes, prims, m, a, ab, np.inf, iterations)[0] - radius[s]
         first, last = offsets[s], offsets[s + 1]
         j = body_joint[s]
         R, t = joint_rot[c, j], (joint_pos[c, j, 0], joint_pos[c, j, 1], joint_pos[c, j, 2])
         best = np.inf
-        for m in range(rows.shape[0]):
-            if capsule[k, m] < best:
-                best = capsule[k, m]
+        for m in range(M):
+            if capsule[m] < best:
+                best = capsule[m]
         if last > first:
             # Refine each primitive obstacle that could be the nearest, nearest capsule bound first.
-            order = np.argsort(capsule[k])
+            order = np.argsort(capsule)
             best = np.inf
             for idx in range(order.shape[0]):
                 m = order[idx]
-                if capsule[k, m] >= best:
+                if capsule[m] >= best:
                     break
                 ob = _obstacle(rows, m)
                 kind = int(ob[_KIND])
                 if kind <= CYLINDER:
                     d = body_obstacle_lower_bound(V, graph, first, last, R, t, ob, tol) - tol
-                    d = max(d, capsule[k, m])  # both are lower bounds
+                    d = max(d, capsule[m])  # both are lower bounds
                 else:
-                    d = capsule[k, m]
+                    d = capsule[m]
                 if d < best:
                     best = d
                 if best <= 0.0:
@@ -207,6 +219,7 @@ class ExactClearance:
             bodies = (V, offsets, body_graph(hulls, V, offsets))
         self.V, self.offsets, self.graph = bodies
         self.joint = np.ascontiguousarray(robot.spines.joint, dtype=np.int64)
+        self._radius = np.ascontiguousarray(robot.spines.radius, dtype=np.float64)
 
     def distances(
         self,
@@ -229,18 +242,21 @@ class ExactClearance:
         out = np.full(len(ci), np.inf)
         if world.count == 0 or len(ci) == 0:
             return out
-        capsule = segment_distances(A[ci, si], B[ci, si], world).distance - self.spines.radius[si][:, None]
+        f64 = np.float64
         _exact_kernel(
             self.V,
             self.graph,
             self.offsets,
             self.joint,
-            np.ascontiguousarray(joint_pos, dtype=np.float64),
-            np.ascontiguousarray(joint_rot, dtype=np.float64),
-            world.packed[0],
+            np.ascontiguousarray(joint_pos, dtype=f64),
+            np.ascontiguousarray(joint_rot, dtype=f64),
+            np.ascontiguousarray(A, dtype=f64),
+            np.ascontiguousarray(B, dtype=f64),
+            self._radius,
+            world.packed,
             np.ascontiguousarray(ci, dtype=np.int64),
             np.ascontiguousarray(si, dtype=np.int64),
-            np.ascontiguousarray(capsule),
+            SEGMENT_ITERATIONS,
             GJK_TOLERANCE,
             out,
         )
