@@ -6,6 +6,8 @@ import pytest
 
 from estrip_core import Obstacle, ObstacleSet, StripParams, load_robot
 from estrip_core.certificate import Certifier
+from estrip_core.distance import nearest_clearance
+from estrip_core.meshes import mesh_geometry
 
 from .judge import Judge
 
@@ -103,6 +105,59 @@ def test_exact_clearances_are_lower_bounds_and_tight(name, request):
                 assert exact[s] >= hull - 1e-4, (name, shape, s, exact[s], hull)  # GJK converged
                 checked[shape] += 1
     assert all(v > 20 for v in checked.values()), checked
+
+
+@pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
+def test_a_body_s_clearance_among_many_obstacles_is_the_least_of_its_clearances_to_each(name, request):
+    """With several obstacles (every primitive, and a mesh, which only its capsule clearance
+    bounds), the exact level refines only the obstacles that could be the nearest: its answer
+    is the least of the answers for each obstacle alone, and never below the least capsule
+    clearance (where one obstacle touches, both are <= 0)."""
+    import trimesh
+
+    robot = request.getfixturevalue(name)
+    certifier = Certifier(robot)
+    rng = np.random.default_rng(7)
+    lo, hi = np.maximum(robot.lower, -2.5), np.minimum(robot.upper, 2.5)
+    box = trimesh.creation.box((0.1, 0.2, 0.15))
+    mesh = mesh_geometry(np.asarray(box.vertices), np.asarray(box.faces))
+    refined = 0
+    for _ in range(12):
+        q = np.clip(robot.q_nominal + rng.normal(size=robot.nq) * 0.3, lo, hi)
+        obstacles = []
+        for k, shape in enumerate(["sphere", "box", "capsule", "cylinder", "mesh", "sphere", "box"]):
+            p = _surface_points(robot, q, rng, 1)[0]
+            direction = rng.normal(size=3)
+            at = p + direction / np.linalg.norm(direction) * rng.uniform(0.0, 0.3)
+            obstacles.append(
+                Obstacle(f"m{k}", "mesh", position=at, geometry=mesh)
+                if shape == "mesh"
+                else Obstacle(
+                    name=f"o{k}",
+                    shape=shape,
+                    position=at,
+                    wxyz=rng.normal(size=4),
+                    radius=float(rng.uniform(0.02, 0.06)),
+                    size=rng.uniform(0.03, 0.12, 3),
+                    length=float(rng.uniform(0.03, 0.12)),
+                )
+            )
+        kin = certifier.kin.compute(q[None], jacobians=False)
+        A, B = certifier.spine_ends(kin)
+        every = np.arange(robot.spines.count)
+        zero = np.zeros_like(every)
+
+        args = (kin.joint_pos, kin.joint_rot, A, B, zero, every)
+        together = certifier.exact.distances(*args, ObstacleSet.from_obstacles(obstacles))
+        alone = np.min([certifier.exact.distances(*args, ObstacleSet.from_obstacles([o])) for o in obstacles], axis=0)
+        capsule = nearest_clearance(
+            A[0][:, None], B[0][:, None], robot.spines.radius, ObstacleSet.from_obstacles(obstacles)
+        )
+        both_touch = (together <= 0.0) & (alone <= 0.0)
+        np.testing.assert_array_equal(together[~both_touch], alone[~both_touch])
+        assert np.all(together >= capsule)
+        refined += int(np.sum(together > capsule))
+    assert refined > 10  # the convex hulls, not only the capsules, answered
 
 
 @pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
