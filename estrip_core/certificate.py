@@ -14,6 +14,7 @@ strip a certified sequence (a candidate route, a planner's path) uses the same o
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -22,6 +23,7 @@ import numpy as np
 from .distance import nearest_clearance
 from .exact import ExactClearance
 from .hulls import MAX_LEVEL, ProtectiveHulls, grown
+from .jit import jit
 from .kinematics import BatchKinematics, KinematicsBatch, MotionBound, joint_kinds, support_matrix
 from .obstacles import ObstacleSet
 from .params import StripParams
@@ -129,7 +131,7 @@ class Certifier:
         # mid-update (a Data takes a while to create).
         self.kin = BatchKinematics(robot, capacity=max(capacity, PREPARED))
         self._mid_kin = BatchKinematics(robot, capacity=PREPARED)  # inserted midpoints
-        self.radius = sp.radius
+        self.radius = np.ascontiguousarray(sp.radius, dtype=np.float64)
         self._length = np.linalg.norm(sp.b - sp.a, axis=1)  # (S,) [m], each spine's length
         self.motion = MotionBound(robot, np.concatenate([sp.joint, sp.joint]), np.concatenate([sp.a, sp.b]))
         self.self_collision = SelfCollision(robot)
@@ -137,8 +139,7 @@ class Certifier:
         self.swept = SweptClearance(robot, self.exact)
         # Revolute joints (velocity index) moving each body: their rates bound its angular speed.
         revolute = np.array([kind == "revolute" for kind in joint_kinds(robot.model)])
-        self._turns = (support_matrix(robot.model)[sp.joint] > 0) & revolute[None, :]  # (S, nv)
-        self._turns_f = self._turns.astype(float)
+        self._turns = np.ascontiguousarray((support_matrix(robot.model)[sp.joint] > 0) & revolute[None, :])  # (S, nv)
 
     def spine_ends(self, kin: KinematicsBatch) -> tuple[np.ndarray, np.ndarray]:
         """Spine ends in the world, shape (n, S, 3) each [m]."""
@@ -244,9 +245,17 @@ class Certifier:
         """L of :mod:`estrip_core.exact` for every spine's body over each motion Q[i] -> Q[j],
         shape (P, S) [m]: its spine ends' path-length bound ``arc`` (P, 2 S), the larger one,
         plus its radius times its angular speed bound (the rates of the revolute joints moving it)."""
-        S = len(self.radius)
-        turn = np.abs(Q[j] - Q[i]) @ self._turns_f.T
-        return np.maximum(arc[:, :S], arc[:, S:]) + self.radius[None, :] * turn
+        out = np.empty((len(i), len(self.radius)))
+        _path_length_kernel(
+            np.ascontiguousarray(Q, dtype=np.float64),
+            np.ascontiguousarray(arc, dtype=np.float64),
+            np.ascontiguousarray(i, dtype=np.int64),
+            np.ascontiguousarray(j, dtype=np.int64),
+            self._turns,
+            self.radius,
+            out,
+        )
+        return out
 
     def _exact(self, kin: KinematicsBatch, hulls: ProtectiveHulls, ci: np.ndarray, si: np.ndarray) -> np.ndarray:
         """The bodies' exact clearances (:mod:`estrip_core.exact`), computed once per entry."""
@@ -444,6 +453,24 @@ class Certifier:
         """Are configurations i[p] and j[p] of ``cert`` connected, with ``margin`` [m] to spare?
         Shape (P,). For pairs that are not consecutive (a removal, a shortcut)."""
         return self._pairs(cert.Q, cert.kin, cert.hulls, cert.self_distance, i, j, margin)
+
+
+@jit
+def _path_length_kernel(Q, arc, i, j, turns, radius, out):
+    """out[p, s] = max(arc[p, s], arc[p, S + s]) + radius[s] * (sum of |Q[j[p]] - Q[i[p]]| over
+    the revolute joints turning body s), NaN where either end's bound is: the (P, S) bound of
+    :meth:`Certifier._path_length` in one pass (numpy's gather, product and maximum took ~8 us
+    a call for 24 pairs of the Panda's 17 bodies, up to three calls an update)."""
+    S = radius.shape[0]
+    for p in range(i.shape[0]):
+        a, b = i[p], j[p]
+        for s in range(S):
+            turn = 0.0
+            for k in range(Q.shape[1]):
+                if turns[s, k]:
+                    turn += abs(Q[b, k] - Q[a, k])
+            x, y = arc[p, s], arc[p, S + s]
+            out[p, s] = (math.nan if math.isnan(x) or math.isnan(y) else max(x, y)) + radius[s] * turn
 
 
 class _Rows:

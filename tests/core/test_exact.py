@@ -161,6 +161,27 @@ def test_a_body_s_clearance_among_many_obstacles_is_the_least_of_its_clearances_
 
 
 @pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
+def test_the_path_length_bound_is_the_ends_larger_bound_plus_the_radius_times_the_turn(name, request):
+    """L of the first-order motion test, (P, S): the larger of a spine's two ends' path-length
+    bounds plus its radius times the summed rates of the revolute joints that turn it; NaN
+    where an end's bound is NaN (written here with arrays, against the compiled pass)."""
+    robot = request.getfixturevalue(name)
+    certifier = Certifier(robot)
+    rng = np.random.default_rng(3)
+    S, n = robot.spines.count, 12
+    Q = rng.normal(size=(n, robot.nq))
+    i, j = rng.integers(n, size=40), rng.integers(n, size=40)
+    arc = rng.uniform(0.0, 0.5, (40, 2 * S))
+    arc[5, 1] = np.nan
+    arc[7, S + 2] = np.nan
+    turns = certifier._turns.astype(float)  # (S, nv): the revolute joints moving each body
+    want = np.maximum(arc[:, :S], arc[:, S:]) + robot.spines.radius[None, :] * (np.abs(Q[j] - Q[i]) @ turns.T)
+    got = certifier._path_length(Q, arc, i, j)
+    np.testing.assert_allclose(got, want, rtol=1e-15, atol=0.0)
+    assert np.isnan(got[5, 1]) and np.isnan(got[7, 2]) and np.isfinite(np.delete(got, [5, 7], axis=0)).all()
+
+
+@pytest.mark.parametrize("name", ["mobile_ur5", "panda"])
 def test_near_contact_motions_are_certified_by_the_exact_level_and_never_collide(name, request):
     """Balls 1-5 cm outside the real geometry, inside the capsules: the bubbles alone cannot
     certify these motions, the exact level does, and every certified motion is free under a
