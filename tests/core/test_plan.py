@@ -40,3 +40,23 @@ def test_nearest_parameters_are_the_numpy_projection(features):
 def test_monotone_runs_from_the_start_to_the_goal():
     u = monotone(np.array([0.5, 0.2, 0.7, 0.6, 0.9]), 0.3)
     assert u[0] == 0.3 and u[-1] == 1.0 and np.all(np.diff(u) >= 0)
+
+
+def test_the_path_at_parameters_is_numpy_s_interpolation_of_each_joint(panda):
+    """PlannedPath.at in one compiled pass against the numpy statement: each joint's
+    ``np.interp`` at the parameters clipped to [0, 1], bit for bit, with parameters outside
+    [0, 1], on the knots, NaN, and a repeated waypoint (a segment of zero length)."""
+    from estrip_core.plan import PlannedPath
+
+    rng = np.random.default_rng(0)
+    for t in range(200):
+        K = int(rng.integers(2, 40))
+        W = np.clip(panda.q_nominal + 0.3 * rng.normal(size=(K, panda.nq)), panda.lower, panda.upper)
+        if t % 7 == 0:
+            W[1] = W[0]
+        path = PlannedPath(panda, W)
+        u = np.concatenate([rng.uniform(-0.2, 1.2, 30), path.knots, [np.nan, 0.0, 1.0, -0.0]])
+        if t % 3 == 0:
+            u = np.sort(u)
+        want = np.stack([np.interp(np.clip(u, 0.0, 1.0), path.knots, W[:, k]) for k in range(panda.nq)], axis=1)
+        np.testing.assert_array_equal(path.at(u), want)
