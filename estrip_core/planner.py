@@ -22,6 +22,7 @@ shortcuts, certified the same way.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -86,6 +87,17 @@ ROOT_STEP_FLOOR = 0.001
 #: after it were smaller (56 / 41 -> 50 / 32 configurations); a mobile base's first search in
 #: ``blocked_corridor`` took 13-22 ms with 0.8 as with 0.5, but once 0.1 s with 1.0.
 STEP = 0.8
+
+
+@dataclass
+class _ShortcutRound:
+    """A round of shortcuts under way: its pairs (i, j) of path configurations, increasing; the
+    motions P[i] -> P[j], shape (2, nq) each; and the certificate answers of the first
+    ``len(results)`` of them (as :meth:`RRTConnect._certify_chains` gives them)."""
+
+    pairs: list[tuple[int, int]]
+    chains: list[np.ndarray]
+    results: list[tuple[int, list[tuple[np.ndarray, int]]]]
 
 
 class _Tree:
@@ -265,6 +277,8 @@ class RRTConnect:
         self.handover = bool(handover)
         self._first: np.ndarray | None = None
         self._shortcuts_left = self.shortcuts
+        self._round: _ShortcutRound | None = None  # the shortcut round under way, if any
+        self._pair_s = 0.0  # the last chunk's certificate time per shortcut pair [s] (0: none yet)
         self._grow_tree = 0
         self.lazy = LAZY if lazy is None else bool(lazy)
         self._check_ends()  # a search from or to a configuration in collision fails at once
@@ -309,8 +323,8 @@ class RRTConnect:
                     self._iterate(t0)
                 if self._raw is not None and self.handover and self._shortcuts_left > 0:
                     break
-            elif self._shortcuts_left > 0:
-                self._shortcut()
+            elif self._shortcuts_left > 0 or self._round is not None:
+                self._shortcut(budget - (time.perf_counter() - t0))
             else:
                 self.path, self.status = self._raw, FOUND
         self.elapsed += time.perf_counter() - t0
@@ -605,33 +619,65 @@ class RRTConnect:
                 return
 
     # -- smoothing ---------------------------------------------------------------------------
-    def _shortcut(self) -> None:
-        """One round of shortcuts: direct motions between random pairs of path configurations
-        (the whole path first), certified in one call with midpoints inserted where needed; the
-        non-overlapping ones that shorten the path most are taken."""
-        self._shortcuts_left -= 1
+    def _shortcut(self, budget: float) -> None:
+        """Work on a round of shortcuts for about ``budget`` seconds: direct motions between
+        random pairs of path configurations (the whole path first), certified with midpoints
+        inserted where needed; once every pair of the round is, the non-overlapping ones that
+        shorten the path most are taken.
+
+        A round is certified a chunk of pairs at a time, as many as the budget affords at the
+        last chunk's cost per pair (one at first): one pair's motion cut into up to
+        2**(EDGE_DEPTH + 1) pieces is the least step, where a whole round of 49 pairs in one call
+        had taken 13.6 ms (median; 43 ms at most) of a 4 ms slice, on the reaction bench,
+        while the strip it shortens was live. The answers are those of one call (each motion's
+        certificate depends on its own configurations alone)."""
+        if self._round is None:
+            self._shortcuts_left -= 1
+            self._round = self._shortcut_round()
+            if self._round is None:
+                return
+        rnd = self._round
+        rest = len(rnd.pairs) - len(rnd.results)
+        k = 1 if self._pair_s <= 0.0 else int(np.clip(budget / self._pair_s, 1, rest))
+        chains = rnd.chains[len(rnd.results) : len(rnd.results) + k]
+        sc = self.certifier.self_collision
+        none = Anchors.none(len(chains), sc.count, sc._rel_joint.shape[1])
+        t0 = time.perf_counter()
+        results, _ = self._certify_chains(chains, none, depth=EDGE_DEPTH + 1)
+        self._pair_s = (time.perf_counter() - t0) / len(chains)
+        rnd.results.extend(results)
+        if len(rnd.results) < len(rnd.pairs):
+            return
+        self._round = None
+        self._take_shortcuts(rnd)
+
+    def _shortcut_round(self) -> _ShortcutRound | None:
+        """The pairs of the next round (the whole path in the first), or None when there are none."""
         P = self._raw
         assert P is not None  # shortcuts follow a found path
         n = len(P)
         if n <= 2:
             self._shortcuts_left = 0
-            return
+            return None
         pairs = {(0, n - 1)} if self._shortcuts_left == self.shortcuts - 1 else set()
         for _ in range(2 * self.batch):
             i, j = sorted(self.rng.choice(n, size=2, replace=False))
             if j - i >= 2:
                 pairs.add((int(i), int(j)))
         if not pairs:
-            return
+            return None
         pairs_list = sorted(pairs)
-        chains = [np.stack([P[i], P[j]]) for i, j in pairs_list]
-        sc = self.certifier.self_collision
-        none = Anchors.none(len(chains), sc.count, sc._rel_joint.shape[1])
-        results, _ = self._certify_chains(chains, none, depth=EDGE_DEPTH + 1)
+        return _ShortcutRound(pairs_list, [np.stack([P[i], P[j]]) for i, j in pairs_list], [])
+
+    def _take_shortcuts(self, rnd: _ShortcutRound) -> None:
+        """Replace the path's stretches by the round's certified shortcuts that shorten it most
+        (non-overlapping, the largest gain first)."""
+        P = self._raw
+        assert P is not None
         seg_len = np.linalg.norm(np.diff(P, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(seg_len)])
         found = []
-        for (i, j), (reached, motions) in zip(pairs_list, results, strict=True):
+        for (i, j), (reached, motions) in zip(rnd.pairs, rnd.results, strict=True):
             if reached:
                 gain = (cum[j] - cum[i]) - np.linalg.norm(P[j] - P[i])
                 if gain > 1e-6:

@@ -262,6 +262,43 @@ def test_a_handover_search_offers_its_first_path_before_shortening_it(mobile_ur5
     np.testing.assert_array_equal(planner.path[[0, -1]], first[[0, -1]])
 
 
+def test_a_shortcut_round_is_certified_a_chunk_at_a_time_with_the_answers_of_one_call(mobile_ur5, monkeypatch):
+    """A short slice certifies one shortcut pair of a round, not the whole round (the round of
+    49 pairs had held a live strip 13-43 ms on a 4 ms slice): two searches alike up to their
+    first path, one shortening in slices far shorter than a pair's certificate and one in long
+    slices, end with the same path; the first certified one pair's motion a call, the other
+    the round's pairs together."""
+    q0 = mobile_ur5.q_nominal
+    goal = q0 + np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0])
+    world = ObstacleSet.from_obstacles([WALL])
+    searches = [
+        RRTConnect(Certifier(mobile_ur5), world, q0, goal, StripParams(), seed=1, shortcuts=2, handover=True)
+        for _ in range(2)
+    ]
+    for planner in searches:
+        while planner.first_path is None:
+            assert planner.advance(1.0) == PLANNING
+    np.testing.assert_array_equal(searches[0].first_path, searches[1].first_path)
+    sizes: dict[int, list[int]] = {0: [], 1: []}
+    for k, planner in enumerate(searches):
+        certify = planner.certifier.certify
+
+        def counted(Q, *args, _certify=certify, _sizes=sizes[k], **kwargs):
+            _sizes.append(len(Q))
+            return _certify(Q, *args, **kwargs)
+
+        monkeypatch.setattr(planner.certifier, "certify", counted)
+    slices = [0, 0]
+    for k, budget in ((0, 1e-5), (1, 10.0)):
+        while searches[k].advance(budget) == PLANNING:
+            slices[k] += 1
+    assert [s.status for s in searches] == [FOUND, FOUND]
+    np.testing.assert_array_equal(searches[0].path, searches[1].path)
+    assert max(sizes[0]) == 2, "one pair's motion (its two ends) a call"
+    assert max(sizes[1]) > 2 and len(sizes[0]) > len(sizes[1])
+    assert slices[0] > 2 * slices[1] + 2, slices
+
+
 def test_a_lazy_search_certifies_the_motions_of_its_path_and_drops_those_that_fail(mobile_ur5):
     """The lazy search grows its trees with motions checked by their configurations only and
     certifies them on a path between the trees: some fail there (this seed meets the wall's
