@@ -458,11 +458,14 @@ class ElasticStrip:
             locked=self.locked,
             seed=seed,
             anchors=anchors,
-            # Free of a task, the first path is followed at once and its shortened version
-            # offered later as a route (the strip's own shortcuts go on too); with a task the
-            # path is shortened first, as its projection onto the task needs the final path.
-            shortcuts=3 if self.servo.keeps_task else 1,
-            handover=not self.servo.keeps_task,
+            # Free of a task, the first path is followed at once, as it is: the strip shortens
+            # it (its contraction, and its shortcut route among its candidates). A shortcut
+            # round after it (49 pairs, 60-70 ms of certificates in clutter) was handed to the
+            # strip as a route later: on the reaction bench it won 9 switches in 3200 frames, and
+            # its slices raised the reaction's p90 while spread over the updates (see the
+            # README). With a task the path is shortened first, as its projection onto the task
+            # needs the final path.
+            shortcuts=3 if self.servo.keeps_task else 0,
         )
 
     def replan(self, world: ObstacleSet, params: StripParams | None = None) -> bool:
